@@ -1,0 +1,1 @@
+"""Shipped run configurations (YAML); see configs/*.yaml."""

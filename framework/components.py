@@ -1,0 +1,204 @@
+"""The roles of pfslam and the contract of each.
+
+A component is a class with
+
+* ``name: ClassVar[str]`` -- what a config selects it by;
+* ``summary: ClassVar[str]`` -- one line for ``pfslam plugins``;
+* ``Params`` -- a pydantic model with ``extra="forbid"``: its fields are the component's whole
+  configuration, with defaults and descriptions;
+* ``__init__(self, params, *, rng)`` -- built from its params (never from the whole config) and a
+  ``numpy.random.Generator`` of its own.
+
+The base classes below give the shared plumbing; a plugin may also satisfy the role's Protocol
+without subclassing them. The numerical methods take and return numpy arrays, vectorized over
+particles.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from pfslam.types import (
+    GridGeometry,
+    MapView,
+    OccupancyGrid,
+    Scan,
+    Sequence,
+    StereoResult,
+    StereoRig,
+)
+
+ROLES: tuple[str, ...] = (
+    "dataset",
+    "motion",
+    "observation",
+    "resampler",
+    "mapper",
+    "stereo",
+    "texture",
+)
+
+
+class Params(BaseModel):
+    """Base of every component's ``Params``: unknown keys are errors, values are validated."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class Component:
+    name: ClassVar[str] = ""
+    summary: ClassVar[str] = ""
+    Params: ClassVar[type[BaseModel]] = Params
+
+    def __init__(self, params: BaseModel, *, rng: np.random.Generator):
+        self.params = params
+        self.rng = rng
+
+    # Components with internal state (a map, a counter) override these for checkpoints.
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        return None
+
+
+# --------------------------------------------------------------------------- dataset
+
+
+@runtime_checkable
+class Dataset(Protocol):
+    name: ClassVar[str]
+
+    def load(self) -> Sequence:
+        """Read (or generate) the data; raise ``DataError`` naming file and row on bad input."""
+        ...
+
+
+# --------------------------------------------------------------------------- motion
+
+
+@runtime_checkable
+class MotionModel(Protocol):
+    name: ClassVar[str]
+
+    def bind(self, sequence: Sequence, times: np.ndarray) -> None:
+        """Precompute the controls between consecutive filter times ``times`` (int64 ns).
+
+        ``times[0]`` is where the filter starts; step ``k >= 1`` moves from ``times[k-1]`` to
+        ``times[k]``, integrating every motion sample (encoder, FOG, odometry) in between. Raise
+        ``DataError`` if the sequence lacks the streams this model needs.
+        """
+        ...
+
+    def predict(self, poses: np.ndarray, k: int) -> None:
+        """Advance ``(N, 3)`` poses in place by step ``k``, with this model's noise."""
+        ...
+
+
+# --------------------------------------------------------------------------- observation
+
+
+@runtime_checkable
+class ObservationModel(Protocol):
+    name: ClassVar[str]
+
+    def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
+        """Weight particles by the scan's agreement with the map, in place.
+
+        May refine ``poses`` (the best offset of the correlation search) and adds the
+        log-likelihood to ``log_weights``. Does nothing useful on an empty map.
+        """
+        ...
+
+
+# --------------------------------------------------------------------------- resampler
+
+
+@runtime_checkable
+class Resampler(Protocol):
+    name: ClassVar[str]
+
+    def should_resample(self, weights: np.ndarray) -> bool:
+        """True when resampling is due (N_eff / N below the threshold)."""
+        ...
+
+    def indices(self, weights: np.ndarray) -> np.ndarray:
+        """``(N,)`` int64 indices drawn according to the normalized ``weights``."""
+        ...
+
+
+class ResamplerBase(Component):
+    """Shared threshold logic: subclasses implement ``indices``. Params need ``neff_threshold``."""
+
+    def should_resample(self, weights: np.ndarray) -> bool:
+        n = weights.shape[0]
+        if n <= 1:
+            return False
+        neff = 1.0 / float(np.sum(weights * weights))
+        return neff / n < float(self.params.neff_threshold) or float(self.params.neff_threshold) >= 1.0
+
+    def indices(self, weights: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+# --------------------------------------------------------------------------- mapper
+
+
+@runtime_checkable
+class Mapper(Protocol):
+    name: ClassVar[str]
+
+    def update(self, pose: np.ndarray, scan: Scan) -> None:
+        """Integrate ``scan`` seen from the vehicle ``pose`` (x, y, yaw) into the map."""
+        ...
+
+    def view(self) -> MapView:
+        """The occupancy bitmap the observation model correlates against."""
+        ...
+
+    def grid(self) -> OccupancyGrid:
+        """The log-odds map as one dense grid (for output and evaluation)."""
+        ...
+
+
+# --------------------------------------------------------------------------- stereo & texture
+
+
+@runtime_checkable
+class StereoMatcher(Protocol):
+    name: ClassVar[str]
+
+    def compute(self, left: np.ndarray, right: np.ndarray, rig: StereoRig) -> StereoResult:
+        """Disparity and coloured 3D points (left camera frame) from one stored image pair."""
+        ...
+
+
+@runtime_checkable
+class TexturePainter(Protocol):
+    name: ClassVar[str]
+
+    def begin(self, geometry: GridGeometry) -> None:
+        """Start a texture map with ``geometry`` (usually the occupancy grid's)."""
+        ...
+
+    def add_frame(self, points_world: np.ndarray, colors: np.ndarray, vehicle_pose: np.ndarray) -> None:
+        """Paint the ground cells hit by ``(P, 3)`` world points with their RGB colours."""
+        ...
+
+    def result(self) -> tuple[np.ndarray, np.ndarray, GridGeometry]:
+        """``(texture (3, H, W) uint8, count (H, W) int, geometry)``."""
+        ...
+
+
+PROTOCOLS: dict[str, type] = {
+    "dataset": Dataset,
+    "motion": MotionModel,
+    "observation": ObservationModel,
+    "resampler": Resampler,
+    "mapper": Mapper,
+    "stereo": StereoMatcher,
+    "texture": TexturePainter,
+}

@@ -1,0 +1,189 @@
+"""Run configuration: pydantic models, YAML loading, ``--set`` overrides, resolved dumps.
+
+Validation happens in two steps: the structure (this module's models), then each component's
+params against its own ``Params`` (``resolve``). Errors name the file, the key path and what is
+allowed, one line per problem.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from pfslam.errors import ConfigError
+from pfslam.registry import Registry, format_validation_error
+
+COMPONENT_KEYS = ("dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ComponentSpec(_Strict):
+    name: str = Field(description="registered component name (see `pfslam plugins`)")
+    params: dict[str, Any] = Field(default_factory=dict, description="the component's parameters")
+
+
+class ScanSpec(_Strict):
+    """How raw lidar ranges become the endpoints that the observation model and mapper use."""
+
+    min_range: float = Field(0.5, ge=0.0, description="ranges below are discarded (m)")
+    max_range: float | None = Field(
+        None, gt=0.0, description="ranges above are discarded (m); default: the sensor's max range"
+    )
+    z_min: float | None = Field(
+        0.3, description="endpoints lower than this in the vehicle frame are ground hits (m)"
+    )
+    z_max: float | None = Field(
+        None, description="endpoints higher than this in the vehicle frame are dropped (m)"
+    )
+    free_range: float = Field(
+        0.0, ge=0.0,
+        description="no-return beams mark free space up to this distance (m); 0 disables",
+    )
+    beam_stride: int = Field(1, ge=1, description="use every k-th beam")
+
+
+class OutputSpec(_Strict):
+    dir: str = Field("runs", description="parent directory of run directories")
+    name: str | None = Field(None, description="run directory name; default: a time stamp")
+    map_png: bool = True
+
+
+class CheckpointSpec(_Strict):
+    every: int = Field(0, ge=0, description="save the filter state every N scans; 0 disables")
+
+
+class RunConfig(_Strict):
+    seed: int = Field(0, description="seed of every random number in the run")
+    particles: int = Field(100, ge=1, le=1_000_000, description="number of particles")
+    update_every: int = Field(1, ge=1, description="weight update on every k-th scan")
+    max_scans: int | None = Field(None, ge=1, description="stop after this many scans")
+    dataset: ComponentSpec = ComponentSpec(name="sim", params={"preset": "city-loop"})
+    motion: ComponentSpec = ComponentSpec(name="diffdrive-fog")
+    observation: ComponentSpec = ComponentSpec(name="correlation")
+    resampler: ComponentSpec = ComponentSpec(name="systematic")
+    mapper: ComponentSpec = ComponentSpec(name="logodds")
+    stereo: ComponentSpec = ComponentSpec(name="sgbm")
+    texture: ComponentSpec = ComponentSpec(name="ground-painter")
+    scan: ScanSpec = ScanSpec()
+    output: OutputSpec = OutputSpec()
+    checkpoint: CheckpointSpec = CheckpointSpec()
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def default_config_path() -> Path:
+    """``configs/default.yaml`` of the source tree, or the copy installed with the package."""
+    env = os.environ.get("PFSLAM_DEFAULT_CONFIG")
+    if env:
+        return Path(env)
+    return Path(str(resources.files("pfslam.configs").joinpath("default.yaml")))
+
+
+def config_dir() -> Path:
+    return default_config_path().parent
+
+
+def find_config(name_or_path: str | Path) -> Path:
+    """A path, or the name of a shipped config (``dead-reckoning`` -> configs/dead-reckoning.yaml)."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    for cand in (config_dir() / f"{name_or_path}", config_dir() / f"{name_or_path}.yaml"):
+        if cand.exists():
+            return cand
+    shipped = ", ".join(sorted(q.stem for q in config_dir().glob("*.yaml")))
+    raise ConfigError(f"{name_or_path}: no such config file (shipped configs: {shipped})")
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ConfigError(f"{where}: invalid YAML: {problem}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of config keys, got {type(data).__name__}")
+    return data
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"mapper.params.resolution=0.25"`` -> (["mapper", "params", "resolution"], 0.25)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected KEY.PATH=VALUE")
+    key, _, raw = text.partition("=")
+    parts = [p for p in key.strip().split(".")]
+    if not key.strip() or any(not p for p in parts):
+        raise ConfigError(f"--set {text!r}: empty key path")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return parts, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    for ov in overrides:
+        parts, value = parse_override(ov)
+        node = data
+        for i, p in enumerate(parts[:-1]):
+            nxt = node.get(p)
+            if nxt is None:
+                nxt = node[p] = {}
+            if not isinstance(nxt, dict):
+                raise ConfigError(
+                    f"--set {ov!r}: {'.'.join(parts[: i + 1])} is a {type(nxt).__name__}, not a mapping"
+                )
+            node = nxt
+        node[parts[-1]] = value
+    return data
+
+
+def validate_structure(data: dict[str, Any], source: str) -> RunConfig:
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(e, "", source)) from None
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> tuple[RunConfig, str]:
+    """Load a config file (default: configs/default.yaml) with overrides; structure only."""
+    p = default_config_path() if path is None else find_config(path)
+    data = apply_overrides(read_yaml(p), list(overrides or []))
+    return validate_structure(data, str(p)), str(p)
+
+
+def resolve(cfg: RunConfig, registry: Registry, source: str) -> RunConfig:
+    """Second step: every component's params validated and filled with their defaults."""
+    out = cfg.model_copy(deep=True)
+    for key in COMPONENT_KEYS:
+        spec: ComponentSpec = getattr(out, key)
+        try:
+            params = registry.params(key, spec.name, spec.params, key=f"{key}.params", source=source)
+        except ConfigError as e:
+            msg = str(e)
+            if "unknown name" in msg:
+                raise ConfigError(f"{source}: {key}.name: {msg.split(': ', 1)[1]}") from None
+            raise
+        spec.params = params.model_dump(mode="json")
+    return out
+
+
+def dump_config(cfg: RunConfig) -> str:
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

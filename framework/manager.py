@@ -1,0 +1,130 @@
+"""The plugin manager (DESIGN.md's `plugins.py`; renamed because `pfslam.plugins` is the built-in plugins package).
+
+A manager is built fresh for each command (no module-level singleton), so tests stay isolated.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Iterable
+
+import pluggy
+
+from pfslam import hookspecs
+from pfslam.errors import PluginError
+from pfslam.registry import Registry
+
+ENTRY_POINT_GROUP = "pfslam"
+DISABLE_AUTOLOAD_ENV = "PFSLAM_DISABLE_PLUGIN_AUTOLOAD"
+BLOCK_ENV = "PFSLAM_BLOCK_PLUGINS"  # comma-separated plugin names not to load
+
+BUILTIN_PLUGINS: tuple[str, ...] = (
+    "pfslam.plugins.datasets.kaist",
+    "pfslam.plugins.datasets.sim",
+    "pfslam.plugins.datasets.carmen",
+    "pfslam.plugins.datasets.breezy",
+    "pfslam.plugins.motion",
+    "pfslam.plugins.observation",
+    "pfslam.plugins.resampling",
+    "pfslam.plugins.mapping",
+    "pfslam.plugins.texture",
+)
+
+
+@dataclass
+class Plugins:
+    """A loaded plugin manager and the component registry its plugins filled."""
+
+    pm: pluggy.PluginManager
+    registry: Registry
+    versions: dict[str, str] = field(default_factory=dict)  # plugin name -> version
+
+    @property
+    def hook(self):
+        return self.pm.hook
+
+
+def _autoload_disabled() -> bool:
+    return os.environ.get(DISABLE_AUTOLOAD_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
+def _blocked_from_env() -> set[str]:
+    return {p.strip() for p in os.environ.get(BLOCK_ENV, "").split(",") if p.strip()}
+
+
+def load_plugins(
+    *,
+    builtins: Iterable[str] = BUILTIN_PLUGINS,
+    extra: Iterable[object] = (),
+    autoload: bool | None = None,
+    block: Iterable[str] = (),
+) -> Plugins:
+    """Build a plugin manager, register plugins and fill a fresh registry.
+
+    ``extra`` are plugin objects (modules or instances) registered after the built-ins, as a test
+    would. ``autoload=None`` loads the entry-point group unless ``PFSLAM_DISABLE_PLUGIN_AUTOLOAD``
+    is set. ``block`` (and ``PFSLAM_BLOCK_PLUGINS``) name plugins not to load.
+    """
+    from pfslam import __version__
+
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    blocked = set(block) | _blocked_from_env()
+    for name in blocked:
+        pm.set_blocked(name)
+    versions: dict[str, str] = {}
+
+    for modname in builtins:
+        if pm.is_blocked(modname):
+            continue
+        try:
+            mod = importlib.import_module(modname)
+        except ModuleNotFoundError as e:
+            if e.name == modname:
+                continue  # a built-in that this installation does not ship
+            raise
+        pm.register(mod, name=modname)
+        versions[modname] = f"pfslam {__version__}"
+
+    if autoload is None:
+        autoload = not _autoload_disabled()
+    if autoload:
+        for ep in entry_points(group=ENTRY_POINT_GROUP):
+            if pm.is_blocked(ep.name) or pm.get_plugin(ep.name) is not None:
+                continue
+            try:
+                plugin = ep.load()
+            except Exception as e:
+                raise PluginError(
+                    f"plugin {ep.name!r} (entry point {ep.value!r}) failed to import: "
+                    f"{type(e).__name__}: {e}"
+                ) from e
+            pm.register(plugin, name=ep.name)
+            dist = getattr(ep, "dist", None)
+            versions[ep.name] = f"{dist.name} {dist.version}" if dist is not None else "?"
+
+    for i, plugin in enumerate(extra):
+        name = getattr(plugin, "__name__", None) or f"{type(plugin).__name__}-{i}"
+        if pm.is_blocked(name):
+            continue
+        pm.register(plugin, name=name)
+        versions[name] = getattr(plugin, "__version__", "local")
+
+    try:
+        pm.check_pending()
+    except pluggy.PluginValidationError as e:
+        raise PluginError(f"plugin {e.plugin_name!r}: {e}") from None
+
+    registry = Registry()
+    for impl in reversed(pm.hook.pfslam_register_components.get_hookimpls()):
+        registry._set_plugin(impl.plugin_name, versions.get(impl.plugin_name, ""))
+        impl.function(registry=registry) if _accepts(impl, "registry") else impl.function()
+    registry._set_plugin("<unknown>", "")
+    return Plugins(pm=pm, registry=registry, versions=versions)
+
+
+def _accepts(impl: pluggy.HookImpl, arg: str) -> bool:
+    return arg in impl.argnames

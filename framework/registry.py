@@ -1,0 +1,140 @@
+"""Role -> name -> component class, filled by the ``pfslam_register_components`` hook."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Iterator
+
+import numpy as np
+from pydantic import BaseModel, ValidationError
+
+from pfslam.components import PROTOCOLS, ROLES
+from pfslam.errors import ConfigError, PluginError
+
+
+@dataclass(frozen=True)
+class Entry:
+    role: str
+    name: str
+    cls: type
+    plugin: str  # the plugin (module or distribution) that registered it
+    version: str
+
+    @property
+    def summary(self) -> str:
+        s = getattr(self.cls, "summary", "")
+        if s:
+            return s
+        doc = (self.cls.__doc__ or "").strip()
+        return doc.splitlines()[0] if doc else ""
+
+
+def format_validation_error(err: ValidationError, prefix: str, source: str | None = None) -> str:
+    """One line per field: ``file: key.path: message``."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in (prefix, *e["loc"]) if p != "")
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        where = f"{source}: " if source else ""
+        lines.append(f"{where}{loc}: {msg}")
+    return "\n".join(lines)
+
+
+class Registry:
+    def __init__(self) -> None:
+        self._entries: dict[str, dict[str, Entry]] = {role: {} for role in ROLES}
+        self._current_plugin = "<unknown>"
+        self._current_version = ""
+
+    # The plugin manager sets who is registering, so errors and listings can name the plugin.
+    def _set_plugin(self, plugin: str, version: str) -> None:
+        self._current_plugin, self._current_version = plugin, version
+
+    def add(self, role: str, cls: type) -> None:
+        if role not in self._entries:
+            raise PluginError(
+                f"plugin {self._current_plugin!r} registers {getattr(cls, '__name__', cls)!r} "
+                f"under unknown role {role!r}; roles are: {', '.join(self._entries)}"
+            )
+        name = getattr(cls, "name", "")
+        if not isinstance(name, str) or not name:
+            raise PluginError(
+                f"plugin {self._current_plugin!r}: {cls!r} has no `name` (a non-empty ClassVar[str])"
+            )
+        params = getattr(cls, "Params", None)
+        if not (isinstance(params, type) and issubclass(params, BaseModel)):
+            raise PluginError(
+                f"plugin {self._current_plugin!r}: {role} {name!r} has no pydantic `Params` model"
+            )
+        if params.model_config.get("extra") != "forbid":
+            raise PluginError(
+                f"plugin {self._current_plugin!r}: {role} {name!r}: Params must set extra='forbid' "
+                "so that typos in a config are errors"
+            )
+        old = self._entries[role].get(name)
+        if old is not None:
+            raise PluginError(
+                f"duplicate {role} name {name!r}: registered by plugin {old.plugin!r} "
+                f"and again by plugin {self._current_plugin!r}"
+            )
+        self._entries[role][name] = Entry(role, name, cls, self._current_plugin, self._current_version)
+
+    # ------------------------------------------------------------------ queries
+
+    def names(self, role: str) -> list[str]:
+        return sorted(self._entries[role])
+
+    def entries(self, role: str | None = None) -> Iterator[Entry]:
+        for r in ROLES if role is None else (role,):
+            for name in sorted(self._entries[r]):
+                yield self._entries[r][name]
+
+    def get(self, role: str, name: str) -> Entry:
+        if role not in self._entries:
+            raise ConfigError(f"unknown role {role!r}; roles are: {', '.join(self._entries)}")
+        try:
+            return self._entries[role][name]
+        except KeyError:
+            avail = ", ".join(self.names(role)) or "(none registered)"
+            raise ConfigError(f"{role}: unknown name {name!r}; available: {avail}") from None
+
+    def params(self, role: str, name: str, values: dict[str, Any] | None, *,
+               key: str | None = None, source: str | None = None) -> BaseModel:
+        """Validate ``values`` against the component's Params; errors name the key path."""
+        entry = self.get(role, name)
+        try:
+            return entry.cls.Params.model_validate(values or {})
+        except ValidationError as e:
+            raise ConfigError(format_validation_error(e, key or f"{role}.params", source)) from None
+
+    def build(self, role: str, spec: Any, rng: np.random.Generator | None = None, *,
+              key: str | None = None, source: str | None = None) -> Any:
+        """Build a component from ``spec`` (``{"name", "params"}`` mapping or object with those)."""
+        name = spec["name"] if isinstance(spec, dict) else spec.name
+        values = spec.get("params", {}) if isinstance(spec, dict) else spec.params
+        entry = self.get(role, name)
+        params = self.params(role, name, values, key=key, source=source)
+        if rng is None:
+            rng = np.random.default_rng(0)
+        try:
+            obj = entry.cls(params, rng=rng)
+        except Exception as e:  # a component's constructor is plugin code
+            from pfslam.errors import PfslamError
+
+            if isinstance(e, PfslamError):
+                raise
+            raise PluginError(
+                f"{role} {name!r} (plugin {entry.plugin!r}) failed to build: {type(e).__name__}: {e}"
+            ) from e
+        proto = PROTOCOLS[role]
+        if not isinstance(obj, proto):
+            missing = [m for m in proto.__dict__ if not m.startswith("_") and m != "name"
+                       and callable(proto.__dict__[m]) and not hasattr(obj, m)]
+            raise PluginError(
+                f"{role} {name!r} (plugin {entry.plugin!r}) does not implement the {role} "
+                f"contract; missing: {', '.join(missing) or '?'}"
+            )
+        obj._pfslam_plugin = entry.plugin  # so runtime errors can name the plugin
+        return obj
