@@ -169,6 +169,12 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     return validate_structure(data, str(p)), str(p)
 
 
+def override(cfg: RunConfig, overrides: list[str], source: str) -> RunConfig:
+    """``cfg`` with ``--set`` overrides applied (structure validated again)."""
+    data = apply_overrides(cfg.model_dump(mode="json"), overrides)
+    return validate_structure(data, source)
+
+
 def resolve(cfg: RunConfig, registry: Registry, source: str) -> RunConfig:
     """Second step: every component's params validated and filled with their defaults."""
     out = cfg.model_copy(deep=True)

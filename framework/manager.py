@@ -116,10 +116,11 @@ def load_plugins(
     try:
         pm.check_pending()
     except pluggy.PluginValidationError as e:
-        raise PluginError(f"plugin {e.plugin_name!r}: {e}") from None
+        known = ", ".join(sorted(n for n in dir(hookspecs) if n.startswith("pfslam_")))
+        raise PluginError(f"{e}; pfslam's hooks are: {known}") from None
 
     registry = Registry()
-    for impl in reversed(pm.hook.pfslam_register_components.get_hookimpls()):
+    for impl in pm.hook.pfslam_register_components.get_hookimpls():  # registration order
         registry._set_plugin(impl.plugin_name, versions.get(impl.plugin_name, ""))
         impl.function(registry=registry) if _accepts(impl, "registry") else impl.function()
     registry._set_plugin("<unknown>", "")

@@ -1,0 +1,455 @@
+"""The ``pfslam`` command line (typer). One error boundary: known errors are one line + exit 2,
+anything else a traceback + exit 1. Heavy imports live inside the commands."""
+
+from __future__ import annotations
+
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import click
+import typer
+from typer.core import TyperGroup
+
+from pfslam import __version__
+from pfslam.errors import ConfigError, PfslamError
+from pfslam.hookspecs import hookimpl
+
+
+class _Boundary(TyperGroup):
+    """Turns PfslamError into one clear line (exit 2) and bugs into a traceback (exit 1)."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.Exit, click.ClickException, click.Abort):
+            raise
+        except PfslamError as e:
+            for line in str(e).splitlines() or [type(e).__name__]:
+                typer.echo(f"error: {line}", err=True)
+            raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            typer.echo("interrupted", err=True)
+            raise typer.Exit(130) from None
+        except Exception:
+            typer.echo("pfslam: unexpected error (a bug; please report it with this traceback):", err=True)
+            traceback.print_exc()
+            raise typer.Exit(1) from None
+
+
+CONTEXT = {"help_option_names": ["-h", "--help"]}
+
+SetOpt = Annotated[
+    Optional[list[str]],
+    typer.Option("--set", "-s", help="Override a config key: KEY.PATH=VALUE (repeatable).",
+                 rich_help_panel="Config"),
+]
+ConfigArg = Annotated[
+    Optional[str],
+    typer.Argument(help="Config file or shipped config name (default: configs/default.yaml)."),
+]
+DataOpt = Annotated[
+    Optional[Path],
+    typer.Option("--data", "-d", help="Run on this data: the dataset plugin that recognizes it is used.",
+                 rich_help_panel="Config"),
+]
+OutOpt = Annotated[
+    Optional[Path], typer.Option("--out", "-o", help="Run directory (default: a new one under runs/).")
+]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or summary table.")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"pfslam {__version__}")
+        raise typer.Exit()
+
+
+def make_app(plugins=None) -> typer.Typer:
+    """The typer app with the built-in commands and every plugin's ``pfslam_add_commands``."""
+    app = typer.Typer(
+        name="pfslam",
+        cls=_Boundary,
+        context_settings=CONTEXT,
+        rich_markup_mode="rich",
+        no_args_is_help=True,
+        help="Particle-filter SLAM for ground vehicles: trajectories, occupancy maps, texture maps.",
+        pretty_exceptions_enable=False,
+        add_completion=False,
+    )
+
+    @app.callback()
+    def _main(
+        version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                              help="Print the version and exit.")] = False,
+    ) -> None:
+        """Particle-filter SLAM for ground vehicles."""
+
+    app.command("run", context_settings=CONTEXT)(cmd_run)
+    app.command("texture", context_settings=CONTEXT)(cmd_texture)
+    app.command("eval", context_settings=CONTEXT)(cmd_eval)
+    app.command("plugins", context_settings=CONTEXT)(cmd_plugins)
+    app.command("validate", context_settings=CONTEXT)(cmd_validate)
+    cfg_app = typer.Typer(help="Inspect configs and component parameters.", context_settings=CONTEXT,
+                          cls=_Boundary, no_args_is_help=True)
+    cfg_app.command("defaults", context_settings=CONTEXT)(cmd_config_defaults)
+    cfg_app.command("show", context_settings=CONTEXT)(cmd_config_show)
+    app.add_typer(cfg_app, name="config")
+
+    try:
+        if plugins is None:
+            from pfslam.manager import load_plugins
+
+            plugins = load_plugins()
+        plugins.hook.pfslam_add_commands(app=app)
+    except PfslamError as e:
+        # a broken plugin must not take the whole CLI down: report it on every command
+        @app.command("plugin-error", hidden=True)
+        def _err() -> None:  # pragma: no cover - trivial
+            raise e
+        typer.echo(f"warning: {e}", err=True)
+    return app
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _load(config: str | None, overrides: list[str] | None, data: Path | None, plugins):
+    from pfslam import config as cfgmod
+
+    cfg, source = cfgmod.load_config(config, overrides or [])
+    if data is not None:
+        spec = plugins.hook.pfslam_detect_dataset(path=data.expanduser().resolve())
+        if spec is None:
+            names = ", ".join(plugins.registry.names("dataset"))
+            raise ConfigError(f"{data}: no dataset plugin recognizes this path (installed: {names})")
+        cfg = cfg.model_copy(update={"dataset": cfgmod.ComponentSpec(**spec)})
+    return cfg, source
+
+
+class ProgressBar:
+    """A lifecycle observer: a rich progress bar with scans/s and ETA."""
+
+    def __init__(self) -> None:
+        self.progress = None
+        self.task = None
+        self._last = 0.0
+        self._done = 0
+
+    @hookimpl
+    def pfslam_run_start(self, info) -> None:
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn, TimeRemainingColumn)
+
+        self.progress = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]:>8} scans/s"), TimeElapsedColumn(), TextColumn("ETA"),
+            TimeRemainingColumn(), transient=False,
+        )
+        self.progress.start()
+        self.task = self.progress.add_task(f"SLAM {info.sequence.name}", total=info.n_scans,
+                                           completed=info.start_scan, rate="-")
+        self._t0 = time.perf_counter()
+        self._start = info.start_scan
+        self._done = info.start_scan
+
+    @hookimpl
+    def pfslam_step_end(self, step) -> None:
+        self._done = step.k + 1
+        now = time.perf_counter()
+        if now - self._last > 0.2 or self._done == step.n_scans:
+            self._last = now
+            rate = (self._done - self._start) / max(now - self._t0, 1e-9)
+            self.progress.update(self.task, completed=self._done, rate=f"{rate:,.0f}")
+
+    @hookimpl
+    def pfslam_run_end(self, info, metrics, error) -> None:
+        if self.progress is not None:
+            self.progress.stop()
+
+
+def _summary(result, extra: dict[str, Any] | None = None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    m = result.metrics
+    t = Table(title=f"pfslam run: {m['dataset']}", show_header=False)
+    t.add_row("scans", f"{m['scans']}  ({m['particles']} particles)")
+    t.add_row("data duration", f"{m['duration_s']:.1f} s, path {m['path_length_m']:.1f} m")
+    tm = m["timing"]
+    t.add_row("wall time", f"{tm['total_s']:.1f} s (loop {tm['loop_s']:.1f} s, "
+                           f"{(tm['scans_per_s'] or 0):,.0f} scans/s)")
+    acc = m.get("accuracy", {})
+    if "ate" in acc:
+        t.add_row(f"ATE RMSE vs {m.get('reference_kind', 'reference')}",
+                  f"{acc['ate']['rmse']:.3f} m (SE(2)-aligned {acc['ate_aligned']['rmse']:.3f} m)")
+    ma = m.get("map_accuracy")
+    if ma and ma.get("precision") is not None:
+        t.add_row("map vs truth", f"precision {ma['precision']:.3f} (±1 cell {ma['precision_1cell']:.3f}), "
+                                  f"recall {ma['recall']:.3f} (±1 cell {ma['recall_1cell']:.3f})")
+    for k, v in (extra or {}).items():
+        t.add_row(k, str(v))
+    if result.run_dir is not None:
+        t.add_row("outputs", str(result.run_dir))
+    Console().print(t)
+
+
+# --------------------------------------------------------------------------- commands
+
+
+def cmd_run(
+    config: ConfigArg = None,
+    set_: SetOpt = None,
+    data: DataOpt = None,
+    out: OutOpt = None,
+    resume: Annotated[Optional[Path], typer.Option(
+        "--resume", help="Continue an interrupted run from its checkpoint (its own config is used).",
+        rich_help_panel="Checkpoints")] = None,
+    checkpoint_every: Annotated[Optional[int], typer.Option(
+        "--checkpoint-every", min=0, help="Save the filter state every N scans.",
+        rich_help_panel="Checkpoints")] = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Run particle-filter SLAM: a trajectory, an occupancy map and metrics in a run directory."""
+    from pfslam.manager import load_plugins
+    from pfslam.runner import run
+
+    plugins = load_plugins()
+    overrides = list(set_ or [])
+    if checkpoint_every is not None:
+        overrides.append(f"checkpoint.every={checkpoint_every}")
+    if resume is not None:
+        if config or overrides or data or out:
+            raise ConfigError("--resume continues a run with its own config: give no CONFIG, --set, "
+                              "--data, --out or --checkpoint-every")
+        from pfslam import config as cfgmod
+
+        cfg, source = cfgmod.load_config(resume / "config.yaml")
+    else:
+        cfg, source = _load(config, overrides, data, plugins)
+    observers = () if quiet else (ProgressBar(),)
+    result = run(cfg, source=source, plugins=plugins, out_dir=out, resume=resume, observers=observers)
+    if not quiet:
+        _summary(result)
+    else:
+        typer.echo(str(result.run_dir))
+
+
+def cmd_texture(
+    config: ConfigArg = None,
+    set_: SetOpt = None,
+    data: DataOpt = None,
+    out: OutOpt = None,
+    trajectory: Annotated[Optional[Path], typer.Option(
+        "--trajectory", "-t", help="Reuse the trajectory and map of this finished run directory.")] = None,
+    every: Annotated[int, typer.Option("--every", min=1, help="Use every k-th stereo frame.")] = 1,
+    quiet: QuietOpt = False,
+) -> None:
+    """SLAM + stereo texture: texture map, colored point cloud (.ply) and their metrics."""
+    from pfslam import config as cfgmod
+    from pfslam import results
+    from pfslam.manager import load_plugins
+    from pfslam.runner import build_components, load_run, run
+
+    plugins = load_plugins()
+    if trajectory is not None:
+        cfg, traj, grid = load_run(trajectory)
+        cfg = cfgmod.override(cfg, list(set_ or []), str(trajectory / "config.yaml"))
+        source = str(trajectory / "config.yaml")
+        cfg = cfgmod.resolve(cfg, plugins.registry, source)
+        comps = build_components(cfg, plugins, source, roles=("dataset", "stereo", "texture"))
+        seq = comps["dataset"].load()
+        run_dir = Path(out) if out is not None else trajectory
+        run_dir.mkdir(parents=True, exist_ok=True)
+        slam_metrics: dict[str, Any] = {}
+    else:
+        cfg, source = _load(config, list(set_ or []), data, plugins)
+        observers = () if quiet else (ProgressBar(),)
+        res = run(cfg, source=source, plugins=plugins, out_dir=out, observers=observers)
+        cfg, traj, grid, seq, run_dir = res.config, res.trajectory, res.grid, res.sequence, res.run_dir
+        comps = build_components(cfg, plugins, source, roles=("stereo", "texture"))
+        slam_metrics = res.metrics
+    if seq.stereo is None or len(seq.stereo.t) == 0:
+        raise PfslamError(f"{seq.name}: the data set has no stereo images to texture")
+    if seq.calibration.stereo is None:
+        raise PfslamError(f"{seq.name}: the data set has no stereo calibration")
+
+    from pfslam.texturing import texture_pass, write_texture_outputs
+
+    progress_cb = None
+    prog = None
+    if not quiet:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        prog = Progress(TextColumn("[bold]texture"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+        prog.start()
+        task = prog.add_task("texture", total=len(seq.stereo.t[::every]))
+
+        def progress_cb(i: int, n: int) -> None:
+            prog.update(task, completed=i + 1, total=n)
+    try:
+        outputs = texture_pass(seq, traj, grid.geometry, comps["stereo"], comps["texture"],
+                               every=every, progress=progress_cb)
+    finally:
+        if prog is not None:
+            prog.stop()
+    tex_metrics = write_texture_outputs(run_dir, outputs, grid, traj, truth=seq.truth)
+    metrics_path = run_dir / "metrics.json"
+    import json
+
+    metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else dict(slam_metrics)
+    metrics["texture"] = tex_metrics
+    results.write_json(metrics_path, metrics)
+    if quiet:
+        typer.echo(str(run_dir))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="pfslam texture", show_header=False)
+    for k in ("frames", "points", "voxel_size", "painted_cells", "color_mae", "painted_fraction",
+              "sgbm_s", "total_s"):
+        if k in tex_metrics and tex_metrics[k] is not None:
+            v = tex_metrics[k]
+            t.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
+    t.add_row("outputs", str(run_dir))
+    Console().print(t)
+
+
+def cmd_eval(
+    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory (TUM).")],
+    reference: Annotated[Path, typer.Argument(help="Reference trajectory (TUM).")],
+    align: Annotated[bool, typer.Option("--align/--no-align", help="SE(2)-align the estimate first.")] = False,
+    delta: Annotated[float, typer.Option("--delta", help="RPE delta.")] = 10.0,
+    delta_unit: Annotated[str, typer.Option("--delta-unit", help="RPE delta unit: m, s or f (frames).")] = "m",
+    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON.")] = None,
+    plot: Annotated[Optional[Path], typer.Option("--plot", help="Write a PNG of both trajectories.")] = None,
+) -> None:
+    """ATE and RPE of a trajectory against a reference (TUM files, as evo reads them)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from pfslam import evaluation, results
+
+    unit = {"f": "frames", "frames": "frames", "m": "m", "s": "s"}.get(delta_unit)
+    if unit is None:
+        raise ConfigError(f"--delta-unit {delta_unit!r}: expected m, s or f")
+    est = results.read_tum(estimate)
+    ref = results.read_tum(reference)
+    res = evaluation.evaluate(est, ref, align=align, delta=delta, delta_unit=unit)
+    d = res.to_dict()
+    t = Table(title=f"{estimate.name} vs {reference.name}" + (" (SE(2)-aligned)" if align else ""))
+    t.add_column("metric")
+    for col in ("rmse", "mean", "median", "std", "max", "n"):
+        t.add_column(col, justify="right")
+    for name in ("ate", "rpe_trans", "rpe_rot_deg"):
+        row = d.get(name)
+        if not row:
+            continue
+        t.add_row(name, *[(f"{row[c]:.6f}" if isinstance(row.get(c), float) else str(row.get(c, "")))
+                          for c in ("rmse", "mean", "median", "std", "max", "n")])
+    Console().print(t)
+    if json_out is not None:
+        results.write_json(json_out, d)
+    if plot is not None:
+        evaluation.plot_trajectories(plot, est, ref, title=f"{estimate.name} vs {reference.name}")
+
+
+def cmd_plugins(
+    role: Annotated[Optional[str], typer.Option("--role", "-r", help="Only this role.")] = None,
+) -> None:
+    """List every registered component: role, name, providing plugin and version, summary."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from pfslam.components import ROLES
+    from pfslam.manager import load_plugins
+
+    if role is not None and role not in ROLES:
+        raise ConfigError(f"--role {role!r}: expected one of {', '.join(ROLES)}")
+    plugins = load_plugins()
+    t = Table(title="pfslam components")
+    for col in ("role", "name", "plugin", "version", "summary"):
+        t.add_column(col)
+    for e in plugins.registry.entries(role):
+        t.add_row(e.role, e.name, e.plugin, e.version, e.summary)
+    Console(width=200).print(t)
+
+
+def cmd_validate(
+    config: Annotated[str, typer.Argument(help="Config file or shipped config name.")],
+    set_: SetOpt = None,
+) -> None:
+    """Check a config: structure, every component's params, and build every component."""
+    from pfslam import config as cfgmod
+    from pfslam.components import ROLES
+    from pfslam.manager import load_plugins
+    from pfslam.runner import build_components
+
+    plugins = load_plugins()
+    cfg, source = cfgmod.load_config(config, list(set_ or []))
+    cfg = cfgmod.resolve(cfg, plugins.registry, source)
+    build_components(cfg, plugins, source, roles=ROLES)
+    typer.echo(f"{source}: ok")
+
+
+def cmd_config_defaults(
+    role: Annotated[str, typer.Argument(help="Role: dataset, motion, observation, ...")],
+    name: Annotated[str, typer.Argument(help="Component name (see `pfslam plugins`).")],
+) -> None:
+    """A component's parameters with their defaults and descriptions, as YAML."""
+    from pfslam.manager import load_plugins
+
+    plugins = load_plugins()
+    entry = plugins.registry.get(role, name)
+    typer.echo(params_yaml(entry))
+
+
+def cmd_config_show(
+    config: ConfigArg = None,
+    set_: SetOpt = None,
+) -> None:
+    """The resolved config (every default filled in), as a run would write it."""
+    from pfslam import config as cfgmod
+    from pfslam.manager import load_plugins
+
+    plugins = load_plugins()
+    cfg, source = cfgmod.load_config(config, list(set_ or []))
+    typer.echo(cfgmod.dump_config(cfgmod.resolve(cfg, plugins.registry, source)), nl=False)
+
+
+def params_yaml(entry) -> str:
+    import yaml
+    from pydantic_core import PydanticUndefined
+
+    lines = [f"# {entry.role} {entry.name!r} (plugin {entry.plugin}): {entry.summary}",
+             "name: " + entry.name, "params:"]
+    fields = entry.cls.Params.model_fields
+    if not fields:
+        lines[-1] = "params: {}"
+    for fname, f in fields.items():
+        if f.default is PydanticUndefined and f.default_factory is None:
+            val, note = "null", "required"
+        else:
+            default = f.default_factory() if f.default_factory is not None else f.default
+            if hasattr(default, "model_dump"):
+                default = default.model_dump(mode="json")
+            val = yaml.safe_dump(default, default_flow_style=True).strip()
+            if val.endswith("\n...") or val.endswith("..."):
+                val = val.replace("\n...", "").replace("...", "").strip()
+            note = ""
+        desc = (f.description or "").replace("\n", " ")
+        comment = "  # " + "; ".join(x for x in (note, desc) if x) if (note or desc) else ""
+        lines.append(f"  {fname}: {val}{comment}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    app = make_app()
+    app(args=argv, prog_name="pfslam")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main(sys.argv[1:])

@@ -1,0 +1,526 @@
+"""The filter loop: predict / weight / resample / map over the scans of a sequence.
+
+``run()`` is the library entry point (the CLI only loads inputs, calls it and prints). It is a
+short template: build the components -> load the data -> loop over the scans -> write outputs ->
+evaluate. A dead-reckoning run is a config (one particle, no noise, the ``none`` observation and
+resampler), not another code path.
+"""
+
+from __future__ import annotations
+
+import pickle
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pfslam import config as cfgmod
+from pfslam import results
+from pfslam.errors import ConfigError, PfslamError, PluginError, RunInterrupted
+from pfslam.geometry import ScanProjector
+from pfslam.manager import Plugins, load_plugins
+from pfslam.types import NS_PER_S, OccupancyGrid, ParticleSet, Sequence, Trajectory
+
+STAGES = ("predict", "project", "correlate", "resample", "map", "bookkeeping")
+CHECKPOINT = "checkpoint.pkl"
+
+
+@dataclass
+class RunInfo:
+    config: cfgmod.RunConfig
+    run_dir: Path | None
+    sequence: Sequence
+    n_scans: int
+    start_scan: int = 0
+
+
+@dataclass
+class StepInfo:
+    k: int
+    n_scans: int
+    t: int
+    pose: np.ndarray
+    neff: float
+    resampled: bool
+
+
+@dataclass
+class RunResult:
+    run_dir: Path | None
+    trajectory: Trajectory
+    grid: OccupancyGrid
+    metrics: dict[str, Any]
+    sequence: Sequence
+    config: cfgmod.RunConfig
+
+
+@dataclass
+class _Components:
+    dataset: Any
+    motion: Any
+    observation: Any
+    resampler: Any
+    mapper: Any
+
+
+_ROLE_ORDER = ("dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture")
+
+
+def component_rngs(seed: int) -> dict[str, np.random.Generator]:
+    """One independent generator per role, derived from the run's seed (stable across versions)."""
+    children = np.random.SeedSequence(seed).spawn(len(_ROLE_ORDER))
+    return {role: np.random.default_rng(s) for role, s in zip(_ROLE_ORDER, children)}
+
+
+def build_components(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
+                     roles: tuple[str, ...] = ("dataset", "motion", "observation", "resampler", "mapper"),
+                     ) -> dict[str, Any]:
+    rngs = component_rngs(cfg.seed)
+    out = {}
+    for role in roles:
+        out[role] = plugins.registry.build(role, getattr(cfg, role), rngs[role],
+                                           key=f"{role}.params", source=source)
+    return out
+
+
+def _plugin_of(obj: Any) -> str:
+    return getattr(obj, "_pfslam_plugin", type(obj).__module__)
+
+
+def _check_finite(arr: np.ndarray, what: str, component: Any, role: str, k: int) -> None:
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.count_nonzero(~np.isfinite(arr)))
+        raise PluginError(
+            f"{role} {getattr(component, 'name', '?')!r} (plugin {_plugin_of(component)!r}) produced "
+            f"{bad} non-finite {what} at scan {k}"
+        )
+
+
+def _initial_pose(seq: Sequence, t0: int) -> np.ndarray:
+    ref = seq.reference
+    if ref is not None and len(ref) > 0:
+        return ref.interpolate(np.array([t0]))[0]
+    return np.zeros(3)
+
+
+class Filter:
+    """The state of one run and its step; separate from I/O so it can be checkpointed."""
+
+    def __init__(self, cfg: cfgmod.RunConfig, comps: _Components, seq: Sequence, rng: np.random.Generator):
+        self.cfg = cfg
+        self.c = comps
+        self.seq = seq
+        self.rng = rng
+        lidar = seq.lidar
+        n = len(lidar.t) if cfg.max_scans is None else min(len(lidar.t), cfg.max_scans)
+        if n == 0:
+            raise PfslamError(f"{seq.name}: the data set has no lidar scans")
+        self.n = n
+        self.times = np.ascontiguousarray(lidar.t[:n])
+        s = cfg.scan
+        self.project = ScanProjector(seq.calibration, min_range=s.min_range, max_range=s.max_range,
+                                     z_min=s.z_min, z_max=s.z_max, free_range=s.free_range,
+                                     beam_stride=s.beam_stride)
+        comps.motion.bind(seq, self.times)
+        self.particles = ParticleSet.at(_initial_pose(seq, int(self.times[0])), cfg.particles)
+        self.traj = np.zeros((n, 3))
+        self.k = 0  # next scan to process
+        self.stage_s = dict.fromkeys(STAGES, 0.0)
+        self.resamples = 0
+        self.updates = 0
+        self.neff_sum = 0.0
+        self.last_step_s = 0.0
+
+    # ------------------------------------------------------------------ one scan
+    def step(self) -> StepInfo:
+        k = self.k
+        c = self.c
+        p = self.particles
+        t0 = time.perf_counter()
+        if k > 0:
+            c.motion.predict(p.poses, k)
+            _check_finite(p.poses, "poses", c.motion, "motion", k)
+        t1 = time.perf_counter()
+        scan = self.project(int(self.times[k]), self.seq.lidar.ranges[k])
+        t2 = time.perf_counter()
+        resampled = False
+        if k % self.cfg.update_every == 0 and scan.points.shape[0] > 0:
+            view = c.mapper.view()
+            if not view.empty:
+                c.observation.update(p.poses, p.log_weights, scan, view)
+                _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
+                _check_finite(p.poses, "poses", c.observation, "observation", k)
+                p.normalize()
+                self.updates += 1
+        t3 = time.perf_counter()
+        w = p.weights()
+        neff = float(1.0 / np.dot(w, w))
+        self.neff_sum += neff
+        if len(p) > 1 and c.resampler.should_resample(w):
+            idx = np.asarray(c.resampler.indices(w))
+            if idx.shape != (len(p),) or idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= len(p):
+                raise PluginError(
+                    f"resampler {c.resampler.name!r} (plugin {_plugin_of(c.resampler)!r}) returned "
+                    f"invalid indices at scan {k}: expected {len(p)} ints in [0, {len(p)})"
+                )
+            p.take(idx)
+            resampled = True
+            self.resamples += 1
+        t4 = time.perf_counter()
+        best = p.poses[p.best()].copy()
+        c.mapper.update(best, scan)
+        t5 = time.perf_counter()
+        self.traj[k] = best
+        self.k = k + 1
+        self.last_step_s = t5 - t0
+        st = self.stage_s
+        st["predict"] += t1 - t0
+        st["project"] += t2 - t1
+        st["correlate"] += t3 - t2
+        st["resample"] += t4 - t3
+        st["map"] += t5 - t4
+        return StepInfo(k=k, n_scans=self.n, t=int(self.times[k]), pose=best, neff=neff,
+                        resampled=resampled)
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory(t=self.times[: self.k].copy(), poses=self.traj[: self.k].copy())
+
+    # ------------------------------------------------------------------ checkpoints
+    def state(self) -> dict[str, Any]:
+        rngs = {role: getattr(self.c, role).rng.bit_generator.state
+                for role in ("motion", "observation", "resampler", "mapper")
+                if hasattr(getattr(self.c, role), "rng")}
+        return {
+            "version": 1,
+            "k": self.k,
+            "poses": self.particles.poses,
+            "log_weights": self.particles.log_weights,
+            "traj": self.traj[: self.k],
+            "rngs": rngs,
+            "runner_rng": self.rng.bit_generator.state,
+            "components": {role: getattr(self.c, role).state_dict()
+                           for role in ("motion", "observation", "resampler", "mapper")
+                           if hasattr(getattr(self.c, role), "state_dict")},
+            "counters": {"resamples": self.resamples, "updates": self.updates,
+                         "neff_sum": self.neff_sum, "stage_s": dict(self.stage_s)},
+        }
+
+    def restore(self, st: dict[str, Any]) -> None:
+        self.k = int(st["k"])
+        self.particles = ParticleSet(np.array(st["poses"]), np.array(st["log_weights"]))
+        self.traj[: self.k] = st["traj"]
+        for role, s in st["rngs"].items():
+            getattr(self.c, role).rng.bit_generator.state = s
+        self.rng.bit_generator.state = st["runner_rng"]
+        for role, s in st["components"].items():
+            getattr(self.c, role).load_state_dict(s)
+        cnt = st["counters"]
+        self.resamples, self.updates, self.neff_sum = cnt["resamples"], cnt["updates"], cnt["neff_sum"]
+        self.stage_s.update(cnt["stage_s"])
+
+
+def save_checkpoint(run_dir: Path, filt: Filter) -> None:
+    with results.atomic_open(run_dir / CHECKPOINT, "wb") as f:
+        pickle.dump(filt.state(), f, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def load_checkpoint(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / CHECKPOINT
+    try:
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    except FileNotFoundError:
+        raise PfslamError(f"{path}: no checkpoint to resume from (run with --checkpoint-every N)") from None
+    except Exception as e:
+        raise PfslamError(f"{path}: unreadable checkpoint: {type(e).__name__}: {e}") from None
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def run(
+    cfg: cfgmod.RunConfig,
+    *,
+    source: str = "<config>",
+    plugins: Plugins | None = None,
+    out_dir: str | Path | None = None,
+    write: bool = True,
+    resume: str | Path | None = None,
+    observers: tuple[object, ...] = (),
+) -> RunResult:
+    """Run SLAM for ``cfg``.
+
+    ``out_dir`` is the run directory (default: a new one under ``cfg.output.dir``); ``resume`` a
+    run directory whose checkpoint to continue from (its config is used). ``observers`` are
+    plugin objects (e.g. a progress bar) registered for this run's lifecycle hooks.
+    """
+    plugins = plugins or load_plugins()
+    for obs in observers:
+        plugins.pm.register(obs)
+    try:
+        return _run(cfg, source, plugins, out_dir, write, resume)
+    finally:
+        for obs in observers:
+            plugins.pm.unregister(obs)
+
+
+def _run(cfg, source, plugins, out_dir, write, resume) -> RunResult:
+    resume_state = None
+    if resume is not None:
+        run_dir = Path(resume)
+        if not (run_dir / "config.yaml").exists():
+            raise PfslamError(f"{run_dir}: not a run directory (no config.yaml)")
+        cfg, source = cfgmod.load_config(run_dir / "config.yaml")
+        resume_state = load_checkpoint(run_dir)
+    cfg = cfgmod.resolve(cfg, plugins.registry, source)
+    run_dir: Path | None = None
+    if write:
+        if resume is not None:
+            run_dir = Path(resume)
+        elif out_dir is not None:
+            run_dir = Path(out_dir)
+            run_dir.mkdir(parents=True, exist_ok=True)
+        else:
+            run_dir = results.new_run_dir(cfg.output.dir, cfg.output.name)
+        results.write_text(run_dir / "config.yaml", cfgmod.dump_config(cfg))
+        results.write_status(run_dir, "running")
+
+    info: RunInfo | None = None
+    metrics: dict[str, Any] = {}
+    filt: Filter | None = None
+    try:
+        t_start = time.perf_counter()
+        comps = _Components(**build_components(cfg, plugins, source))
+        t_load0 = time.perf_counter()
+        seq = comps.dataset.load()
+        t_load = time.perf_counter() - t_load0
+        rng = component_rngs(cfg.seed)["dataset"]  # the runner itself draws nothing today
+        filt = Filter(cfg, comps, seq, rng)
+        if resume_state is not None:
+            filt.restore(resume_state)
+        info = RunInfo(config=cfg, run_dir=run_dir, sequence=seq, n_scans=filt.n, start_scan=filt.k)
+        plugins.hook.pfslam_run_start(info=info)
+        every = cfg.checkpoint.every
+        t_loop0 = time.perf_counter()
+        start_k = filt.k
+        hook_step = plugins.hook.pfslam_step_end
+        with _sigterm_as_interrupt():
+            while filt.k < filt.n:
+                tb = time.perf_counter()
+                step = filt.step()
+                hook_step(step=step)
+                if every and run_dir is not None and filt.k % every == 0:
+                    save_checkpoint(run_dir, filt)
+                # hooks, checkpoints and the loop itself: what the stages did not measure
+                filt.stage_s["bookkeeping"] += time.perf_counter() - tb - filt.last_step_s
+        loop_s = time.perf_counter() - t_loop0
+        result = _finish(cfg, filt, seq, run_dir, t_load, loop_s, start_k, time.perf_counter() - t_start)
+        plugins.hook.pfslam_run_end(info=info, metrics=result.metrics, error=None)
+        return result
+    except KeyboardInterrupt as e:
+        msg = "interrupted"
+        if filt is not None and run_dir is not None:
+            partial = _write_partial(cfg, filt, seq, run_dir)
+            msg = (f"interrupted at scan {filt.k}/{filt.n}; partial outputs in {run_dir}"
+                   + (f"; resume with: pfslam run --resume {run_dir}" if partial else ""))
+            results.write_status(run_dir, "interrupted", reason=msg, scan=filt.k)
+        if info is not None:
+            plugins.hook.pfslam_run_end(info=info, metrics=metrics, error=e)
+        raise RunInterrupted(msg) from None
+    except BaseException as e:
+        if run_dir is not None:
+            results.write_status(run_dir, "failed", reason=f"{type(e).__name__}: {e}",
+                                 scan=(filt.k if filt is not None else None))
+        if info is not None:
+            plugins.hook.pfslam_run_end(info=info, metrics=metrics, error=e)
+        raise
+
+
+class _sigterm_as_interrupt:
+    """SIGTERM stops a run like Ctrl-C does (partial outputs, resumable)."""
+
+    def __enter__(self):
+        self.old = None
+        try:
+            self.old = signal.signal(signal.SIGTERM, self._raise)
+        except ValueError:  # not the main thread
+            self.old = None
+        return self
+
+    @staticmethod
+    def _raise(signum, frame):
+        raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+        return False
+
+
+def _write_partial(cfg, filt: Filter, seq: Sequence, run_dir: Path) -> bool:
+    """On interrupt: the trajectory so far, and a checkpoint when checkpoints are enabled."""
+    if filt.k == 0:
+        return False
+    traj = filt.trajectory()
+    results.write_tum(run_dir / "trajectory.tum", traj)
+    results.write_trajectory_csv(run_dir / "trajectory.csv", traj)
+    if cfg.checkpoint.every:
+        save_checkpoint(run_dir, filt)
+        return True
+    return False
+
+
+def _finish(cfg, filt: Filter, seq: Sequence, run_dir: Path | None, t_load: float, loop_s: float,
+            start_k: int, total_s: float) -> RunResult:
+    traj = filt.trajectory()
+    grid = filt.c.mapper.grid()
+    st = dict(filt.stage_s)
+    processed = filt.k - start_k
+    metrics: dict[str, Any] = {
+        "dataset": seq.name,
+        "scans": filt.k,
+        "particles": cfg.particles,
+        "duration_s": float(traj.t[-1] - traj.t[0]) / NS_PER_S if len(traj) > 1 else 0.0,
+        "path_length_m": traj.path_length(),
+        "weight_updates": filt.updates,
+        "resamples": filt.resamples,
+        "mean_neff": filt.neff_sum / max(filt.k, 1),
+        "timing": {
+            "load_s": t_load,
+            "loop_s": loop_s,
+            "total_s": total_s,
+            "scans_per_s": processed / loop_s if loop_s > 0 else None,
+            "per_scan_ms": {k: 1e3 * v / max(filt.k, 1) for k, v in st.items()},
+        },
+        "skipped": dict(seq.skipped),
+        "map": {"resolution": grid.geometry.resolution, "shape": list(grid.geometry.shape)},
+    }
+    if seq.reference is not None:
+        metrics["reference_kind"] = seq.reference_kind
+        metrics["accuracy"] = trajectory_accuracy(traj, seq.reference)
+    if seq.truth is not None and seq.truth.occupancy is not None:
+        metrics["map_accuracy"] = map_accuracy(grid, seq.truth.occupancy, seq.truth.occupancy_geometry)
+    result = RunResult(run_dir=run_dir, trajectory=traj, grid=grid, metrics=metrics, sequence=seq,
+                       config=cfg)
+    if run_dir is not None:
+        write_outputs(result)
+    return result
+
+
+def trajectory_accuracy(traj: Trajectory, ref: Trajectory) -> dict[str, Any]:
+    """ATE (unaligned: the filter starts at the reference's first pose; and SE(2)-aligned) + RPE."""
+    try:
+        from pfslam import evaluation
+    except ImportError:  # pragma: no cover - evaluation module missing
+        return {}
+    out: dict[str, Any] = {}
+    try:
+        out["ate"] = evaluation.ate(traj, ref, align=False)
+        out["ate_aligned"] = evaluation.ate(traj, ref, align=True)
+        out["rpe_10m"] = evaluation.rpe(traj, ref, delta=10.0, unit="m")
+    except Exception as e:  # evaluation must not lose a finished run
+        out["error"] = f"{type(e).__name__}: {e}"
+    return out
+
+
+def map_accuracy(grid: OccupancyGrid, truth: np.ndarray, truth_geo, threshold: float = 0.0) -> dict[str, Any]:
+    """Precision / recall of the occupied cells against the true occupancy, at the run's resolution.
+
+    The truth is sampled at the centres of the estimated grid's cells. Precision: estimated
+    occupied cells that are truly occupied (exactly, and within one cell). Recall: truly occupied
+    cells that the run observed (any log-odds change within one cell) and marked occupied (exactly /
+    within one cell).
+    """
+    geo = grid.geometry
+    rows, cols = geo.shape
+    rr, cc = np.mgrid[0:rows, 0:cols]
+    centers = geo.center_of(np.stack([rr, cc], -1))
+    trc = truth_geo.cell_of(centers)
+    inside = (trc[..., 0] >= 0) & (trc[..., 0] < truth_geo.shape[0]) & (trc[..., 1] >= 0) & (trc[..., 1] < truth_geo.shape[1])
+    t_occ = np.zeros((rows, cols), dtype=bool)
+    t_occ[inside] = truth[trc[..., 0][inside], trc[..., 1][inside]]
+    est = grid.log_odds > threshold
+    seen = grid.log_odds != 0
+
+    def dilate(m: np.ndarray) -> np.ndarray:
+        out = m.copy()
+        out[1:, :] |= m[:-1, :]
+        out[:-1, :] |= m[1:, :]
+        out2 = out.copy()
+        out2[:, 1:] |= out[:, :-1]
+        out2[:, :-1] |= out[:, 1:]
+        return out2
+
+    t_d, e_d, seen_d = dilate(t_occ), dilate(est), dilate(seen)
+    n_est = int(est.sum())
+    t_seen = t_occ & seen_d
+    n_t = int(t_seen.sum())
+    return {
+        "occupied_cells": n_est,
+        "precision": float((est & t_occ).sum() / n_est) if n_est else None,
+        "precision_1cell": float((est & t_d).sum() / n_est) if n_est else None,
+        "recall": float((t_seen & est).sum() / n_t) if n_t else None,
+        "recall_1cell": float((t_seen & e_d).sum() / n_t) if n_t else None,
+    }
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def write_outputs(result: RunResult) -> None:
+    run_dir = result.run_dir
+    assert run_dir is not None
+    results.write_tum(run_dir / "trajectory.tum", result.trajectory)
+    results.write_trajectory_csv(run_dir / "trajectory.csv", result.trajectory)
+    grid = result.grid
+    results.save_npy(run_dir / "map.npy", grid.log_odds)
+    results.write_json(run_dir / "map.json", {"geometry": grid.geometry.to_dict(),
+                                              "values": "log-odds", "dtype": str(grid.log_odds.dtype)})
+    ref = result.sequence.reference
+    if ref is not None:
+        # on the same time base: the reference at the scan times it covers
+        t = result.trajectory.t
+        inside = (t >= ref.t[0]) & (t <= ref.t[-1])
+        if np.any(inside):
+            results.write_tum(run_dir / "reference.tum",
+                              Trajectory(t=t[inside], poses=ref.interpolate(t[inside])))
+    if result.config.output.map_png:
+        from pfslam.render import map_image
+
+        img = map_image(grid, result.trajectory, ref)
+        results.save_png(run_dir / "map.png", img)
+    results.write_json(run_dir / "metrics.json", result.metrics)
+    try:
+        (run_dir / CHECKPOINT).unlink()
+    except FileNotFoundError:
+        pass
+    results.write_status(run_dir, "complete")
+
+
+def load_run(run_dir: str | Path) -> tuple[cfgmod.RunConfig, Trajectory, OccupancyGrid]:
+    """Read a finished run directory back: its config, trajectory and map."""
+    import json
+
+    from pfslam.types import GridGeometry
+
+    run_dir = Path(run_dir)
+    status = run_dir / "status.json"
+    if status.exists():
+        state = json.loads(status.read_text()).get("state")
+        if state != "complete":
+            raise PfslamError(f"{run_dir}: the run is not complete (status: {state})")
+    cfg, _ = cfgmod.load_config(run_dir / "config.yaml")
+    traj = results.read_tum(run_dir / "trajectory.tum")
+    try:
+        meta = json.loads((run_dir / "map.json").read_text())["geometry"]
+        geo = GridGeometry(meta["x0"], meta["y0"], meta["resolution"], tuple(meta["shape"]))
+        grid = OccupancyGrid(geo, np.load(run_dir / "map.npy"))
+    except (OSError, KeyError, ValueError) as e:
+        raise PfslamError(f"{run_dir}: cannot read the map (map.npy / map.json): {e}") from None
+    return cfg, traj, grid
+
+
+__all__ = ["run", "RunResult", "RunInfo", "StepInfo", "Filter", "load_run", "ConfigError"]

@@ -1,0 +1,66 @@
+"""Test-only plugins: a `box` dataset serving pfslam.testing.box_sequence, and a hook recorder."""
+
+from __future__ import annotations
+
+import types
+
+from pydantic import Field
+
+from pfslam import hookimpl
+from pfslam.components import Component, Params
+from pfslam.testing import box_sequence
+
+
+class BoxDataset(Component):
+    name = "box"
+    summary = "exact synthetic room with pillars (tests)"
+
+    class Params(Params):
+        scans: int = Field(120, ge=1)
+        seed: int = 0
+        range_sigma: float = 0.0
+
+    def load(self):
+        return box_sequence(self.params.scans, seed=self.params.seed, range_sigma=self.params.range_sigma)
+
+
+def box_plugin():
+    mod = types.ModuleType("box_plugin")
+
+    @hookimpl
+    def pfslam_register_components(registry):
+        registry.add("dataset", BoxDataset)
+
+    mod.pfslam_register_components = pfslam_register_components
+    return mod
+
+
+class Recorder:
+    """Records the lifecycle hooks a run calls."""
+
+    def __init__(self):
+        self.calls = []
+
+    @hookimpl
+    def pfslam_run_start(self, info):
+        self.calls.append(("start", info.n_scans))
+
+    @hookimpl
+    def pfslam_step_end(self, step):
+        self.calls.append(("step", step.k))
+
+    @hookimpl
+    def pfslam_run_end(self, info, metrics, error):
+        self.calls.append(("end", error))
+
+
+BOX_CONFIG = """
+seed: 3
+particles: 30
+dataset: {name: box, params: {scans: 120, range_sigma: 0.02}}
+motion: {name: diffdrive-fog, params: {}}
+observation: {name: correlation, params: {}}
+resampler: {name: systematic}
+mapper: {name: logodds, params: {resolution: 0.1}}
+scan: {min_range: 0.2, z_min: null, z_max: null}
+"""

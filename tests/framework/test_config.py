@@ -1,0 +1,124 @@
+"""Config loading: structure, params, overrides, one-line errors with file and key path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pfslam import config as cfgmod
+from pfslam.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    return p
+
+
+def test_default_config_is_the_simulator():
+    cfg, source = cfgmod.load_config()
+    assert cfg.dataset.name == "sim" and cfg.dataset.params["preset"] == "city-loop"
+    assert Path(source).name == "default.yaml"
+
+
+def test_yaml_syntax_error_names_file_and_line(tmp_path):
+    p = write(tmp_path, "seed: 0\nparticles: [1, 2\n")
+    with pytest.raises(ConfigError) as e:
+        cfgmod.load_config(p)
+    msg = str(e.value)
+    assert msg.startswith(f"{p}:3:") or msg.startswith(f"{p}:2:"), msg
+    assert "invalid YAML" in msg and "\n" not in msg
+
+
+def test_wrong_type_and_unknown_key_name_key_path(tmp_path):
+    p = write(tmp_path, "particles: many\nmapper: {name: logodds, parms: {}}\n")
+    with pytest.raises(ConfigError) as e:
+        cfgmod.load_config(p)
+    lines = str(e.value).splitlines()
+    assert f"{p}: particles: Input should be a valid integer, unable to parse string as an integer" in lines
+    assert f"{p}: mapper.parms: unknown key" in lines
+
+
+def test_out_of_range_values(tmp_path):
+    p = write(tmp_path, "particles: -3\nupdate_every: 0\n")
+    with pytest.raises(ConfigError) as e:
+        cfgmod.load_config(p)
+    msg = str(e.value)
+    assert "particles: Input should be greater than or equal to 1" in msg
+    assert "update_every: Input should be greater than or equal to 1" in msg
+
+
+def test_not_a_mapping(tmp_path):
+    with pytest.raises(ConfigError, match="expected a mapping of config keys, got list"):
+        cfgmod.load_config(write(tmp_path, "- 1\n- 2\n"))
+
+
+def test_missing_file_lists_shipped_configs():
+    with pytest.raises(ConfigError, match=r"no-such: no such config file \(shipped configs: .*default"):
+        cfgmod.load_config("no-such")
+
+
+def test_shipped_name_resolves():
+    cfg, source = cfgmod.load_config("dead-reckoning")
+    assert cfg.particles == 1 and Path(source).name == "dead-reckoning.yaml"
+
+
+def test_set_overrides():
+    cfg, _ = cfgmod.load_config(None, ["particles=200", "mapper.params.resolution=0.25",
+                                       "scan.z_min=null", "dataset.params.preset=tiny"])
+    assert cfg.particles == 200
+    assert cfg.mapper.params == {"resolution": 0.25}
+    assert cfg.scan.z_min is None
+    assert cfg.dataset.params["preset"] == "tiny"
+
+
+@pytest.mark.parametrize("bad, match", [
+    ("particles", "expected KEY.PATH=VALUE"),
+    ("=3", "empty key path"),
+    ("seed.x=1", "seed is a int, not a mapping"),
+])
+def test_bad_overrides(bad, match):
+    with pytest.raises(ConfigError, match=match):
+        cfgmod.load_config(None, [bad])
+
+
+def test_override_type_error_is_one_line():
+    with pytest.raises(ConfigError, match=r"default.yaml: particles: Input should be a valid integer"):
+        cfgmod.load_config(None, ["particles=lots"])
+
+
+def test_every_shipped_config_validates(plugins):
+    """Every file in configs/ loads and resolves against the registered components."""
+    files = sorted((REPO / "configs").glob("*.yaml"))
+    assert files, "configs/ is empty"
+    for f in files:
+        cfg, source = cfgmod.load_config(f)
+        resolved = cfgmod.resolve(cfg, plugins.registry, source)
+        assert resolved.dataset.name == cfg.dataset.name
+
+
+def test_resolved_round_trip(plugins, tmp_path):
+    cfg, source = cfgmod.load_config(None, ["particles=42"])
+    resolved = cfgmod.resolve(cfg, plugins.registry, source)
+    p = tmp_path / "config.yaml"
+    p.write_text(cfgmod.dump_config(resolved))
+    again, src2 = cfgmod.load_config(p)
+    assert cfgmod.resolve(again, plugins.registry, src2) == resolved
+    # the dump holds every default, component params included
+    data = yaml.safe_load(p.read_text())
+    assert data["particles"] == 42 and "neff_threshold" in data["resampler"]["params"]
+
+
+def test_component_param_errors_name_file_and_key(plugins, tmp_path):
+    p = write(tmp_path, "resampler: {name: systematic, params: {neff_treshold: 0.3}}\n")
+    cfg, source = cfgmod.load_config(p)
+    with pytest.raises(ConfigError, match=rf"^{p}: resampler.params.neff_treshold: unknown key$"):
+        cfgmod.resolve(cfg, plugins.registry, source)
+    p = write(tmp_path, "motion: {name: diffdrive-fgo}\n")
+    cfg, source = cfgmod.load_config(p)
+    with pytest.raises(ConfigError, match=rf"^{p}: motion.name: unknown name 'diffdrive-fgo'; available: .*diffdrive-fog"):
+        cfgmod.resolve(cfg, plugins.registry, source)

@@ -1,0 +1,142 @@
+"""The filter loop end to end on an exact synthetic data set (no simulator needed)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from pfslam import config as cfgmod
+from pfslam.errors import PluginError
+from pfslam.manager import load_plugins
+from pfslam.results import read_tum
+from pfslam.runner import load_run, run
+
+from .helpers import BOX_CONFIG, Recorder, box_plugin
+
+
+@pytest.fixture
+def box_plugins():
+    return load_plugins(autoload=False, extra=[box_plugin()])
+
+
+def box_cfg(tmp_path, extra=()):
+    p = tmp_path / "box.yaml"
+    p.write_text(BOX_CONFIG)
+    return cfgmod.load_config(p, list(extra))
+
+
+def test_run_writes_every_output(box_plugins, tmp_path):
+    cfg, src = box_cfg(tmp_path)
+    rec = Recorder()
+    res = run(cfg, source=src, plugins=box_plugins, out_dir=tmp_path / "run", observers=(rec,))
+    d = tmp_path / "run"
+    for f in ("config.yaml", "trajectory.tum", "trajectory.csv", "map.npy", "map.json", "map.png",
+              "reference.tum", "metrics.json", "status.json"):
+        assert (d / f).exists(), f
+    assert json.loads((d / "status.json").read_text())["state"] == "complete"
+    m = json.loads((d / "metrics.json").read_text())
+    assert m["scans"] == 120 and m["particles"] == 30
+    assert set(m["timing"]["per_scan_ms"]) == {"predict", "project", "correlate", "resample", "map", "bookkeeping"}
+    assert m["accuracy"]["ate"]["rmse"] < 0.2  # exact data: the filter stays on the true path
+    traj = read_tum(d / "trajectory.tum")
+    assert len(traj) == 120 and np.allclose(traj.poses, res.trajectory.poses, atol=1e-5)
+    assert rec.calls[0] == ("start", 120) and rec.calls[-1] == ("end", None)
+    assert [c[1] for c in rec.calls if c[0] == "step"] == list(range(120))
+    # the resolved config in the run directory repeats the run exactly
+    cfg2, src2 = cfgmod.load_config(d / "config.yaml")
+    res2 = run(cfg2, source=src2, plugins=box_plugins, write=False)
+    assert np.array_equal(res2.trajectory.poses, res.trajectory.poses)
+    assert np.array_equal(res2.grid.log_odds, res.grid.log_odds)
+    c3, traj3, grid3 = load_run(d)
+    assert np.array_equal(grid3.log_odds, res.grid.log_odds)
+
+
+def test_dead_reckoning_is_a_config(box_plugins, tmp_path):
+    cfg, src = box_cfg(tmp_path, ["particles=1", "observation.name=none", "resampler.name=none",
+                                  "motion.params.sigma_v=0", "motion.params.sigma_w=0"])
+    res = run(cfg, source=src, plugins=box_plugins, write=False)
+    # exact encoders + FOG: dead reckoning follows the truth up to tick quantization
+    assert res.metrics["accuracy"]["ate"]["rmse"] < 0.05
+    assert res.metrics["weight_updates"] == 0
+
+
+def test_same_seed_same_result_different_seed_differs(box_plugins, tmp_path):
+    cfg, src = box_cfg(tmp_path)
+    a = run(cfg, source=src, plugins=box_plugins, write=False)
+    b = run(cfg, source=src, plugins=box_plugins, write=False)
+    assert np.array_equal(a.trajectory.poses, b.trajectory.poses)
+    cfg_c, _ = box_cfg(tmp_path, ["seed=4"])
+    c = run(cfg_c, source=src, plugins=box_plugins, write=False)
+    assert not np.array_equal(a.trajectory.poses, c.trajectory.poses)
+
+
+class NaNMotion:
+    """Wraps a motion model and poisons the poses at one step."""
+
+
+def test_nan_weights_are_caught_at_their_step(box_plugins, tmp_path, monkeypatch):
+    cfg, src = box_cfg(tmp_path)
+    from pfslam import runner
+
+    orig = runner.Filter.step
+
+    def poisoned(self):
+        if self.k == 37:
+            obs = self.c.observation
+            real = obs.update
+
+            def bad(poses, lw, scan, view):
+                real(poses, lw, scan, view)
+                lw[3] = np.nan
+            obs.update = bad
+        return orig(self)
+
+    monkeypatch.setattr(runner.Filter, "step", poisoned)
+    with pytest.raises(PluginError, match=r"observation 'correlation' \(plugin 'pfslam.plugins.observation'\) produced 1 non-finite log-weights at scan 37"):
+        run(cfg, source=src, plugins=box_plugins, out_dir=tmp_path / "r")
+    st = json.loads((tmp_path / "r" / "status.json").read_text())
+    assert st["state"] == "failed" and "scan 37" in st["reason"]
+
+
+def test_interrupt_writes_partial_and_resume_matches(box_plugins, tmp_path, monkeypatch):
+    cfg, src = box_cfg(tmp_path, ["checkpoint.every=10"])
+    full = run(cfg, source=src, plugins=box_plugins, write=False)
+    from pfslam import runner
+
+    orig = runner.Filter.step
+
+    def interrupted(self):
+        if self.k == 55:
+            raise KeyboardInterrupt
+        return orig(self)
+
+    monkeypatch.setattr(runner.Filter, "step", interrupted)
+    from pfslam.errors import RunInterrupted
+
+    d = tmp_path / "r"
+    with pytest.raises(RunInterrupted, match=r"interrupted at scan 55/120.*pfslam run --resume"):
+        run(cfg, source=src, plugins=box_plugins, out_dir=d)
+    assert json.loads((d / "status.json").read_text())["state"] == "interrupted"
+    assert len(read_tum(d / "trajectory.tum")) == 55
+    monkeypatch.setattr(runner.Filter, "step", orig)
+    res = run(cfg, source=src, plugins=box_plugins, resume=d)
+    assert np.array_equal(res.trajectory.poses, full.trajectory.poses)
+    assert np.array_equal(res.grid.log_odds, full.grid.log_odds)
+    assert not (d / "checkpoint.pkl").exists()
+
+
+def test_max_scans_and_update_every(box_plugins, tmp_path):
+    cfg, src = box_cfg(tmp_path, ["max_scans=50", "update_every=5"])
+    res = run(cfg, source=src, plugins=box_plugins, write=False)
+    assert res.metrics["scans"] == 50
+    assert res.metrics["weight_updates"] <= 10
+
+
+def test_config_file_written_is_resolved(box_plugins, tmp_path):
+    cfg, src = box_cfg(tmp_path)
+    run(cfg, source=src, plugins=box_plugins, out_dir=tmp_path / "r", write=True)
+    data = yaml.safe_load((tmp_path / "r" / "config.yaml").read_text())
+    assert "resolution" in data["mapper"]["params"] and "neff_threshold" in data["resampler"]["params"]
