@@ -1,0 +1,260 @@
+"""``diffdrive-fog``: differential drive from wheel encoders, yaw from the fiber-optic gyro.
+
+Controls are precomputed once in :meth:`DiffDriveFog.bind` for every filter step; :meth:`predict`
+only adds noise and integrates, vectorized over particles.
+
+Distance. Each wheel's cumulative distance is ``ticks / resolution * pi * d``; linear
+interpolation of that cumulative signal at the filter times is the exact integral of the
+piecewise-constant wheel speed ``v = dticks / resolution * pi * d / dt`` between encoder samples,
+so nothing is lost when several encoder samples fall into one filter step (or one encoder
+interval spans several steps). The vehicle's distance is the mean of the two wheels.
+
+Yaw. The FOG rows are yaw *increments* (rad per sample, ~1 kHz), not rates: their cumulative sum,
+interpolated at the filter times, is the yaw turned in each step. The FOG's increments are rotated
+into the vehicle frame with its extrinsic (``vehicle_from_fog``, the identity for KAIST): the
+vehicle yaw increment is ``(R_vf @ [d_roll, d_pitch, d_yaw])[2]``, so a gyro mounted upside down
+(``R = diag(1, -1, -1)``) turns the right way. Without a FOG (or with ``use_fog: false``) the yaw
+comes from the wheels: ``(d_right - d_left) / wheel_base``.
+
+Integration. Within a step the vehicle is taken to move on a circular arc (constant speed and
+yaw rate): ``x += ds * sinc(dyaw/2) * cos(yaw + dyaw/2)`` (and ``sin`` for y), which is exact for
+an arc and equals midpoint integration to second order.
+
+Noise. Per particle and step, zero-mean Gaussian on distance and yaw increment::
+
+    std(ds)   = sqrt(sigma_v**2 * dt + alpha_v**2 * |ds|)
+    std(dyaw) = sqrt(sigma_w**2 * dt + alpha_w**2 * |ds|)
+
+``sigma_v`` / ``sigma_w`` are white noise on the speed / yaw rate (m/s/sqrt(Hz) = m/sqrt(s),
+rad/sqrt(s)), integrated over the step: the noise on ``v`` scaled by ``dt`` as a random walk, i.e.
+``sqrt(dt)`` rather than ``dt``. That choice makes the spread of the particle cloud after a
+given *time* independent of the filter rate (scan rate, ``update_every``, ``max_scans``):
+with ``std = sigma*dt`` a 100 Hz lidar would diffuse the cloud ten times less per second than a
+10 Hz one, and a config tuned on one data set would not carry over. ``alpha_v`` / ``alpha_w`` are
+the same idea per metre driven (wheel slip, tyre deformation): after ``L`` metres the distance
+error has std ``alpha_v * sqrt(L)``, again independent of the step size. All four zero: exact,
+deterministic dead reckoning (and no random numbers are drawn).
+
+Defaults: ``sigma_v = 0.05 m/sqrt(s)``, ``sigma_w = 0.002 rad/sqrt(s)``, ``alpha_v = alpha_w = 0``
+(the values of DESIGN.md's example config, so ``{sigma_v: 0, sigma_w: 0}`` is dead reckoning).
+After one second the cloud is 5 cm long along track and 0.11 deg wide in yaw (after a minute:
+39 cm, 0.9 deg): a navigation-grade FOG and 4096-tick encoders (KAIST, the sim's ``kaist``
+profile) drift far less than that, so the cloud covers their error between lidar corrections
+without spreading 100 particles over more than the correlation search can tell apart. For a
+MEMS gyro / slipping wheels (the sim's ``degraded`` profile, FOG-less rovers) raise ``sigma_w``
+to ~0.01-0.02 and use ``alpha_v`` / ``alpha_w``.
+
+Outside the encoder's time span there is no motion and no noise.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from pydantic import Field
+
+from pfslam.components import Component, Params
+from pfslam.errors import DataError
+from pfslam.types import NS_PER_S, Sequence, wrap_angle
+
+# --------------------------------------------------------------------------- shared helpers
+
+
+def source_of(sequence: Sequence, stream: str) -> str:
+    """What a ``DataError`` about ``stream`` names: the data set's path (or name) and the stream."""
+    where = str(sequence.source) if sequence.source is not None else sequence.name
+    return f"{where} [{stream}]"
+
+
+def usable_samples(t: np.ndarray, sequence: Sequence, stream: str) -> np.ndarray:
+    """Indices of the samples to interpolate: of a run of equal time stamps, the last one.
+
+    Time stamps that go backwards are an error naming the stream and the sample.
+    """
+    t = np.asarray(t, dtype=np.int64)
+    if t.shape[0] == 0:
+        raise DataError(source_of(sequence, stream), "the stream has no samples")
+    d = np.diff(t)
+    if np.any(d < 0):
+        bad = int(np.argmax(d < 0)) + 1
+        raise DataError(source_of(sequence, stream),
+                        f"time stamps go backwards at sample {bad} "
+                        f"({int(t[bad - 1])} ns -> {int(t[bad])} ns)")
+    keep = np.ones(t.shape[0], dtype=bool)
+    keep[:-1] = d > 0
+    return np.flatnonzero(keep)
+
+
+def interp_ns(times: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``values(t)`` at ``times`` (int64 ns), clamped at both ends.
+
+    Times are shifted to ``t[0]`` before the conversion to float, so nanoseconds survive on
+    long logs with epoch time stamps.
+    """
+    t = np.asarray(t, dtype=np.int64)
+    q = (np.asarray(times, dtype=np.int64) - t[0]).astype(np.float64)
+    return np.interp(q, (t - t[0]).astype(np.float64), values)
+
+
+def increments(cum: np.ndarray) -> np.ndarray:
+    """Per-step increments of a cumulative signal sampled at the filter times; step 0 is zero."""
+    out = np.zeros_like(cum)
+    out[1:] = np.diff(cum)
+    return out
+
+
+# --------------------------------------------------------------------------- the model
+
+
+class DiffDriveFog(Component):
+    """Differential drive: encoder distance, FOG yaw (wheel yaw without a FOG), arc integration."""
+
+    name: ClassVar[str] = "diffdrive-fog"
+    summary: ClassVar[str] = "differential drive: wheel encoders for distance, FOG (or wheels) for yaw"
+
+    class Params(Params):
+        sigma_v: float = Field(
+            0.05, ge=0.0,
+            description="white noise on the speed, m/sqrt(s): a step of dt seconds gets distance "
+                        "noise with std sigma_v*sqrt(dt) (random walk, independent of the filter rate)",
+        )
+        sigma_w: float = Field(
+            0.002, ge=0.0,
+            description="white noise on the yaw rate, rad/sqrt(s): yaw noise std sigma_w*sqrt(dt) per step",
+        )
+        alpha_v: float = Field(
+            0.0, ge=0.0,
+            description="distance noise per metre driven, sqrt(m): std alpha_v*sqrt(|ds|) per step "
+                        "(wheel slip; alpha_v*sqrt(L) after L metres)",
+        )
+        alpha_w: float = Field(
+            0.0, ge=0.0,
+            description="yaw noise per metre driven, rad/sqrt(m): std alpha_w*sqrt(|ds|) per step "
+                        "(raise it when the yaw comes from the wheels)",
+        )
+        use_fog: bool = Field(
+            True,
+            description="yaw from the FOG when the data set has one; false (or no FOG): from the "
+                        "wheel distance difference over the wheel base",
+        )
+
+    def __init__(self, params: "DiffDriveFog.Params", *, rng: np.random.Generator):
+        super().__init__(params, rng=rng)
+        self.ds = np.zeros(0)  # (M,) distance of step k (m), ds[0] = 0
+        self.dyaw = np.zeros(0)  # (M,) yaw increment of step k (rad)
+        self.dt = np.zeros(0)  # (M,) seconds of step k inside the encoder's span
+        self.yaw_source = ""  # "fog" or "wheels" after bind
+        self._sd_ds = np.zeros(0)
+        self._sd_dyaw = np.zeros(0)
+        self._work = np.zeros((4, 0))
+
+    # ------------------------------------------------------------------ bind
+
+    def bind(self, sequence: Sequence, times: np.ndarray) -> None:
+        times = np.asarray(times, dtype=np.int64)
+        enc = sequence.encoder
+        cal = sequence.calibration.encoder
+        if enc is None:
+            raise DataError(source_of(sequence, "encoder"),
+                            f"motion {self.name!r} needs wheel encoder data (encoder stream: t_ns, "
+                            "cumulative left/right ticks); this data set has none -- for odometry "
+                            "logs use motion 'odometry'")
+        if cal is None:
+            raise DataError(source_of(sequence, "calibration"),
+                            f"motion {self.name!r} needs the encoder calibration (resolution, "
+                            "wheel diameters, wheel base); this data set has none")
+        for field, value in (("resolution", cal.resolution), ("d_left", cal.d_left),
+                             ("d_right", cal.d_right), ("wheel_base", cal.wheel_base)):
+            if not (np.isfinite(value) and value > 0):
+                raise DataError(source_of(sequence, "calibration"),
+                                f"encoder {field} must be a positive number, got {value!r}")
+        ticks = np.asarray(enc.ticks)
+        if ticks.ndim != 2 or ticks.shape[1] != 2 or ticks.shape[0] != np.asarray(enc.t).shape[0]:
+            raise DataError(source_of(sequence, "encoder"),
+                            f"ticks must be (N, 2) for N={np.asarray(enc.t).shape[0]} time stamps, "
+                            f"got shape {ticks.shape}")
+        keep = usable_samples(enc.t, sequence, "encoder")
+        t_enc = np.asarray(enc.t, dtype=np.int64)[keep]
+        ticks = ticks[keep].astype(np.int64)
+
+        # The model's span: before the first / after the last encoder sample nothing moves.
+        clipped = np.clip(times, t_enc[0], t_enc[-1])
+        m_l, m_r = cal.metres_per_tick()
+        cum_l = interp_ns(clipped, t_enc, (ticks[:, 0] - ticks[0, 0]).astype(np.float64) * m_l)
+        cum_r = interp_ns(clipped, t_enc, (ticks[:, 1] - ticks[0, 1]).astype(np.float64) * m_r)
+        d_l, d_r = increments(cum_l), increments(cum_r)
+        ds = 0.5 * (d_l + d_r)
+
+        fog = sequence.fog
+        if self.params.use_fog and fog is not None:
+            dyaw = self._fog_yaw(sequence, clipped)
+            self.yaw_source = "fog"
+        else:
+            dyaw = (d_r - d_l) / cal.wheel_base
+            self.yaw_source = "wheels"
+
+        dt = np.zeros(times.shape[0])
+        dt[1:] = np.maximum(np.diff(clipped), 0).astype(np.float64) / NS_PER_S
+        p = self.params
+        self.ds, self.dyaw, self.dt = ds, dyaw, dt
+        self._sd_ds = np.sqrt(p.sigma_v ** 2 * dt + p.alpha_v ** 2 * np.abs(ds))
+        self._sd_dyaw = np.sqrt(p.sigma_w ** 2 * dt + p.alpha_w ** 2 * np.abs(ds))
+
+    def _fog_yaw(self, sequence: Sequence, clipped: np.ndarray) -> np.ndarray:
+        fog = sequence.fog
+        delta = np.asarray(fog.delta, dtype=np.float64)
+        t_all = np.asarray(fog.t, dtype=np.int64)
+        if delta.ndim != 2 or delta.shape[1] != 3 or delta.shape[0] != t_all.shape[0]:
+            raise DataError(source_of(sequence, "fog"),
+                            f"FOG rows must be (N, 3) increments (d_roll, d_pitch, d_yaw) for "
+                            f"N={t_all.shape[0]} time stamps, got shape {delta.shape}")
+        if not np.all(np.isfinite(delta)):
+            bad = int(np.argmax(~np.all(np.isfinite(delta), axis=1)))
+            raise DataError(source_of(sequence, "fog"), f"non-finite increment at sample {bad}")
+        ext = sequence.calibration.vehicle_from_fog
+        r_z = np.asarray(ext.R, dtype=np.float64)[2] if ext is not None else np.array([0.0, 0.0, 1.0])
+        # Rotation increments are vectors of the FOG frame: the vehicle's yaw is the z component
+        # of R_vf @ delta.
+        cum = np.cumsum(delta @ r_z)
+        keep = usable_samples(t_all, sequence, "fog")
+        t_fog, cum = t_all[keep], cum[keep]  # equal stamps: the cumulative sum keeps every sample
+        # Row i is the increment over (t[i-1], t[i]]; the first row covers one period before t[0].
+        period = int(t_fog[1] - t_fog[0]) if t_fog.shape[0] > 1 else 1
+        t_fog = np.concatenate([[t_fog[0] - period], t_fog])
+        cum = np.concatenate([[0.0], cum])
+        return increments(interp_ns(clipped, t_fog, cum))
+
+    # ------------------------------------------------------------------ predict
+
+    def predict(self, poses: np.ndarray, k: int) -> None:
+        if k <= 0:
+            return
+        if k >= self.ds.shape[0]:
+            raise IndexError(f"motion {self.name!r}: step {k} beyond the {self.ds.shape[0]} bound times")
+        n = poses.shape[0]
+        if self._work.shape[1] != n:
+            self._work = np.empty((4, n))
+        ds_p, dyaw_p, a, b = self._work
+        sd_ds, sd_dyaw = self._sd_ds[k], self._sd_dyaw[k]
+        if sd_ds > 0.0:
+            self.rng.standard_normal(out=ds_p)
+            ds_p *= sd_ds
+            ds_p += self.ds[k]
+        else:
+            ds_p.fill(self.ds[k])
+        if sd_dyaw > 0.0:
+            self.rng.standard_normal(out=dyaw_p)
+            dyaw_p *= sd_dyaw
+            dyaw_p += self.dyaw[k]
+        else:
+            dyaw_p.fill(self.dyaw[k])
+        # chord of the arc: ds * sin(h)/h with h = dyaw/2 (np.sinc is sin(pi x)/(pi x))
+        np.multiply(dyaw_p, 0.5 / np.pi, out=a)
+        a[:] = np.sinc(a)
+        a *= ds_p  # chord length
+        np.multiply(dyaw_p, 0.5, out=b)
+        b += poses[:, 2]  # mid-step heading
+        poses[:, 0] += a * np.cos(b)
+        poses[:, 1] += a * np.sin(b)
+        poses[:, 2] = wrap_angle(poses[:, 2] + dyaw_p)
