@@ -183,8 +183,9 @@ def _summary(result, extra: dict[str, Any] | None = None) -> None:
                            f"{(tm['scans_per_s'] or 0):,.0f} scans/s)")
     acc = m.get("accuracy", {})
     if "ate" in acc:
+        aligned = acc.get("ate_aligned", {}).get("rmse")
         t.add_row(f"ATE RMSE vs {m.get('reference_kind', 'reference')}",
-                  f"{acc['ate']['rmse']:.3f} m (SE(2)-aligned {acc['ate_aligned']['rmse']:.3f} m)")
+                  f"{acc['ate']['rmse']:.3f} m" + (f" (SE(2)-aligned {aligned:.3f} m)" if aligned is not None else ""))
     ma = m.get("map_accuracy")
     if ma and ma.get("precision") is not None:
         t.add_row("map vs truth", f"precision {ma['precision']:.3f} (±1 cell {ma['precision_1cell']:.3f}), "

@@ -417,12 +417,16 @@ def trajectory_accuracy(traj: Trajectory, ref: Trajectory) -> dict[str, Any]:
     except ImportError:  # pragma: no cover - evaluation module missing
         return {}
     out: dict[str, Any] = {}
-    try:
-        out["ate"] = evaluation.ate(traj, ref, align=False)
-        out["ate_aligned"] = evaluation.ate(traj, ref, align=True)
-        out["rpe_10m"] = evaluation.rpe(traj, ref, delta=10.0, unit="m")
-    except Exception as e:  # evaluation must not lose a finished run
-        out["error"] = f"{type(e).__name__}: {e}"
+    metrics = {
+        "ate": lambda: evaluation.ate(traj, ref, align=False),
+        "ate_aligned": lambda: evaluation.ate(traj, ref, align=True),
+        "rpe_10m": lambda: evaluation.rpe(traj, ref, delta=10.0, unit="m"),
+    }
+    for name, fn in metrics.items():
+        try:
+            out[name] = fn()
+        except Exception as e:  # one metric that cannot be computed must not lose the others
+            out.setdefault("errors", {})[name] = f"{type(e).__name__}: {e}"
     return out
 
 
