@@ -1,0 +1,125 @@
+"""Laser-correlation observation model (and the ``none`` model for dead reckoning).
+
+``p(z | x, m) ∝ exp(corr(x, z, m) / temperature)`` where ``corr`` is the number of scan endpoints
+that fall on occupied cells, maximised over a window of cell offsets (and optionally yaw offsets)
+around each particle's pose. The best offset refines the particle's pose.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from pfslam.components import Component, Params as _Params
+from pfslam.types import MapView, Scan
+
+from pfslam.plugins.observation.kernels import apply_best, buffer_width, candidate_ranks, correlate
+
+
+class CorrelationObservation(Component):
+    """Scan-to-map correlation over a window of cell (and yaw) offsets; refines each pose."""
+
+    name: ClassVar[str] = "correlation"
+    summary: ClassVar[str] = "laser correlation over a window of x/y(/yaw) offsets; refines poses"
+
+    class Params(_Params):
+        search_xy: int = Field(
+            4, ge=0, le=32,
+            description="half-width of the x/y search window in map cells (4 -> 9x9 offsets)",
+        )
+        search_yaw_deg: float = Field(
+            0.0, ge=0.0, le=45.0,
+            description="half-range of the yaw search in degrees; 0 searches x/y only",
+        )
+        yaw_steps: int = Field(
+            5, ge=1, le=101,
+            description="number of yaw candidates in [-search_yaw_deg, +search_yaw_deg] (odd, so "
+                        "that zero is one); ignored when search_yaw_deg is 0",
+        )
+        temperature: float = Field(
+            5.0, gt=0.0,
+            description="log_weight += best_score / temperature, the score being a count of "
+                        "endpoints on occupied cells: a particle 5 hits better gets e x the weight",
+        )
+        refine: bool = Field(
+            True, description="move each particle by its best offset (else only weight it)",
+        )
+
+        @model_validator(mode="after")
+        def _odd_yaw_steps(self):
+            if self.search_yaw_deg > 0.0 and (self.yaw_steps < 3 or self.yaw_steps % 2 == 0):
+                raise ValueError(
+                    f"yaw_steps must be odd and >= 3 when search_yaw_deg > 0 (got {self.yaw_steps})"
+                )
+            return self
+
+    def __init__(self, params: Params, *, rng: np.random.Generator):
+        super().__init__(params, rng=rng)
+        p = self.params
+        if p.search_yaw_deg > 0.0:
+            half = math.radians(p.search_yaw_deg)
+            offs = np.linspace(-half, half, p.yaw_steps)
+            offs[(p.yaw_steps - 1) // 2] = 0.0
+        else:
+            offs = np.zeros(1)
+        self.yaw_offsets = np.ascontiguousarray(offs, dtype=np.float64)
+        self.search = int(p.search_xy)
+        n = 2 * self.search + 1
+        self.width = buffer_width(self.search)
+        self.rank = candidate_ranks(len(self.yaw_offsets), self.search)
+        self.inv_temperature = 1.0 / float(p.temperature)
+        # work buffers, grown (never shrunk) when more particles arrive
+        self._acc = np.zeros((0, n, self.width), dtype=np.int32)
+        self._best = np.zeros((0, 4), dtype=np.int32)
+        self._base = np.zeros((0, 0), dtype=np.int64)
+
+    def _buffers(self, n_particles: int, n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._acc.shape[0] < n_particles:
+            n = 2 * self.search + 1
+            self._acc = np.zeros((n_particles, n, self.width), dtype=np.int32)
+            self._best = np.zeros((n_particles, 4), dtype=np.int32)
+        if self._base.shape[0] < n_particles or self._base.shape[1] < n_points:
+            self._base = np.zeros((max(n_particles, self._base.shape[0]),
+                                   max(n_points, self._base.shape[1])), dtype=np.int64)
+        return self._acc, self._base, self._best[:n_particles]
+
+    def score(self, poses: np.ndarray, scan: Scan, view: MapView) -> np.ndarray:
+        """``(N, 4)`` int32 ``(best score, yaw index, dy, dx)`` per particle, without side effects.
+
+        The returned array is a work buffer: valid until the next call.
+        """
+        acc, base, best = self._buffers(poses.shape[0], scan.points.shape[0])
+        occ = view.occupied
+        if occ.dtype == np.bool_:
+            occ = occ.view(np.uint8)
+        elif occ.dtype != np.uint8:
+            occ = (occ != 0).astype(np.uint8)
+        g = view.geometry
+        correlate(np.ascontiguousarray(poses, dtype=np.float64),
+                  np.ascontiguousarray(scan.points, dtype=np.float64),
+                  np.ascontiguousarray(occ), float(g.x0), float(g.y0), float(g.resolution),
+                  self.yaw_offsets, self.search, self.rank, acc, base, best)
+        return best
+
+    def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
+        if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
+            return
+        best = self.score(poses, scan, view)
+        apply_best(poses, log_weights, best, self.yaw_offsets, float(view.geometry.resolution),
+                   self.inv_temperature, bool(self.params.refine))
+
+
+class NoObservation(Component):
+    """No weighting and no refinement: dead reckoning through the same filter loop."""
+
+    name: ClassVar[str] = "none"
+    summary: ClassVar[str] = "no-op observation model (dead reckoning: no weighting, no refinement)"
+
+    class Params(_Params):
+        pass
+
+    def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
+        return None

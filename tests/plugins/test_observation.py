@@ -1,0 +1,340 @@
+"""The correlation observation model: numba kernel == numpy reference, pose recovery, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from pfslam.plugins.observation.correlation import CorrelationObservation, NoObservation
+from pfslam.plugins.observation.kernels import candidate_ranks
+from pfslam.types import GridGeometry, MapView, Scan
+
+# --------------------------------------------------------------------------- numpy reference
+
+
+def reference_scores(poses, points, occ, geom, yaw_offsets, search):
+    """``(N, n_yaw, 2S+1, 2S+1)`` scores, written plainly: for each offset, numpy over points."""
+    n = 2 * search + 1
+    rows, cols = occ.shape
+    out = np.zeros((len(poses), len(yaw_offsets), n, n), dtype=np.int64)
+    px, py = points[:, 0], points[:, 1]
+    for p, (x, y, yaw) in enumerate(poses):
+        for j, off in enumerate(yaw_offsets):
+            c, s = math.cos(yaw + off), math.sin(yaw + off)
+            wx = c * px - s * py + x
+            wy = s * px + c * py + y
+            fc = (wx - geom.x0) / geom.resolution
+            fr = (wy - geom.y0) / geom.resolution
+            ok = (fc > -1e9) & (fc < 1e9) & (fr > -1e9) & (fr < 1e9)
+            r_base = np.floor(fr[ok]).astype(np.int64)
+            c_base = np.floor(fc[ok]).astype(np.int64)
+            for iy in range(n):
+                for ix in range(n):
+                    rr = r_base + iy - search
+                    cc = c_base + ix - search
+                    inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+                    out[p, j, iy, ix] = int(np.sum(occ[rr[inside], cc[inside]] & 1))
+    return out
+
+
+def reference_best(scores, search):
+    """The tie rule: max score; among equal scores the nearest yaw step to the middle, then the
+    smallest dx^2 + dy^2, then the first in (yaw, dy, dx) order."""
+    n_part, n_yaw, n, _ = scores.shape
+    mid = (n_yaw - 1) // 2
+    best = np.zeros((n_part, 4), dtype=np.int64)
+    for p in range(n_part):
+        cands = []
+        for j in range(n_yaw):
+            for iy in range(n):
+                for ix in range(n):
+                    dy, dx = iy - search, ix - search
+                    cands.append((-scores[p, j, iy, ix], abs(j - mid), dy * dy + dx * dx, j, iy, ix))
+        neg, _, _, j, iy, ix = min(cands)
+        best[p] = (-neg, j, iy - search, ix - search)
+    return best
+
+
+# --------------------------------------------------------------------------- synthetic scenes
+
+
+def random_case(rng, n_part=12, n_pts=60, rows=70, cols=90, density=0.2, res=0.5, spread=None):
+    occ = (rng.random((rows, cols)) < density).astype(np.uint8)
+    geom = GridGeometry(x0=-7.3, y0=4.1, resolution=res, shape=(rows, cols))
+    xmin, xmax, ymin, ymax = geom.extent()
+    spread = spread or (xmax - xmin, ymax - ymin)
+    poses = np.stack([
+        rng.uniform(xmin - 5, xmin + spread[0] + 5, n_part),
+        rng.uniform(ymin - 5, ymin + spread[1] + 5, n_part),
+        rng.uniform(-np.pi, np.pi, n_part),
+    ], axis=1)
+    r = rng.uniform(0.0, 30.0, n_pts)
+    a = rng.uniform(-np.pi, np.pi, n_pts)
+    points = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+    return poses, points, occ, geom
+
+
+def make_obs(**kw) -> CorrelationObservation:
+    return CorrelationObservation(CorrelationObservation.Params(**kw), rng=np.random.default_rng(0))
+
+
+def scan_of(points) -> Scan:
+    return Scan(t=0, points=np.asarray(points, dtype=np.float64), origin=np.zeros(2),
+                free=np.empty((0, 2)))
+
+
+def city(rng, rows=240, cols=240, res=0.25):
+    """Blocks with walls (1-cell outlines) and a few poles: a small city-like occupancy grid."""
+    occ = np.zeros((rows, cols), dtype=np.uint8)
+    for _ in range(14):
+        r0, c0 = rng.integers(0, rows - 30), rng.integers(0, cols - 30)
+        h, w = rng.integers(8, 30), rng.integers(8, 30)
+        occ[r0, c0:c0 + w] = occ[r0 + h, c0:c0 + w] = 1
+        occ[r0:r0 + h + 1, c0] = occ[r0:r0 + h + 1, c0 + w] = 1
+    occ[rng.integers(0, rows, 40), rng.integers(0, cols, 40)] = 1
+    return occ, GridGeometry(x0=-30.0, y0=-30.0, resolution=res, shape=(rows, cols))
+
+
+def raycast(occ, geom, pose, n_beams=286, max_range=28.0):
+    """Vehicle-frame endpoints of beams cast from ``pose`` through ``occ`` (fine steps)."""
+    a = np.deg2rad(-5.0 + 190.0 / n_beams * np.arange(n_beams))
+    t = np.arange(0.3, max_range, geom.resolution / 8)
+    th = pose[2] + a
+    wx = pose[0] + np.cos(th)[:, None] * t
+    wy = pose[1] + np.sin(th)[:, None] * t
+    rc = geom.cell_of(np.stack([wx, wy], axis=-1))
+    inside = (rc[..., 0] >= 0) & (rc[..., 0] < occ.shape[0]) & (rc[..., 1] >= 0) & (rc[..., 1] < occ.shape[1])
+    hit = np.zeros_like(inside)
+    hit[inside] = occ[rc[..., 0][inside], rc[..., 1][inside]] != 0
+    has = hit.any(axis=1)
+    first = np.argmax(hit, axis=1)
+    r = t[first[has]]
+    return np.stack([r * np.cos(a[has]), r * np.sin(a[has])], axis=1)
+
+
+# --------------------------------------------------------------------------- kernel == reference
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_scores_and_best_equal_reference_xy(seed):
+    rng = np.random.default_rng(seed)
+    search = [4, 1, 0, 3, 7, 9][seed]
+    poses, points, occ, geom = random_case(rng, density=[0.2, 0.05, 0.5, 0.2, 0.3, 0.1][seed])
+    obs = make_obs(search_xy=search)
+    best = obs.score(poses, scan_of(points), MapView(geom, occ)).copy()
+    ref = reference_scores(poses, points, occ, geom, obs.yaw_offsets, search)
+    n = 2 * search + 1
+    # with one yaw candidate the work buffer holds every offset's score: compare them all
+    np.testing.assert_array_equal(obs._acc[: len(poses), :, :n], ref[:, 0])
+    np.testing.assert_array_equal(best, reference_best(ref, search))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_best_equals_reference_with_yaw(seed):
+    rng = np.random.default_rng(100 + seed)
+    poses, points, occ, geom = random_case(rng, n_part=8, n_pts=40, density=0.15)
+    obs = make_obs(search_xy=3, search_yaw_deg=2.0 + seed, yaw_steps=[3, 5, 7][seed])
+    best = obs.score(poses, scan_of(points), MapView(geom, occ)).copy()
+    ref = reference_scores(poses, points, occ, geom, obs.yaw_offsets, 3)
+    np.testing.assert_array_equal(best, reference_best(ref, 3))
+
+
+def test_edge_cases_equal_reference():
+    rng = np.random.default_rng(7)
+    # a bitmap smaller than the window, a wide one narrower than the 8-byte reads, and a normal one
+    for rows, cols in [(3, 5), (40, 9), (9, 40), (1, 1)]:
+        occ = (rng.random((rows, cols)) < 0.5).astype(np.uint8)
+        geom = GridGeometry(0.0, 0.0, 1.0, (rows, cols))
+        # points exactly on cell borders, outside the grid, at the pose itself
+        points = np.array([[0.0, 0.0], [1.0, 2.0], [-3.0, 0.5], [100.0, -100.0], [2.0, 2.0],
+                           [0.5, 0.5], [-1e-12, 3.0], [5.0, 0.0]])
+        poses = np.array([[0.0, 0.0, 0.0], [2.0, 1.0, 0.0], [-50.0, -50.0, 0.3],
+                          [1.5, 1.5, np.pi / 2], [cols - 0.5, rows - 0.5, np.pi]])
+        obs = make_obs(search_xy=4)
+        best = obs.score(poses, scan_of(points), MapView(geom, occ)).copy()
+        ref = reference_scores(poses, points, occ, geom, obs.yaw_offsets, 4)
+        np.testing.assert_array_equal(obs._acc[: len(poses), :, :9], ref[:, 0])
+        np.testing.assert_array_equal(best, reference_best(ref, 4))
+
+
+def test_ties_go_to_the_zero_offset():
+    obs = make_obs(search_xy=4)
+    poses = np.array([[1.0, 1.0, 0.2], [3.0, -2.0, 1.0]])
+    points = np.random.default_rng(0).uniform(-5, 5, (30, 2))
+    geom = GridGeometry(-20.0, -20.0, 0.5, (80, 80))
+    for fill in (0, 1):  # all free: every score 0; all occupied: every score K
+        occ = np.full((80, 80), fill, dtype=np.uint8)
+        best = obs.score(poses, scan_of(points), MapView(geom, occ))
+        np.testing.assert_array_equal(best[:, 0], fill * len(points))
+        np.testing.assert_array_equal(best[:, 1:], 0)
+
+
+def test_long_scans_unpack_before_byte_lanes_overflow():
+    # 600 points on the same occupied cell: every lane sums more than 255
+    occ = np.ones((30, 30), dtype=np.uint8)
+    geom = GridGeometry(0.0, 0.0, 1.0, (30, 30))
+    points = np.tile([[3.2, 0.4]], (600, 1))
+    obs = make_obs(search_xy=4)
+    best = obs.score(np.array([[10.0, 10.0, 0.0]]), scan_of(points), MapView(geom, occ))
+    assert best[0, 0] == 600
+    np.testing.assert_array_equal(obs._acc[0, :, :9], 600)
+
+
+# --------------------------------------------------------------------------- the model
+
+
+def test_update_adds_score_over_temperature_and_moves_pose():
+    rng = np.random.default_rng(3)
+    poses, points, occ, geom = random_case(rng, n_part=10, density=0.2)
+    obs = make_obs(search_xy=4, search_yaw_deg=3.0, yaw_steps=5, temperature=2.5)
+    lw = rng.normal(size=10)
+    p0, lw0 = poses.copy(), lw.copy()
+    ref = reference_best(reference_scores(poses, points, occ, geom, obs.yaw_offsets, 4), 4)
+    obs.update(poses, lw, scan_of(points), MapView(geom, occ))
+    np.testing.assert_array_equal(lw, lw0 + ref[:, 0] * (1.0 / 2.5))
+    np.testing.assert_array_equal(poses[:, 0], p0[:, 0] + ref[:, 3] * geom.resolution)
+    np.testing.assert_array_equal(poses[:, 1], p0[:, 1] + ref[:, 2] * geom.resolution)
+    dyaw = obs.yaw_offsets[ref[:, 1]]
+    expect = np.where(dyaw == 0.0, p0[:, 2], (p0[:, 2] + dyaw + np.pi) % (2 * np.pi) - np.pi)
+    np.testing.assert_allclose(poses[:, 2], expect, rtol=0, atol=1e-12)
+    assert np.all(poses[:, 2] >= -np.pi) and np.all(poses[:, 2] < np.pi)
+
+
+def test_refine_false_only_weights():
+    rng = np.random.default_rng(4)
+    poses, points, occ, geom = random_case(rng)
+    obs = make_obs(refine=False)
+    p0, lw = poses.copy(), np.zeros(len(poses))
+    obs.update(poses, lw, scan_of(points), MapView(geom, occ))
+    np.testing.assert_array_equal(poses, p0)
+    assert np.any(lw > 0)
+
+
+def test_empty_view_and_none_model_change_nothing():
+    rng = np.random.default_rng(5)
+    poses, points, occ, geom = random_case(rng)
+    p0 = poses.copy()
+    lw = np.zeros(len(poses))
+    make_obs().update(poses, lw, scan_of(points), MapView(geom, occ, empty=True))
+    NoObservation(NoObservation.Params(), rng=rng).update(poses, lw, scan_of(points), MapView(geom, occ))
+    np.testing.assert_array_equal(poses, p0)
+    np.testing.assert_array_equal(lw, 0.0)
+
+
+def test_work_buffers_are_reused_and_grow():
+    rng = np.random.default_rng(6)
+    poses, points, occ, geom = random_case(rng, n_part=10, n_pts=50)
+    obs = make_obs()
+    view = MapView(geom, occ)
+    obs.score(poses, scan_of(points), view)
+    acc, base = obs._acc, obs._base
+    obs.score(poses[:5], scan_of(points[:20]), view)
+    assert obs._acc is acc and obs._base is base  # no per-scan allocation
+    poses2, points2, _, _ = random_case(rng, n_part=30, n_pts=200)
+    best = obs.score(poses2, scan_of(points2), view).copy()
+    assert obs._acc.shape[0] >= 30 and obs._base.shape[1] >= 200
+    ref = reference_best(reference_scores(poses2, points2, occ, geom, obs.yaw_offsets, 4), 4)
+    np.testing.assert_array_equal(best, ref)
+
+
+def test_bool_and_int_bitmaps_are_accepted():
+    rng = np.random.default_rng(8)
+    poses, points, occ, geom = random_case(rng)
+    obs = make_obs()
+    ref = obs.score(poses, scan_of(points), MapView(geom, occ)).copy()
+    for bm in (occ.astype(bool), occ.astype(np.int32) * 7):
+        np.testing.assert_array_equal(obs.score(poses, scan_of(points), MapView(geom, bm)), ref)
+
+
+def test_params_validation():
+    with pytest.raises(ValidationError):
+        CorrelationObservation.Params(search_yaw_deg=2.0, yaw_steps=4)
+    with pytest.raises(ValidationError):
+        CorrelationObservation.Params(search_yaw_deg=2.0, yaw_steps=1)
+    with pytest.raises(ValidationError):
+        CorrelationObservation.Params(temperature=0.0)
+    with pytest.raises(ValidationError):
+        CorrelationObservation.Params(serch_xy=3)
+    r = candidate_ranks(3, 1)
+    assert r[1, 1, 1] == 0 and sorted(r.ravel().tolist()) == list(range(27))
+
+
+def test_registered(plugins):
+    reg = plugins.registry
+    assert {"correlation", "none"} <= set(reg.names("observation"))
+    obs = reg.build("observation", {"name": "correlation", "params": {"search_xy": 2}})
+    assert isinstance(obs, CorrelationObservation) and obs.search == 2
+
+
+# --------------------------------------------------------------------------- behaviour
+
+
+@pytest.mark.parametrize("offset_cells", [(2, -1), (-3, 3), (0, 4), (-4, -2)])
+def test_recovers_a_known_pose_offset(offset_cells):
+    rng = np.random.default_rng(11)
+    occ, geom = city(rng)
+    res = geom.resolution
+    true = np.array([0.3, -0.7, 0.4])
+    points = raycast(occ, geom, true)
+    assert len(points) > 150
+    n = 20
+    poses = np.tile(true, (n, 1))
+    poses[:, 0] += offset_cells[1] * res + rng.uniform(-0.3, 0.3, n) * res
+    poses[:, 1] += offset_cells[0] * res + rng.uniform(-0.3, 0.3, n) * res
+    obs = make_obs(search_xy=4)
+    lw = np.zeros(n)
+    obs.update(poses, lw, scan_of(points), MapView(geom, occ))
+    err = np.abs(poses[:, :2] - true[:2]) / res
+    assert np.all(err <= 1.0), err.max()
+
+
+def test_recovers_a_yaw_offset():
+    rng = np.random.default_rng(12)
+    occ, geom = city(rng)
+    true = np.array([1.1, 0.2, -0.8])
+    points = raycast(occ, geom, true)
+    poses = np.tile(true, (6, 1))
+    poses[:, 2] += np.deg2rad(np.array([2.0, -2.0, 1.0, -1.0, 3.0, -3.0]))
+    poses[:, 0] += 0.25
+    obs = make_obs(search_xy=3, search_yaw_deg=3.0, yaw_steps=7)
+    obs.update(poses, np.zeros(6), scan_of(points), MapView(geom, occ))
+    assert np.all(np.abs(np.rad2deg(poses[:, 2] - true[2])) <= 0.5 + 1e-9)
+    assert np.all(np.abs(poses[:, :2] - true[:2]) <= geom.resolution)
+
+
+def test_the_true_pose_scores_best():
+    rng = np.random.default_rng(13)
+    occ, geom = city(rng)
+    true = np.array([-0.5, 0.9, 2.0])
+    points = raycast(occ, geom, true)
+    poses = np.tile(true, (40, 1))
+    poses[1:, :2] += rng.normal(0, 1.5, (39, 2))  # beyond the ±1 m window for most
+    lw = np.zeros(40)
+    make_obs(search_xy=4, refine=False).update(poses, lw, scan_of(points), MapView(geom, occ))
+    assert lw[0] == lw.max()
+
+
+def test_identical_with_one_and_two_threads():
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has a single thread here")
+    rng = np.random.default_rng(14)
+    poses, points, occ, geom = random_case(rng, n_part=200, n_pts=286, rows=200, cols=200,
+                                           spread=(20.0, 20.0))
+    obs = make_obs(search_xy=4, search_yaw_deg=1.0, yaw_steps=3)
+    old = numba.get_num_threads()
+    out = []
+    try:
+        for nt in (1, 2, 1):
+            numba.set_num_threads(nt)
+            p, lw = poses.copy(), np.zeros(len(poses))
+            obs.update(p, lw, scan_of(points), MapView(geom, occ))
+            out.append((p, lw))
+    finally:
+        numba.set_num_threads(old)
+    for p, lw in out[1:]:
+        np.testing.assert_array_equal(p, out[0][0])
+        np.testing.assert_array_equal(lw, out[0][1])
