@@ -2,7 +2,18 @@
 
 ``p(z | x, m) ∝ exp(corr(x, z, m) / temperature)`` where ``corr`` is the number of scan endpoints
 that fall on occupied cells, maximised over a window of cell offsets (and optionally yaw offsets)
-around each particle's pose. The best offset refines the particle's pose.
+around each particle's pose. The best offset refines the particle's pose (x, y by whole cells,
+yaw by the yaw step); ties go to the offset nearest zero (see ``kernels.candidate_ranks``).
+
+Temperature. The score is a count of endpoints (a KAIST scan has up to 286), so ``exp(score)``
+(temperature 1, the course's choice) makes one particle take all the weight whenever it hits a
+single wall cell more than the others. On city scans of ~260 points, the best scores of 100
+particles spread over ±0.3 m / 0.6 deg have a standard deviation of about 20 hits; the default
+temperature 5 turns that into a log-weight spread of about 4: the good particles dominate, but
+several survive each resampling.
+
+The view's bitmap is read as bytes of 0 or 1 (``MapView``'s contract); bool bitmaps are viewed
+as bytes and other dtypes converted (``!= 0``) per call.
 """
 
 from __future__ import annotations
@@ -10,6 +21,7 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
+import numba
 import numpy as np
 from pydantic import Field, model_validator
 
@@ -24,6 +36,7 @@ class CorrelationObservation(Component):
 
     name: ClassVar[str] = "correlation"
     summary: ClassVar[str] = "laser correlation over a window of x/y(/yaw) offsets; refines poses"
+    weights_particles: ClassVar[bool] = True
 
     class Params(_Params):
         search_xy: int = Field(
@@ -71,20 +84,23 @@ class CorrelationObservation(Component):
         self.width = buffer_width(self.search)
         self.rank = candidate_ranks(len(self.yaw_offsets), self.search)
         self.inv_temperature = 1.0 / float(p.temperature)
-        # work buffers, grown (never shrunk) when more particles arrive
+        # work buffers, one row per chunk of particles (chunks run in parallel), grown (never
+        # shrunk) when more chunks or more points are needed
+        self.chunks_per_thread = 4
         self._acc = np.zeros((0, n, self.width), dtype=np.int32)
-        self._best = np.zeros((0, 4), dtype=np.int32)
         self._base = np.zeros((0, 0), dtype=np.int64)
+        self._best = np.zeros((0, 4), dtype=np.int32)
 
     def _buffers(self, n_particles: int, n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self._acc.shape[0] < n_particles:
-            n = 2 * self.search + 1
-            self._acc = np.zeros((n_particles, n, self.width), dtype=np.int32)
-            self._best = np.zeros((n_particles, 4), dtype=np.int32)
-        if self._base.shape[0] < n_particles or self._base.shape[1] < n_points:
-            self._base = np.zeros((max(n_particles, self._base.shape[0]),
+        chunks = max(1, min(n_particles, self.chunks_per_thread * numba.get_num_threads()))
+        if self._acc.shape[0] < chunks:
+            self._acc = np.zeros((chunks, 2 * self.search + 1, self.width), dtype=np.int32)
+        if self._base.shape[0] < chunks or self._base.shape[1] < n_points:
+            self._base = np.zeros((max(chunks, self._base.shape[0]),
                                    max(n_points, self._base.shape[1])), dtype=np.int64)
-        return self._acc, self._base, self._best[:n_particles]
+        if self._best.shape[0] < n_particles:
+            self._best = np.zeros((n_particles, 4), dtype=np.int32)
+        return self._acc[:chunks], self._base[:chunks], self._best[:n_particles]
 
     def score(self, poses: np.ndarray, scan: Scan, view: MapView) -> np.ndarray:
         """``(N, 4)`` int32 ``(best score, yaw index, dy, dx)`` per particle, without side effects.
@@ -117,6 +133,8 @@ class NoObservation(Component):
 
     name: ClassVar[str] = "none"
     summary: ClassVar[str] = "no-op observation model (dead reckoning: no weighting, no refinement)"
+    # tells the runner that calling update() is pointless (it may skip it and count no update)
+    weights_particles: ClassVar[bool] = False
 
     class Params(_Params):
         pass

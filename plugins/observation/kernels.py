@@ -3,7 +3,7 @@
 For particle ``p`` with pose ``(x, y, yaw)``, yaw candidate ``j`` (``yaw + yaw_offsets[j]``) and
 cell offset ``(dy, dx)`` in ``[-S, S]^2`` the score is
 
-    score[p, j, dy, dx] = #{ k : occupied[row_k + dy, col_k + dx] != 0 }
+    score[p, j, dy, dx] = #{ k : occupied[row_k + dy, col_k + dx] & 1 }
 
 where ``(row_k, col_k)`` is the *base cell* of scan point ``k`` under the rotated pose::
 
@@ -17,8 +17,10 @@ then scan order). The float expressions above are evaluated in exactly this orde
 numpy reference in the tests reproduces every cell bit for bit.
 
 The transform is hoisted out of the offset loop: each point's base cell is computed once per yaw
-candidate, and the ``(2S+1)^2`` window is then ``2S+1`` reads of consecutive bytes, accumulated
-into a small per-particle integer array (``acc[p]``, kept on the model object and reused).
+candidate, and the ``(2S+1)^2`` window is then ``2S+1`` rows of consecutive bytes, read eight at
+a time as one 64-bit word and summed in registers (SWAR: one byte lane per x offset), then
+unpacked into a small integer array. Work buffers belong to chunks of particles (kept on the
+model object and reused, so nothing is allocated per scan).
 """
 
 from __future__ import annotations
@@ -83,10 +85,11 @@ def buffer_width(search: int) -> int:
 def correlate(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, base, best):
     """Score every particle over the offset window; write ``best[p] = (score, j, dy, dx)``.
 
-    Work buffers (kept by the caller, reused): ``acc`` ``(>=N, 2S+1, buffer_width(S))`` int32,
-    ``base`` ``(>=N, >=K)`` int64. Output ``best`` ``(>=N, 4)`` int32. Parallel over particles,
-    each touching only its own rows of the buffers: the result does not depend on the number of
-    threads.
+    Work buffers (kept by the caller, reused): ``acc`` ``(C, 2S+1, buffer_width(S))`` int32 and
+    ``base`` ``(C, >=K)`` int64, one row per *chunk* of particles; output ``best`` ``(>=N, 4)``
+    int32. The ``C`` chunks (contiguous particle ranges) run in parallel, each reusing its own
+    buffer rows, which stay in cache. A particle's result depends only on its own pose, never on
+    the chunking or on the number of threads.
 
     Per yaw candidate, pass 1 computes each point's window origin; windows fully inside the
     bitmap are queued in ``base`` (as a flat byte index), the others are scored cell by cell with
@@ -104,7 +107,18 @@ def correlate(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, b
     n = 2 * search + 1
     width = acc.shape[2]
     n_words = width // 8
-    for p in prange(n_part):
+    n_chunks = min(acc.shape[0], n_part)
+    for ch in prange(n_chunks):
+        _score_chunk(ch, (ch * n_part) // n_chunks, ((ch + 1) * n_part) // n_chunks, poses,
+                     points, occ, flat, x0, y0, res, yaw_offsets, search, rank, acc, base, best,
+                     n_pts, n_rows, n_cols, n_yaw, n, width, n_words)
+
+
+@njit(cache=True)
+def _score_chunk(ch, p0, p1, poses, points, occ, flat, x0, y0, res, yaw_offsets, search, rank,
+                 acc, base, best, n_pts, n_rows, n_cols, n_yaw, n, width, n_words):
+    """Particles ``p0..p1-1`` with the buffer rows of chunk ``ch`` (see :func:`correlate`)."""
+    for p in range(p0, p1):
         x = poses[p, 0]
         y = poses[p, 1]
         yaw = poses[p, 2]
@@ -116,7 +130,7 @@ def correlate(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, b
         for j in range(n_yaw):
             for iy in range(n):
                 for ix in range(width):
-                    acc[p, iy, ix] = 0
+                    acc[ch, iy, ix] = 0
             th = yaw + yaw_offsets[j]
             c = math.cos(th)
             s = math.sin(th)
@@ -132,7 +146,7 @@ def correlate(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, b
                     r0 = np.int64(math.floor(fr)) - search
                     c0 = np.int64(math.floor(fc)) - search
                     if r0 >= 0 and r0 + n <= n_rows and c0 >= 0 and c0 + width <= n_cols:
-                        base[p, n_fast] = r0 * n_cols + c0
+                        base[ch, n_fast] = r0 * n_cols + c0
                         n_fast += 1
                     elif r0 + n > 0 and r0 < n_rows and c0 + n > 0 and c0 < n_cols:
                         for iy in range(n):
@@ -141,7 +155,7 @@ def correlate(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, b
                                 for ix in range(n):
                                     cc = c0 + ix
                                     if cc >= 0 and cc < n_cols:
-                                        acc[p, iy, ix] += occ[rr, cc] & 1
+                                        acc[ch, iy, ix] += occ[rr, cc] & 1
             for iy in range(n):
                 for wi in range(n_words):
                     off = iy * n_cols + 8 * wi
@@ -150,13 +164,13 @@ def correlate(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, b
                         k1 = min(n_fast, k0 + _CHUNK)
                         w = np.uint64(0)
                         for k in range(k0, k1):
-                            w += _load_u64(flat, base[p, k] + off) & _LOW_BITS
+                            w += _load_u64(flat, base[ch, k] + off) & _LOW_BITS
                         for b in range(8):
-                            acc[p, iy, 8 * wi + b] += np.int32((w >> np.uint64(8 * b)) & _BYTE)
+                            acc[ch, iy, 8 * wi + b] += np.int32((w >> np.uint64(8 * b)) & _BYTE)
                         k0 = k1
             for iy in range(n):
                 for ix in range(n):
-                    sc = acc[p, iy, ix]
+                    sc = acc[ch, iy, ix]
                     rk = rank[j, iy, ix]
                     if sc > best_score or (sc == best_score and rk < best_rank):
                         best_score = sc

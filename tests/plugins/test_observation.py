@@ -82,6 +82,13 @@ def make_obs(**kw) -> CorrelationObservation:
     return CorrelationObservation(CorrelationObservation.Params(**kw), rng=np.random.default_rng(0))
 
 
+def one_per_chunk(obs: CorrelationObservation) -> CorrelationObservation:
+    """One particle per work-buffer row, so that after a call (with one yaw candidate) the
+    buffer ``obs._acc[p]`` holds every offset's score of particle ``p``."""
+    obs.chunks_per_thread = 10**6
+    return obs
+
+
 def scan_of(points) -> Scan:
     return Scan(t=0, points=np.asarray(points, dtype=np.float64), origin=np.zeros(2),
                 free=np.empty((0, 2)))
@@ -124,7 +131,7 @@ def test_scores_and_best_equal_reference_xy(seed):
     rng = np.random.default_rng(seed)
     search = [4, 1, 0, 3, 7, 9][seed]
     poses, points, occ, geom = random_case(rng, density=[0.2, 0.05, 0.5, 0.2, 0.3, 0.1][seed])
-    obs = make_obs(search_xy=search)
+    obs = one_per_chunk(make_obs(search_xy=search))
     best = obs.score(poses, scan_of(points), MapView(geom, occ)).copy()
     ref = reference_scores(poses, points, occ, geom, obs.yaw_offsets, search)
     n = 2 * search + 1
@@ -154,7 +161,7 @@ def test_edge_cases_equal_reference():
                            [0.5, 0.5], [-1e-12, 3.0], [5.0, 0.0]])
         poses = np.array([[0.0, 0.0, 0.0], [2.0, 1.0, 0.0], [-50.0, -50.0, 0.3],
                           [1.5, 1.5, np.pi / 2], [cols - 0.5, rows - 0.5, np.pi]])
-        obs = make_obs(search_xy=4)
+        obs = one_per_chunk(make_obs(search_xy=4))
         best = obs.score(poses, scan_of(points), MapView(geom, occ)).copy()
         ref = reference_scores(poses, points, occ, geom, obs.yaw_offsets, 4)
         np.testing.assert_array_equal(obs._acc[: len(poses), :, :9], ref[:, 0])
@@ -223,6 +230,7 @@ def test_empty_view_and_none_model_change_nothing():
     NoObservation(NoObservation.Params(), rng=rng).update(poses, lw, scan_of(points), MapView(geom, occ))
     np.testing.assert_array_equal(poses, p0)
     np.testing.assert_array_equal(lw, 0.0)
+    assert NoObservation.weights_particles is False and CorrelationObservation.weights_particles
 
 
 def test_work_buffers_are_reused_and_grow():
@@ -236,7 +244,7 @@ def test_work_buffers_are_reused_and_grow():
     assert obs._acc is acc and obs._base is base  # no per-scan allocation
     poses2, points2, _, _ = random_case(rng, n_part=30, n_pts=200)
     best = obs.score(poses2, scan_of(points2), view).copy()
-    assert obs._acc.shape[0] >= 30 and obs._base.shape[1] >= 200
+    assert obs._base.shape[1] >= 200
     ref = reference_best(reference_scores(poses2, points2, occ, geom, obs.yaw_offsets, 4), 4)
     np.testing.assert_array_equal(best, ref)
 
@@ -318,7 +326,7 @@ def test_the_true_pose_scores_best():
     assert lw[0] == lw.max()
 
 
-def test_identical_with_one_and_two_threads():
+def test_identical_with_one_and_two_threads_and_any_chunking():
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has a single thread here")
     rng = np.random.default_rng(14)
@@ -328,8 +336,9 @@ def test_identical_with_one_and_two_threads():
     old = numba.get_num_threads()
     out = []
     try:
-        for nt in (1, 2, 1):
+        for nt, per_thread in ((1, 4), (2, 4), (1, 1), (2, 1000), (2, 3)):
             numba.set_num_threads(nt)
+            obs.chunks_per_thread = per_thread  # chunking of the particles must not matter either
             p, lw = poses.copy(), np.zeros(len(poses))
             obs.update(p, lw, scan_of(points), MapView(geom, occ))
             out.append((p, lw))
