@@ -1,0 +1,630 @@
+"""The texture pass: stereo frames + a trajectory -> texture map and coloured point cloud of the drive.
+
+:func:`texture_pass` is a library function (``pfslam texture`` calls it; it does no CLI work). For
+every used stereo frame it
+
+1. reads the stored pair (``kaist_format.read_stereo_image``),
+2. runs the ``stereo`` component (points in the rectified left camera frame),
+3. maps them rectified-left -> raw-left (``camera_from_rectified``) -> vehicle
+   (``rig.vehicle_from_left``) -> world with the planar pose interpolated at the image time,
+   ``p_world = Rz(yaw) p_vehicle + (x, y, 0)``,
+4. hands them to the ``texture`` component (which keeps the near-ground ones), and
+5. adds every valid point (or those within ``cloud_max_range`` of the camera) to a voxel grid.
+
+The cloud is voxel-downsampled *as it accumulates*: each point is added to the running mean
+(position and colour) of its ``voxel_size`` voxel in a hash table (a numba kernel), so memory is
+bounded by the number of occupied voxels, not the number of frames; the result equals
+``voxel_down_sample`` of all points at once (with voxels anchored at the world origin).
+
+:func:`write_texture_outputs` writes the run directory's texture files and :func:`texture_metrics`
+scores a texture against a simulator's true ground texture.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from numba import njit
+
+from pfslam import results
+from pfslam.errors import DataError, PluginError
+from pfslam.types import (
+    GridGeometry,
+    GroundTruth,
+    OccupancyGrid,
+    Sequence,
+    StereoResult,
+    StereoRig,
+    Trajectory,
+    rot_z,
+)
+
+# --------------------------------------------------------------------------- image reading
+
+
+def read_image(path: str | Path, rig: StereoRig, side: str = "left") -> np.ndarray:
+    """One stored stereo image as the stereo component expects it (raw Bayer / BGR), checked."""
+    try:
+        from pfslam.plugins.datasets.kaist_format import read_stereo_image
+    except ImportError:
+        read_stereo_image = None
+    if read_stereo_image is not None:
+        return read_stereo_image(Path(path), rig, side=side)
+    import cv2  # fallback until the KAIST reader is available
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataError(path, "cannot read the image (missing or not an image file)")
+    return img
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True, nogil=True)
+def _to_world(pts, M, t, max_range2, world, keep):
+    """``world = pts @ M.T + t``; ``keep[i]`` = |pts[i]|^2 <= max_range2 (camera range). Returns #kept."""
+    n = pts.shape[0]
+    k = 0
+    for i in range(n):
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        for j in range(3):
+            world[i, j] = M[j, 0] * x + M[j, 1] * y + M[j, 2] * z + t[j]
+        ok = x * x + y * y + z * z <= max_range2
+        keep[i] = ok
+        if ok:
+            k += 1
+    return k
+
+
+_MULT = np.uint64(0x9E3779B97F4A7C15)  # 2^64 / golden ratio: Fibonacci hashing
+
+#: one hash-table slot (48 bytes, so a probe touches one or two cache lines): the voxel's packed
+#: key (-1 = empty), the sums of its points' coordinates and colours, and their number
+SLOT = np.dtype([("key", np.int64), ("x", np.float64), ("y", np.float64), ("z", np.float64),
+                 ("r", np.uint32), ("g", np.uint32), ("b", np.uint32), ("n", np.uint32)])
+
+
+@njit(cache=True, nogil=True)
+def _voxel_insert(table, n_used, max_used, mult, shift, pts, cols, keep, inv_voxel, start):
+    """Add points ``start..`` (where ``keep``) to the voxel hash; stop early when the table fills.
+
+    A voxel's key packs its integer coordinates, offset by 2^20, in 21 bits each; the slot is a
+    Fibonacci hash of the key (the top bits of ``key * 0x9E37...``), with linear probing.
+    Returns ``(next_index, n_used, n_dropped)``; the caller grows the table and resumes at
+    ``next_index`` while it is below ``len(pts)``.
+    """
+    mask = table.shape[0] - 1
+    dropped = 0
+    prev_key = -1
+    prev_h = 0
+    off = 1 << 20
+    lim = 1 << 21
+    for i in range(start, pts.shape[0]):
+        if not keep[i]:
+            continue
+        if n_used >= max_used:
+            return i, n_used, dropped
+        ix = int(np.floor(pts[i, 0] * inv_voxel)) + off
+        iy = int(np.floor(pts[i, 1] * inv_voxel)) + off
+        iz = int(np.floor(pts[i, 2] * inv_voxel)) + off
+        if ix < 0 or iy < 0 or iz < 0 or ix >= lim or iy >= lim or iz >= lim:
+            dropped += 1
+            continue
+        key = (ix << 42) | (iy << 21) | iz
+        if key == prev_key:  # neighbouring pixels often share a voxel: skip the probe
+            h = prev_h
+        else:
+            h = np.int64((np.uint64(key) * mult) >> shift)
+            while True:
+                kk = table[h]["key"]
+                if kk == key:
+                    break
+                if kk == -1:
+                    table[h]["key"] = key
+                    n_used += 1
+                    break
+                h = (h + 1) & mask
+            prev_key = key
+            prev_h = h
+        slot = table[h]
+        slot["x"] += pts[i, 0]
+        slot["y"] += pts[i, 1]
+        slot["z"] += pts[i, 2]
+        slot["r"] += cols[i, 0]
+        slot["g"] += cols[i, 1]
+        slot["b"] += cols[i, 2]
+        slot["n"] += 1
+    return pts.shape[0], n_used, dropped
+
+
+@njit(cache=True, nogil=True)
+def _voxel_rehash(table, new_table, mult, shift):
+    mask = new_table.shape[0] - 1
+    for s in range(table.shape[0]):
+        key = table[s]["key"]
+        if key == -1:
+            continue
+        h = np.int64((np.uint64(key) * mult) >> shift)
+        while new_table[h]["key"] != -1:
+            h = (h + 1) & mask
+        new_table[h] = table[s]
+
+
+def _empty_table(cap: int) -> np.ndarray:
+    table = np.zeros(cap, dtype=SLOT)
+    table["key"] = -1
+    return table
+
+
+class VoxelCloud:
+    """A coloured point cloud kept voxel-downsampled as points arrive (running mean per voxel).
+
+    Memory is ``O(occupied voxels)`` (a 48-byte slot each, load factor <= 1/2). Voxels are anchored
+    at the world origin; coordinates beyond ``+-2^20 * voxel_size`` are dropped (and counted).
+    """
+
+    def __init__(self, voxel_size: float, capacity: int = 1 << 18):
+        if not voxel_size > 0:
+            raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+        self.voxel_size = float(voxel_size)
+        self.n_used = 0
+        self.points_added = 0
+        self.dropped = 0
+        self.table = _empty_table(max(1 << 10, 1 << int(np.ceil(np.log2(capacity)))))
+
+    @property
+    def capacity(self) -> int:
+        return int(self.table.shape[0])
+
+    @staticmethod
+    def _shift(cap: int) -> np.uint64:
+        return np.uint64(64 - int(np.log2(cap)))
+
+    def _grow(self) -> None:
+        new = _empty_table(self.capacity * 2)
+        _voxel_rehash(self.table, new, _MULT, self._shift(new.shape[0]))
+        self.table = new
+
+    def add(self, points: np.ndarray, colors: np.ndarray, keep: np.ndarray | None = None) -> None:
+        """Add ``(P, 3)`` float64 points with ``(P, 3)`` uint8 RGB colours (where ``keep``)."""
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        cols = np.ascontiguousarray(colors, dtype=np.uint8)
+        keep = np.ones(pts.shape[0], dtype=np.bool_) if keep is None else np.ascontiguousarray(keep, np.bool_)
+        n = pts.shape[0]
+        i = 0
+        while i < n:
+            i, self.n_used, dropped = _voxel_insert(
+                self.table, self.n_used, self.capacity // 2, _MULT, self._shift(self.capacity),
+                pts, cols, keep, 1.0 / self.voxel_size, i)
+            self.dropped += int(dropped)
+            if i < n:
+                self._grow()
+        self.points_added += int(np.count_nonzero(keep))
+
+    def __len__(self) -> int:
+        return self.n_used
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(points (M, 3) float64, colors (M, 3) uint8 RGB)``: the mean of each voxel."""
+        t = self.table[self.table["key"] != -1]
+        n = t["n"].astype(np.float64)
+        pts = np.stack([t["x"] / n, t["y"] / n, t["z"] / n], axis=1)
+        cols = np.stack([t["r"] / n, t["g"] / n, t["b"] / n], axis=1)
+        return pts, np.clip(np.rint(cols), 0, 255).astype(np.uint8)
+
+    def nbytes(self) -> int:
+        return int(self.table.nbytes)
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+@dataclass
+class FrameStats:
+    index: int  # index into sequence.stereo
+    t: int  # ns
+    valid_fraction: float
+    points: int  # points returned by the stereo component
+    ground_points: int  # points the painter used (if it reports it), else -1
+    cloud_points: int  # points offered to the cloud
+    read_s: float
+    stereo_s: float
+    sgbm_s: float  # the matcher alone (the component's ``last_timings["match"]``), else stereo_s
+    transform_s: float
+    paint_s: float
+    cloud_s: float
+    work_s: float  # the frame's stage times summed (stages of different frames overlap in a pipeline)
+
+
+@dataclass
+class TextureOutputs:
+    texture: np.ndarray  # (3, H, W) uint8 RGB
+    count: np.ndarray  # (H, W) int32 points per cell
+    geometry: GridGeometry
+    cloud_points: np.ndarray  # (M, 3) float64 world
+    cloud_colors: np.ndarray  # (M, 3) uint8 RGB
+    voxel_size: float
+    frames: list[FrameStats] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def cloud(self):
+        """The cloud as an ``open3d.geometry.PointCloud`` (colours in [0, 1])."""
+        from pfslam.o3d import open3d
+
+        o3d = open3d()
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(self.cloud_points)
+        pc.colors = o3d.utility.Vector3dVector(self.cloud_colors.astype(np.float64) / 255.0)
+        return pc
+
+
+def _world_from_rectified(pose: np.ndarray, rig: StereoRig, cam_from_rect: np.ndarray | None):
+    R_wv = rot_z(float(pose[2]))
+    t_wv = np.array([pose[0], pose[1], 0.0])
+    R_vc = np.asarray(rig.vehicle_from_left.R, dtype=np.float64)
+    T_vc = np.asarray(rig.vehicle_from_left.T, dtype=np.float64)
+    R_cr = np.eye(3) if cam_from_rect is None else np.asarray(cam_from_rect, dtype=np.float64)
+    return R_wv @ R_vc @ R_cr, R_wv @ T_vc + t_wv
+
+
+def _check_result(res: Any, name: str) -> StereoResult:
+    if not isinstance(res, StereoResult):
+        raise PluginError(f"stereo {name!r}: compute() returned {type(res).__name__}, not a StereoResult")
+    pts = np.asarray(res.points)
+    if pts.ndim != 2 or pts.shape[1] != 3 or np.asarray(res.colors).shape != pts.shape:
+        raise PluginError(f"stereo {name!r}: points/colors must be (P, 3), got {pts.shape} and "
+                          f"{np.asarray(res.colors).shape}")
+    return res
+
+
+def texture_pass(
+    sequence: Sequence,
+    trajectory: Trajectory,
+    geometry: GridGeometry,
+    stereo: Any,
+    painter: Any,
+    *,
+    every: int = 1,
+    voxel_size: float = 0.2,
+    cloud_max_range: float | None = None,
+    max_frames: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    pipeline: bool = True,
+) -> TextureOutputs:
+    """Texture map + coloured cloud of ``sequence``'s stereo frames along ``trajectory``.
+
+    Frames outside the trajectory's time span are skipped (counted in ``metrics``), never painted
+    at an extrapolated pose. ``progress(i, n)`` is called after frame ``i`` (0-based) of ``n``.
+
+    With ``pipeline`` (the default) three stages overlap: a reader thread loads frame ``k+1`` and
+    a worker thread transforms, paints and voxelizes frame ``k-1`` while the calling thread runs
+    the stereo component on frame ``k`` (OpenCV and the numba kernels release the GIL). Each
+    component is still called from one thread only, in frame order, so the result is the same as
+    with ``pipeline=False``.
+    """
+    st = sequence.stereo
+    rig = sequence.calibration.stereo
+    if st is None or len(st.t) == 0:
+        raise DataError(sequence.source, "the data set has no stereo frames to texture")
+    if rig is None:
+        raise DataError(sequence.source, "the data set has no stereo calibration")
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    if len(trajectory) == 0:
+        raise DataError(None, "the trajectory is empty")
+    sname = getattr(stereo, "name", type(stereo).__name__)
+
+    t_start = time.perf_counter()
+    idx = np.arange(0, len(st.t), every)
+    inside = (st.t[idx] >= trajectory.t[0]) & (st.t[idx] <= trajectory.t[-1])
+    skipped_outside = int(np.count_nonzero(~inside))
+    idx = idx[inside]
+    if max_frames is not None:
+        idx = idx[:max_frames]
+    n = int(idx.shape[0])
+    poses = trajectory.interpolate(st.t[idx]) if n else np.zeros((0, 3))
+
+    painter.begin(geometry)
+    cloud = VoxelCloud(voxel_size)
+    max_r2 = np.inf if cloud_max_range is None else float(cloud_max_range) ** 2
+    frames: list[FrameStats] = []
+    points_total = 0
+
+    def load(k: int) -> tuple[np.ndarray, np.ndarray, float]:
+        f0 = time.perf_counter()
+        left_raw = read_image(st.left[k], rig, "left")
+        right_raw = read_image(st.right[k], rig, "right")
+        return left_raw, right_raw, time.perf_counter() - f0
+
+    def match(k: int, left_raw: np.ndarray, right_raw: np.ndarray) -> tuple[StereoResult, float, float]:
+        f1 = time.perf_counter()
+        try:
+            res = stereo.compute(left_raw, right_raw, rig)
+        except DataError as e:
+            if e.path is None:  # the component does not know the file: name it here
+                raise DataError(st.left[k], str(e).split(": ", 1)[-1]) from None
+            raise
+        res = _check_result(res, sname)
+        dt = time.perf_counter() - f1
+        timings = getattr(stereo, "last_timings", None) or {}
+        return res, dt, float(timings.get("match", dt))
+
+    def finish(k: int, pose: np.ndarray, res: StereoResult, read_s: float, stereo_s: float,
+               sgbm_s: float) -> FrameStats:
+        f2 = time.perf_counter()
+        pts = np.ascontiguousarray(res.points, dtype=np.float64)
+        cols = np.ascontiguousarray(res.colors, dtype=np.uint8)
+        M, t = _world_from_rectified(pose, rig, res.camera_from_rectified)
+        world = np.empty_like(pts)
+        keep = np.empty(pts.shape[0], dtype=np.bool_)
+        n_cloud = _to_world(pts, M, t, max_r2, world, keep)
+        f3 = time.perf_counter()
+        before = getattr(painter, "points_painted", None)
+        painter.add_frame(world, cols, pose)
+        after = getattr(painter, "points_painted", None)
+        f4 = time.perf_counter()
+        cloud.add(world, cols, keep)
+        f5 = time.perf_counter()
+        return FrameStats(
+            index=int(k), t=int(st.t[k]), valid_fraction=float(res.valid_fraction),
+            points=int(pts.shape[0]),
+            ground_points=int(after - before) if isinstance(before, int) and isinstance(after, int) else -1,
+            cloud_points=int(n_cloud), read_s=read_s, stereo_s=stereo_s, sgbm_s=sgbm_s,
+            transform_s=f3 - f2, paint_s=f4 - f3, cloud_s=f5 - f4,
+            work_s=read_s + stereo_s + (f5 - f2))
+
+    def done(i: int, fs: FrameStats) -> None:
+        nonlocal points_total
+        frames.append(fs)
+        points_total += fs.points
+        if progress is not None:
+            progress(i, n)
+
+    if not pipeline or n <= 1:
+        for i, (k, pose) in enumerate(zip(idx, poses)):
+            left_raw, right_raw, read_s = load(k)
+            res, stereo_s, sgbm_s = match(k, left_raw, right_raw)
+            done(i, finish(k, pose, res, read_s, stereo_s, sgbm_s))
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        reader = ThreadPoolExecutor(1, thread_name_prefix="pfslam-read")
+        worker = ThreadPoolExecutor(1, thread_name_prefix="pfslam-paint")
+        try:
+            next_load = reader.submit(load, int(idx[0]))
+            pending = None  # (i, future) of the frame being painted
+            for i, (k, pose) in enumerate(zip(idx, poses)):
+                left_raw, right_raw, read_s = next_load.result()
+                if i + 1 < n:
+                    next_load = reader.submit(load, int(idx[i + 1]))
+                res, stereo_s, sgbm_s = match(k, left_raw, right_raw)
+                del left_raw, right_raw
+                if pending is not None:
+                    done(pending[0], pending[1].result())
+                pending = (i, worker.submit(finish, k, pose, res, read_s, stereo_s, sgbm_s))
+                del res
+            if pending is not None:
+                done(pending[0], pending[1].result())
+        finally:
+            reader.shutdown(wait=True, cancel_futures=True)
+            worker.shutdown(wait=True, cancel_futures=True)
+
+    texture, count, tex_geo = painter.result()
+    cpts, ccols = cloud.arrays()
+    total = time.perf_counter() - t_start
+
+    def tsum(name: str) -> float:
+        return float(sum(getattr(f, name) for f in frames))
+
+    timings = {name: tsum(name) for name in
+               ("read_s", "stereo_s", "sgbm_s", "transform_s", "paint_s", "cloud_s", "work_s")}
+    timings["total_s"] = total
+    timings["total_over_sgbm"] = total / timings["sgbm_s"] if timings["sgbm_s"] > 0 else None
+    metrics: dict[str, Any] = {
+        "frames": n,
+        "frames_skipped_outside_trajectory": skipped_outside,
+        "every": int(every),
+        "points_total": int(points_total),
+        "points": int(cpts.shape[0]),
+        "voxel_size": float(voxel_size),
+        "cloud_max_range": cloud_max_range,
+        "cloud_dropped": int(cloud.dropped),
+        "painted_cells": int(np.count_nonzero(count)),
+        "valid_fraction_mean": float(np.mean([f.valid_fraction for f in frames])) if frames else None,
+        "sgbm_s": timings["sgbm_s"],
+        "total_s": total,
+        "texture_geometry": tex_geo.to_dict(),
+    }
+    if sequence.truth is not None and sequence.truth.texture is not None:
+        metrics.update(texture_metrics(texture, count, tex_geo, sequence.truth))
+    return TextureOutputs(texture=texture, count=np.asarray(count, dtype=np.int32), geometry=tex_geo,
+                          cloud_points=cpts, cloud_colors=ccols, voxel_size=float(voxel_size),
+                          frames=frames, timings=timings, metrics=metrics)
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def _resample_nearest(values: np.ndarray, src: GridGeometry, dst: GridGeometry,
+                      fill: Any = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Sample ``values`` (..., H_src, W_src) at the cell centres of ``dst``: ``(out, inside)``."""
+    rows, cols = dst.shape
+    cx = dst.x0 + (np.arange(cols) + 0.5) * dst.resolution
+    cy = dst.y0 + (np.arange(rows) + 0.5) * dst.resolution
+    sc = np.floor((cx - src.x0) / src.resolution).astype(np.int64)
+    sr = np.floor((cy - src.y0) / src.resolution).astype(np.int64)
+    okc = (sc >= 0) & (sc < src.shape[1])
+    okr = (sr >= 0) & (sr < src.shape[0])
+    inside = okr[:, None] & okc[None, :]
+    scc, srr = np.clip(sc, 0, src.shape[1] - 1), np.clip(sr, 0, src.shape[0] - 1)
+    out = values[..., srr[:, None], scc[None, :]]
+    out = np.where(inside, out, np.asarray(fill, dtype=values.dtype))
+    return out, inside
+
+
+def texture_metrics(texture: np.ndarray, count: np.ndarray, geometry: GridGeometry,
+                    truth: GroundTruth) -> dict[str, Any]:
+    """Colour error and coverage of a texture map against the true ground texture.
+
+    The truth (and its drivable mask) is sampled at this texture's cell centres. ``color_mae`` is
+    the mean absolute RGB error (0..255, over the three channels) over painted cells that the
+    truth covers; ``painted_fraction`` is the share of the truth's drivable (visible ground) cells
+    that got painted (all truth cells when it has no mask).
+    """
+    if truth is None or truth.texture is None or truth.texture_geometry is None:
+        return {}
+    tt, inside = _resample_nearest(np.asarray(truth.texture), truth.texture_geometry, geometry)
+    if truth.drivable is not None:
+        drv, _ = _resample_nearest(np.asarray(truth.drivable, dtype=bool), truth.texture_geometry,
+                                   geometry, fill=False)
+        drv &= inside
+    else:
+        drv = inside
+    painted = np.asarray(count) > 0
+    cmp = painted & inside
+    n_cmp = int(np.count_nonzero(cmp))
+    if n_cmp:
+        diff = np.abs(texture[:, cmp].astype(np.int16) - tt[:, cmp].astype(np.int16))
+        mae = float(diff.mean())
+        mae_ch = [float(v) for v in diff.mean(axis=1)]
+    else:
+        mae, mae_ch = None, None
+    n_drv = int(np.count_nonzero(drv))
+    return {
+        "color_mae": mae,
+        "color_mae_rgb": mae_ch,
+        "compared_cells": n_cmp,
+        "painted_fraction": float(np.count_nonzero(painted & drv)) / n_drv if n_drv else None,
+        "drivable_cells": n_drv,
+    }
+
+
+# --------------------------------------------------------------------------- writing
+
+
+MAX_SIDE = 8192  # texture images larger than this are written at a coarser scale
+
+
+def image_step(shape: tuple[int, int], max_side: int = MAX_SIDE) -> int:
+    """Cells per image pixel so that neither side exceeds ``max_side``."""
+    return max(1, int(np.ceil(max(shape) / max_side)))
+
+
+def texture_image(outputs: TextureOutputs, occupancy: OccupancyGrid | None = None,
+                  step: int | None = None) -> np.ndarray:
+    """North-up RGB image of the texture; unpainted cells show the occupancy map's gray (if given).
+
+    With ``step > 1`` (default: :func:`image_step`) each pixel is the mean of a ``step x step``
+    block of cells (painted cells only, where any is painted).
+    """
+    step = image_step(outputs.geometry.shape) if step is None else int(step)
+    rgb = outputs.texture.transpose(1, 2, 0)
+    painted = outputs.count > 0
+    if occupancy is not None:
+        from pfslam.render import occupancy_gray
+
+        lo, _ = _resample_nearest(occupancy.log_odds, occupancy.geometry, outputs.geometry, fill=0.0)
+        back = occupancy_gray(lo)
+    else:
+        back = np.zeros(painted.shape, np.uint8)
+    if step > 1:
+        h, w = (painted.shape[0] // step) * step, (painted.shape[1] // step) * step
+
+        def blocks(a: np.ndarray) -> np.ndarray:
+            a = a[:h, :w]
+            return a.reshape(h // step, step, w // step, step, *a.shape[2:]).sum(axis=(1, 3))
+
+        n = blocks(painted.astype(np.int64))
+        rgb = np.rint(blocks(rgb.astype(np.float64) * painted[:, :, None]) / np.maximum(n, 1)[:, :, None])
+        back = np.rint(blocks(back.astype(np.float64)) / (step * step))
+        painted = n > 0
+    out = np.where(painted[:, :, None], rgb, np.asarray(back)[:, :, None])
+    return np.ascontiguousarray(np.clip(out, 0, 255).astype(np.uint8)[::-1])
+
+
+def cloud_topdown(points: np.ndarray, colors: np.ndarray, resolution: float,
+                  max_side: int = 4096) -> tuple[np.ndarray, GridGeometry]:
+    """Top-down (north-up) RGB image of a coloured cloud: each pixel shows its highest point."""
+    if points.shape[0] == 0:
+        return np.zeros((1, 1, 3), np.uint8), GridGeometry(0.0, 0.0, resolution, (1, 1))
+    lo = points[:, :2].min(axis=0)
+    hi = points[:, :2].max(axis=0)
+    res = max(float(resolution), float(np.max(hi - lo)) / max_side)
+    shape = (int(np.floor((hi[1] - lo[1]) / res)) + 1, int(np.floor((hi[0] - lo[0]) / res)) + 1)
+    geo = GridGeometry(float(lo[0]), float(lo[1]), res, shape)
+    c = np.minimum(((points[:, 0] - lo[0]) / res).astype(np.int64), shape[1] - 1)
+    r = np.minimum(((points[:, 1] - lo[1]) / res).astype(np.int64), shape[0] - 1)
+    cell = r * shape[1] + c
+    order = np.lexsort((points[:, 2], cell))  # by cell, then by height (highest last)
+    cs = cell[order]
+    last = np.ones(cs.shape[0], dtype=bool)
+    last[:-1] = cs[1:] != cs[:-1]  # the last (highest) point of each cell
+    top = order[last]
+    img = np.zeros((shape[0] * shape[1], 3), dtype=np.uint8)
+    img[cell[top]] = colors[top]
+    return np.ascontiguousarray(img.reshape(shape[0], shape[1], 3)[::-1]), geo
+
+
+def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray) -> None:
+    """Binary PLY (or any Open3D format by extension) written atomically (temp name + rename)."""
+    from pfslam.o3d import open3d
+
+    o3d = open3d()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64))
+    pc.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64) / 255.0)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        if not o3d.io.write_point_cloud(tmp, pc, write_ascii=False, compressed=False):
+            raise OSError(f"{path}: Open3D could not write the point cloud")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupancy: OccupancyGrid | None,
+                          trajectory: Trajectory | None, *, truth: GroundTruth | None = None) -> dict[str, Any]:
+    """Write texture.png / texture_trajectory.png / texture.npy / texture_count.npy / cloud.ply /
+    cloud_topdown.png / texture.json into ``run_dir``; return the texture metrics.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    step = image_step(outputs.geometry.shape)
+    img = texture_image(outputs, occupancy, step)
+    results.save_png(run_dir / "texture.png", img)
+    if trajectory is not None and len(trajectory) >= 2:
+        from pfslam.render import draw_path
+
+        with_traj = img.copy()
+        draw_path(with_traj, trajectory, outputs.geometry, (220, 0, 0), step,
+                  1 if max(img.shape[:2]) < 1500 else 2)
+        results.save_png(run_dir / "texture_trajectory.png", with_traj)
+    results.save_npy(run_dir / "texture.npy", outputs.texture)
+    results.save_npy(run_dir / "texture_count.npy", outputs.count)
+    write_cloud(run_dir / "cloud.ply", outputs.cloud_points, outputs.cloud_colors)
+    top, _ = cloud_topdown(outputs.cloud_points, outputs.cloud_colors, outputs.voxel_size)
+    results.save_png(run_dir / "cloud_topdown.png", top)
+    metrics = dict(outputs.metrics)
+    if truth is not None and truth.texture is not None:
+        metrics.update(texture_metrics(outputs.texture, outputs.count, outputs.geometry, truth))
+    metrics["timings"] = dict(outputs.timings)
+    metrics["files"] = ["texture.png", "texture.npy", "texture_count.npy", "cloud.ply", "cloud_topdown.png"] + (
+        ["texture_trajectory.png"] if trajectory is not None and len(trajectory) >= 2 else [])
+    results.write_json(run_dir / "texture.json", {
+        "metrics": metrics, "frames": [asdict(f) for f in outputs.frames]})
+    return metrics

@@ -1,0 +1,381 @@
+"""Stereo role ``sgbm``: demosaic -> rectify -> OpenCV semi-global matching -> coloured 3D points.
+
+Pipeline of :meth:`SgbmStereo.compute` for one stored image pair:
+
+1. **Demosaic** single-channel Bayer images (``rig.bayer``, e.g. ``"BG"`` ->
+   ``cv2.COLOR_BAYER_BG2BGR``); three-channel inputs are taken as BGR colour images (what
+   ``cv2.imread`` returns) and two-dimensional inputs without a Bayer pattern as gray images.
+2. **Rectify** (``rectify: auto`` = when ``rig.rectified`` is false) with
+   ``cv2.initUndistortRectifyMap(K, D, R, P)`` per camera; the maps are computed once per rig and
+   cached.
+3. **Match** with ``cv2.StereoSGBM`` (all of its parameters are exposed) on gray or colour images;
+   an optional left-right consistency check runs a second matcher on the horizontally flipped pair
+   (opencv-contrib's ``ximgproc`` is not a dependency).
+4. **Reproject** the valid disparities (fixed point / 16; ``d <= min_disparity`` or ``d < 0`` is
+   invalid and masked *before* reprojection) with the rectified projection matrices:
+   ``Z = f_x B / (d + c_x' - c_x)``, ``X = (u - c_x) Z / f_x``, ``Y = (v - c_y) Z / f_y`` -- the
+   same as ``cv2.reprojectImageTo3D`` with :func:`q_matrix`, but only for the kept pixels --, keep
+   depths in ``[min_depth, max_depth]``, optionally every ``stride``-th pixel.
+
+Points are returned in the rectified left camera frame (OpenCV: x right, y down, z forward) with
+``camera_from_rectified = R_left^T`` (rectified-left -> raw-left camera), so that
+``vehicle = rig.vehicle_from_left.apply(points @ camera_from_rectified.T)``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import ClassVar, Literal, Union
+
+import cv2
+import numpy as np
+from numba import njit
+from pydantic import Field, field_validator, model_validator
+
+from pfslam.components import Component, Params as BaseParams
+from pfslam.errors import ConfigError, DataError
+from pfslam.types import CameraModel, StereoResult, StereoRig
+
+BAYER_CODES = {
+    "BG": cv2.COLOR_BAYER_BG2BGR,
+    "GB": cv2.COLOR_BAYER_GB2BGR,
+    "RG": cv2.COLOR_BAYER_RG2BGR,
+    "GR": cv2.COLOR_BAYER_GR2BGR,
+}
+_DEMOSAIC_SUFFIX = {"bilinear": "", "vng": "_VNG", "ea": "_EA"}
+
+SGBM_MODES = {
+    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+    "hh": cv2.STEREO_SGBM_MODE_HH,
+    "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    "hh4": cv2.STEREO_SGBM_MODE_HH4,
+}
+
+
+def bayer_conversion(pattern: str, demosaic: str = "bilinear") -> int:
+    """The ``cv2.cvtColor`` code turning a ``pattern`` Bayer image into BGR."""
+    name = f"COLOR_BAYER_{pattern}2BGR{_DEMOSAIC_SUFFIX[demosaic]}"
+    code = getattr(cv2, name, None)
+    if code is None:  # pragma: no cover - every OpenCV >= 4 has them
+        raise ConfigError(f"stereo.params.demosaic: OpenCV has no {name}")
+    return int(code)
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _is_zero(a: np.ndarray | None) -> bool:
+    return a is None or not np.any(np.asarray(a))
+
+
+def rectified_intrinsics(rig: StereoRig, rectified: bool) -> tuple[float, float, float, float, float, float]:
+    """``(fx, fy, cx, cy, doffs, baseline)`` of the images the matcher sees.
+
+    Rectified images use the left/right projection matrices ``P`` (``doffs = cx_right - cx_left``,
+    the baseline from ``P_right[0, 3] = -f B`` when set, else ``rig.baseline``); unrectified ones the
+    left ``K`` (an approximation: the pair is then not row-aligned).
+    """
+    if rectified and not _is_zero(rig.left.P):
+        P1 = np.asarray(rig.left.P, dtype=np.float64).reshape(3, 4)
+        P2 = np.asarray(rig.right.P, dtype=np.float64).reshape(3, 4) if not _is_zero(rig.right.P) else P1
+        fx, fy, cx, cy = P1[0, 0], P1[1, 1], P1[0, 2], P1[1, 2]
+        doffs = P2[0, 2] - cx
+        tx = P2[0, 3] / P2[0, 0] - P1[0, 3] / P1[0, 0]
+        baseline = -tx if tx != 0.0 else float(rig.baseline)
+    else:
+        K = np.asarray(rig.left.K, dtype=np.float64)
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        doffs, baseline = 0.0, float(rig.baseline)
+    return float(fx), float(fy), float(cx), float(cy), float(doffs), float(baseline)
+
+
+def q_matrix(fx: float, cx: float, cy: float, doffs: float, baseline: float, fy: float | None = None) -> np.ndarray:
+    """The 4x4 disparity-to-depth matrix of ``cv2.reprojectImageTo3D`` (``Tx = -baseline``).
+
+    ``[X Y Z W]^T = Q [u v d 1]^T``. With ``fy != fx`` the Y row is scaled by ``fx / fy``.
+    """
+    fy = fx if fy is None else fy
+    tx = -baseline
+    return np.array([
+        [1.0, 0.0, 0.0, -cx],
+        [0.0, fx / fy, 0.0, -cy * fx / fy],
+        [0.0, 0.0, 0.0, fx],
+        [0.0, 0.0, -1.0 / tx, -doffs / tx],
+    ])
+
+
+@njit(cache=True, nogil=True)
+def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, doffs, baseline,
+               min_depth, max_depth, stride, disparity_out):
+    """Fixed-point disparities -> float disparity map (NaN invalid), points and BGR colours.
+
+    ``right16`` is the right view's disparity for a left-right check, or a (0, 0) array for none.
+    Two passes: count, then fill exact-size outputs (the caller owns them).
+    """
+    h, w = disp16.shape
+    lr = right16.shape[0] == h and right16.shape[1] == w
+    fb = fx * baseline
+    n_valid = 0
+    n_pts = 0
+    for v in range(h):
+        for u in range(w):
+            raw = disp16[v, u]
+            d = raw * np.float32(1.0 / 16.0)
+            ok = d > min_disp and d > 0.0
+            if ok and lr:
+                ur = int(np.floor(u - d + 0.5))
+                if ur < 0:
+                    ok = False
+                else:
+                    rr = right16[v, ur]
+                    dr = rr * np.float32(1.0 / 16.0)
+                    if dr <= min_disp or dr <= 0.0 or abs(d - dr) > lr_max_diff:
+                        ok = False
+            if ok:
+                disparity_out[v, u] = d
+                n_valid += 1
+                if v % stride == 0 and u % stride == 0:
+                    dd = d + doffs
+                    if dd > 0.0:
+                        z = fb / dd
+                        if z >= min_depth and z <= max_depth:
+                            n_pts += 1
+            else:
+                disparity_out[v, u] = np.nan
+    pts = np.empty((n_pts, 3), dtype=np.float64)
+    cols = np.empty((n_pts, 3), dtype=np.uint8)
+    gray = image.shape[2] == 1
+    k = 0
+    for v in range(0, h, stride):
+        for u in range(0, w, stride):
+            d = disparity_out[v, u]
+            if d == d:  # not NaN
+                dd = d + doffs
+                if dd > 0.0:
+                    z = fb / dd
+                    if z >= min_depth and z <= max_depth:
+                        pts[k, 0] = (u - cx) * z / fx
+                        pts[k, 1] = (v - cy) * z / fy
+                        pts[k, 2] = z
+                        if gray:
+                            g = image[v, u, 0]
+                            cols[k, 0] = g
+                            cols[k, 1] = g
+                            cols[k, 2] = g
+                        else:  # BGR -> RGB
+                            cols[k, 0] = image[v, u, 2]
+                            cols[k, 1] = image[v, u, 1]
+                            cols[k, 2] = image[v, u, 0]
+                        k += 1
+    return pts, cols, n_valid
+
+
+# --------------------------------------------------------------------------- the component
+
+
+class SgbmStereo(Component):
+    """Semi-global block matching (OpenCV StereoSGBM) on the demosaiced, rectified stereo pair."""
+
+    name: ClassVar[str] = "sgbm"
+    summary: ClassVar[str] = "OpenCV semi-global matching on the demosaiced, rectified pair -> coloured 3D points"
+
+    class Params(BaseParams):
+        mode: Literal["sgbm", "3way", "hh", "hh4"] = Field(
+            "3way", description="StereoSGBM mode: sgbm (5 paths), 3way (fast, parallel), hh (8 paths), hh4")
+        num_disparities: int = Field(96, gt=0, description="disparity search range (px), a multiple of 16")
+        min_disparity: int = Field(0, description="smallest disparity searched (px)")
+        block_size: int = Field(5, ge=1, le=31, description="matched block size (odd, px)")
+        p1: int | None = Field(None, ge=0, description="smoothness penalty for +-1 px changes; "
+                               "default 8 * channels * block_size^2")
+        p2: int | None = Field(None, ge=0, description="penalty for larger changes (> p1); "
+                               "default 32 * channels * block_size^2")
+        uniqueness_ratio: int = Field(5, ge=0, le=100, description="best cost must beat the second "
+                                      "best by this margin (%)")
+        speckle_window_size: int = Field(100, ge=0, description="max size of a disparity speckle to "
+                                         "remove (px); 0 disables")
+        speckle_range: int = Field(2, ge=0, description="max disparity variation within a "
+                                   "connected component (px)")
+        disp12_max_diff: int = Field(1, description="max difference in SGBM's internal left-right "
+                                     "check (px); negative disables")
+        pre_filter_cap: int = Field(0, ge=0, le=63, description="clip of the x-derivative prefilter "
+                                    "(0 = OpenCV default)")
+        color: bool = Field(False, description="match on the BGR images (True) or on gray (False)")
+        lr_check: bool = Field(False, description="explicit left-right consistency check with a second "
+                               "matcher on the flipped pair (doubles matching time)")
+        lr_max_diff: float = Field(1.0, ge=0.0, description="max |d_left - d_right| of the LR check (px)")
+        bayer_code: Literal["rig", "BG", "GB", "RG", "GR", "none"] = Field(
+            "rig", description="Bayer pattern of single-channel images: rig = the rig's, none = gray")
+        demosaic: Literal["bilinear", "vng", "ea"] = Field("bilinear", description="demosaicing method")
+        rectify: Union[Literal["auto"], bool] = Field(
+            "auto", description="undistort + rectify with the calibration: auto = unless rig.rectified")
+        interpolation: Literal["nearest", "linear", "cubic"] = Field(
+            "linear", description="interpolation of the rectification remap")
+        min_depth: float = Field(0.5, ge=0.0, description="points nearer than this are dropped (m)")
+        max_depth: float = Field(60.0, gt=0.0, description="points farther than this are dropped (m)")
+        stride: int = Field(1, ge=1, description="keep the points of every k-th pixel row and column")
+
+        @field_validator("num_disparities")
+        @classmethod
+        def _multiple_of_16(cls, v: int) -> int:
+            if v % 16:
+                raise ValueError("must be a positive multiple of 16")
+            return v
+
+        @field_validator("block_size")
+        @classmethod
+        def _odd(cls, v: int) -> int:
+            if v % 2 == 0:
+                raise ValueError("must be odd")
+            return v
+
+        @model_validator(mode="after")
+        def _depths(self):
+            if self.max_depth <= self.min_depth:
+                raise ValueError("max_depth must exceed min_depth")
+            if self.p1 is not None and self.p2 is not None and self.p2 <= self.p1:
+                raise ValueError("p2 must exceed p1")
+            return self
+
+    def __init__(self, params: "SgbmStereo.Params", *, rng: np.random.Generator):
+        super().__init__(params, rng=rng)
+        p = self.params
+        cn = 3 if p.color else 1
+        bs = p.block_size
+        self.p1 = p.p1 if p.p1 is not None else 8 * cn * bs * bs
+        self.p2 = p.p2 if p.p2 is not None else 32 * cn * bs * bs
+        if self.p2 <= self.p1:
+            raise ConfigError(f"stereo.params.p2: must exceed p1 ({self.p1}), got {self.p2}")
+        self.matcher = cv2.StereoSGBM_create(
+            minDisparity=p.min_disparity, numDisparities=p.num_disparities, blockSize=bs,
+            P1=self.p1, P2=self.p2, disp12MaxDiff=p.disp12_max_diff, preFilterCap=p.pre_filter_cap,
+            uniquenessRatio=p.uniqueness_ratio, speckleWindowSize=p.speckle_window_size,
+            speckleRange=p.speckle_range, mode=SGBM_MODES[p.mode],
+        )
+        self._interp = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR,
+                        "cubic": cv2.INTER_CUBIC}[p.interpolation]
+        self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        self._empty = np.zeros((0, 0), dtype=np.int16)
+        #: wall-clock seconds of the last compute(): prepare (demosaic+rectify), match, reproject
+        self.last_timings: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ stages
+
+    def _bayer(self, rig: StereoRig) -> str | None:
+        code = self.params.bayer_code
+        if code == "rig":
+            return rig.bayer
+        return None if code == "none" else code
+
+    def _rectifies(self, rig: StereoRig) -> bool:
+        r = self.params.rectify
+        return (not rig.rectified) if r == "auto" else bool(r)
+
+    def _rect_maps(self, cam: CameraModel, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Undistort-rectify maps of one camera, cached by its calibration and the image size."""
+        K = np.asarray(cam.K, dtype=np.float64).reshape(3, 3)
+        D = np.asarray(cam.D, dtype=np.float64).ravel()
+        R = np.asarray(cam.R, dtype=np.float64).reshape(3, 3)
+        P = np.asarray(cam.P, dtype=np.float64).reshape(3, 4)
+        key = b"".join(a.tobytes() for a in (K, D, R, P)) + np.asarray(size, np.int64).tobytes()
+        maps = self._maps.get(key)
+        if maps is None:
+            if _is_zero(P):
+                raise DataError(None, "cannot rectify: the camera calibration has no projection matrix P")
+            maps = cv2.initUndistortRectifyMap(K, D, R, P, size, cv2.CV_16SC2)
+            self._maps[key] = maps
+        return maps
+
+    def _to_color(self, img: np.ndarray, bayer: str | None, which: str) -> np.ndarray:
+        img = np.asarray(img)
+        if img.dtype != np.uint8:
+            raise DataError(None, f"{which} image: expected 8-bit pixels, got {img.dtype}")
+        if img.ndim == 3 and img.shape[2] == 1:
+            img = img[:, :, 0]
+        if img.ndim == 2:
+            if bayer is None:
+                return img  # gray
+            if bayer not in BAYER_CODES:
+                raise DataError(None, f"unknown Bayer pattern {bayer!r}; expected one of {sorted(BAYER_CODES)}")
+            return cv2.cvtColor(img, bayer_conversion(bayer, self.params.demosaic))
+        if img.ndim == 3 and img.shape[2] == 3:
+            return img  # already BGR
+        if img.ndim == 3 and img.shape[2] == 4:
+            return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+        raise DataError(None, f"{which} image: unsupported shape {img.shape}")
+
+    def prepare(self, left_raw: np.ndarray, right_raw: np.ndarray,
+                rig: StereoRig) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Demosaic and (if configured) rectify the stored pair: ``(left, right, rectified)``.
+
+        The images are BGR (or gray when the inputs are gray); ``rectified`` says whether they are
+        row-aligned rectified images (rectified here or already stored so).
+        """
+        left_raw = np.asarray(left_raw)
+        right_raw = np.asarray(right_raw)
+        if left_raw.shape[:2] != right_raw.shape[:2]:
+            raise DataError(None, f"left image is {left_raw.shape[1]}x{left_raw.shape[0]} but right "
+                                  f"image is {right_raw.shape[1]}x{right_raw.shape[0]}")
+        h, w = left_raw.shape[:2]
+        cw, ch = int(rig.left.width), int(rig.left.height)
+        if cw > 0 and ch > 0 and (cw, ch) != (w, h):
+            raise DataError(None, f"image is {w}x{h} but the calibration is for {cw}x{ch}")
+        bayer = self._bayer(rig)
+        left = self._to_color(left_raw, bayer, "left")
+        right = self._to_color(right_raw, bayer, "right")
+        if left.ndim != right.ndim:
+            raise DataError(None, "left and right images differ in channels")
+        if self._rectifies(rig):
+            lm = self._rect_maps(rig.left, (w, h))
+            rm = self._rect_maps(rig.right, (w, h))
+            left = cv2.remap(left, lm[0], lm[1], self._interp)
+            if not self.params.color and right.ndim == 3:
+                right = cv2.cvtColor(right, cv2.COLOR_BGR2GRAY)  # the right view only feeds the matcher
+            right = cv2.remap(right, rm[0], rm[1], self._interp)
+            return left, right, True
+        return left, right, bool(rig.rectified)
+
+    def match(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Fixed-point (x16) int16 disparities of the left view, and of the right view if lr_check."""
+        p = self.params
+        if p.color:
+            a = left if left.ndim == 3 else cv2.cvtColor(left, cv2.COLOR_GRAY2BGR)
+            b = right if right.ndim == 3 else cv2.cvtColor(right, cv2.COLOR_GRAY2BGR)
+        else:
+            a = left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_BGR2GRAY)
+            b = right if right.ndim == 2 else cv2.cvtColor(right, cv2.COLOR_BGR2GRAY)
+        disp = self.matcher.compute(a, b)
+        right_disp = None
+        if p.lr_check:
+            # The right view's disparities: mirror both images and swap them; x_r = x_l - d becomes
+            # x'_l = x'_r - d, so the same matcher (same range) applies, then mirror the result back.
+            rd = self.matcher.compute(np.ascontiguousarray(b[:, ::-1]), np.ascontiguousarray(a[:, ::-1]))
+            right_disp = np.ascontiguousarray(rd[:, ::-1])
+        return disp, right_disp
+
+    # ------------------------------------------------------------------ contract
+
+    def compute(self, left_raw: np.ndarray, right_raw: np.ndarray, rig: StereoRig) -> StereoResult:
+        p = self.params
+        t0 = time.perf_counter()
+        left, right, rectified = self.prepare(left_raw, right_raw, rig)
+        t1 = time.perf_counter()
+        disp16, right16 = self.match(left, right)
+        t2 = time.perf_counter()
+        fx, fy, cx, cy, doffs, baseline = rectified_intrinsics(rig, rectified)
+        if not baseline > 0:
+            raise DataError(None, f"stereo baseline must be positive, got {baseline}")
+        img = left if left.ndim == 3 else left[:, :, None]
+        disparity = np.empty(disp16.shape, dtype=np.float32)
+        pts, cols, n_valid = _reproject(
+            disp16, self._empty if right16 is None else right16, float(p.lr_max_diff),
+            np.ascontiguousarray(img), float(p.min_disparity), fx, fy, cx, cy, doffs, baseline,
+            float(p.min_depth), float(p.max_depth), int(p.stride), disparity)
+        t3 = time.perf_counter()
+        if rectified and not _is_zero(rig.left.R):
+            cam_from_rect = np.asarray(rig.left.R, dtype=np.float64).reshape(3, 3).T.copy()
+        else:
+            cam_from_rect = np.eye(3)
+        self.last_timings = {"prepare": t1 - t0, "match": t2 - t1, "reproject": t3 - t2, "total": t3 - t0}
+        return StereoResult(points=pts, colors=cols, disparity=disparity,
+                            valid_fraction=float(n_valid) / float(disparity.size),
+                            camera_from_rectified=cam_from_rect)

@@ -1,0 +1,174 @@
+"""Benchmark: bare SGBM vs the full texture pass on the same stereo frames.
+
+    python tools/bench_texture.py                      # the KAIST sample pair as an N-frame drive
+    python tools/bench_texture.py --frames 20 --repeat 3
+    python tools/bench_texture.py --source sim --preset <name>   # a simulated sequence, if available
+
+"bare SGBM" is ``cv2.StereoSGBM.compute`` (the ``sgbm`` component's matcher, same parameters) on
+the frames' demosaiced, rectified gray images, i.e. the disparity alone. The texture pass is
+:func:`pfslam.texturing.texture_pass` on the same frames: image reading, demosaicing,
+rectification, SGBM, reprojection, camera -> vehicle -> world, ground painting and the voxel
+cloud. Target: texture pass <= 1.25 x bare SGBM. The best of ``--repeat`` runs is reported (the
+machine is shared); numba kernels are compiled before timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _shared_data() -> Path | None:
+    import os
+
+    env = os.environ.get("PFSLAM_SHARED_DATA")
+    for c in ([Path(env)] if env else []) + [REPO.parent / "shared" / "data"]:
+        if c.is_dir():
+            return c
+    return None
+
+
+def kaist_sample_sequence(frames: int, work: Path, speed: float = 5.0, fps: float = 10.0):
+    """The KAIST sample pair repeated as a straight ``frames``-frame drive (real images + calibration)."""
+    from pfslam.plugins.datasets.kaist_format import read_calibration
+    from pfslam.types import LidarStream, NS_PER_S, Sequence, StereoStream, Trajectory
+
+    data = _shared_data()
+    if data is None:
+        sys.exit("shared data not found: set PFSLAM_SHARED_DATA")
+    kaist = data / "ece276a_pr2_kaist"
+    calib = read_calibration(kaist / "param")
+    t0 = 1_544_582_648_000_000_000
+    dt = int(NS_PER_S / fps)
+    t = t0 + dt * np.arange(frames, dtype=np.int64)
+    (work / "stereo_left").mkdir(parents=True)
+    (work / "stereo_right").mkdir(parents=True)
+    left, right = [], []
+    for ti in t:  # real copies, so the page cache behaves as on a real sequence
+        lp, rp = work / "stereo_left" / f"{ti}.png", work / "stereo_right" / f"{ti}.png"
+        shutil.copyfile(kaist / "stereo_sample" / "image_left.png", lp)
+        shutil.copyfile(kaist / "stereo_sample" / "image_right.png", rp)
+        left.append(lp)
+        right.append(rp)
+    s = (t - t0) / NS_PER_S * speed
+    poses = np.stack([s, np.zeros_like(s), np.zeros_like(s)], axis=1)
+    traj = Trajectory(t=t, poses=poses)
+    seq = Sequence(name="kaist-sample-repeated", calibration=calib,
+                   lidar=LidarStream(t=t.copy(), ranges=np.zeros((frames, calib.lidar.n_beams), np.float32)),
+                   stereo=StereoStream(t=t, left=left, right=right), reference=traj)
+    return seq, traj
+
+
+def sim_sequence(preset: str):
+    from pfslam.manager import load_plugins
+
+    plugins = load_plugins(autoload=False)
+    ds = plugins.registry.build("dataset", {"name": "sim", "params": {"preset": preset}})
+    seq = ds.load()
+    if seq.stereo is None or seq.reference is None:
+        sys.exit(f"sim preset {preset!r} has no stereo frames or no true trajectory")
+    return seq, seq.reference
+
+
+def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float]:
+    """(seconds of matcher.compute alone, seconds of read + demosaic + rectify + compute)."""
+    from pfslam.texturing import read_image
+
+    rig = seq.calibration.stereo
+    match = full = 0.0
+    for k in frames:
+        t0 = time.perf_counter()
+        left = read_image(seq.stereo.left[k], rig, "left")
+        right = read_image(seq.stereo.right[k], rig, "right")
+        a, b, _ = stereo.prepare(left, right, rig)
+        import cv2
+
+        a = a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_BGR2GRAY)
+        b = b if b.ndim == 2 else cv2.cvtColor(b, cv2.COLOR_BGR2GRAY)
+        t1 = time.perf_counter()
+        stereo.matcher.compute(a, b)
+        t2 = time.perf_counter()
+        match += t2 - t1
+        full += t2 - t0
+    return match, full
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--source", choices=("kaist-sample", "sim"), default="kaist-sample")
+    ap.add_argument("--preset", default="city-loop", help="sim preset (with --source sim)")
+    ap.add_argument("--frames", type=int, default=12, help="frames to use")
+    ap.add_argument("--repeat", type=int, default=2, help="runs of each; the best is reported")
+    ap.add_argument("--voxel", type=float, default=0.2, help="cloud voxel size (m)")
+    ap.add_argument("--resolution", type=float, default=0.1, help="texture cell size (m)")
+    ap.add_argument("--mode", default="3way", help="SGBM mode")
+    ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
+    ap.add_argument("--no-pipeline", action="store_true", help="run the pass's stages one after another")
+    args = ap.parse_args()
+    if args.threads is not None:
+        import cv2
+
+        cv2.setNumThreads(args.threads)
+
+    from pfslam.plugins.texture import GroundPainter, SgbmStereo
+    from pfslam.texturing import texture_pass
+    from pfslam.types import GridGeometry
+
+    work = Path(tempfile.mkdtemp(prefix="pfslam-bench-texture-"))
+    try:
+        if args.source == "kaist-sample":
+            seq, traj = kaist_sample_sequence(args.frames, work)
+        else:
+            seq, traj = sim_sequence(args.preset)
+        rng = np.random.default_rng(0)
+        stereo = SgbmStereo(SgbmStereo.Params(mode=args.mode), rng=rng)
+        painter = GroundPainter(GroundPainter.Params(), rng=rng)
+        xy = traj.poses[:, :2]
+        lo, hi = xy.min(axis=0) - 60.0, xy.max(axis=0) + 60.0
+        res = args.resolution
+        geo = GridGeometry(float(lo[0]), float(lo[1]), res,
+                           (int(np.ceil((hi[1] - lo[1]) / res)), int(np.ceil((hi[0] - lo[0]) / res))))
+        n_all = len(seq.stereo.t)
+        frames = np.arange(min(args.frames, n_all))
+
+        texture_pass(seq, traj, geo, stereo, painter, max_frames=1, voxel_size=args.voxel)  # compile
+
+        best_match = best_full = best_pass = np.inf
+        out = None
+        for _ in range(args.repeat):
+            m, f = bare_sgbm(seq, stereo, frames)
+            best_match, best_full = min(best_match, m), min(best_full, f)
+            t0 = time.perf_counter()
+            out = texture_pass(seq, traj, geo, stereo, painter, max_frames=len(frames), voxel_size=args.voxel,
+                               pipeline=not args.no_pipeline)
+            best_pass = min(best_pass, time.perf_counter() - t0)
+        n = len(frames)
+        tm = out.timings
+        print(f"source: {seq.name}, {n} frames of {seq.calibration.stereo.left.width}x"
+              f"{seq.calibration.stereo.left.height}, SGBM mode {args.mode}, "
+              f"{stereo.params.num_disparities} disparities, best of {args.repeat}")
+        print(f"bare SGBM (matcher.compute only)           : {best_match:8.3f} s  {1e3 * best_match / n:7.1f} ms/frame")
+        print(f"read + demosaic + rectify + SGBM           : {best_full:8.3f} s  {1e3 * best_full / n:7.1f} ms/frame")
+        print(f"texture pass (everything)                  : {best_pass:8.3f} s  {1e3 * best_pass / n:7.1f} ms/frame")
+        print(f"ratio texture pass / bare SGBM             : {best_pass / best_match:8.3f}  (target <= 1.25)")
+        print(f"ratio texture pass / read+rectify+SGBM     : {best_pass / best_full:8.3f}")
+        print("last pass, per stage (ms/frame): " + ", ".join(
+            f"{k[:-2]} {1e3 * tm[k] / n:.1f}" for k in
+            ("read_s", "stereo_s", "sgbm_s", "transform_s", "paint_s", "cloud_s")))
+        print(f"points/frame {out.metrics['points_total'] / n:.0f}, cloud {out.metrics['points']} "
+              f"voxels ({args.voxel} m), painted cells {out.metrics['painted_cells']}")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
