@@ -24,7 +24,7 @@ class _Boundary(TyperGroup):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
-        except (click.exceptions.Exit, click.ClickException, click.Abort):
+        except (click.exceptions.Exit, typer.Exit, click.ClickException, click.Abort):
             raise
         except PfslamError as e:
             for line in str(e).splitlines() or [type(e).__name__]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Any, Iterator
 
@@ -29,11 +30,17 @@ class Entry:
         return doc.splitlines()[0] if doc else ""
 
 
+def _key(part: object) -> str:
+    """A key path element as text; odd keys (spaces, newlines, empty) are quoted."""
+    s = str(part)
+    return s if re.fullmatch(r"[\w\-\[\]]+", s) else repr(s)
+
+
 def format_validation_error(err: ValidationError, prefix: str, source: str | None = None) -> str:
     """One line per field: ``file: key.path: message``."""
     lines = []
     for e in err.errors():
-        loc = ".".join(str(p) for p in (prefix, *e["loc"]) if p != "")
+        loc = ".".join(_key(p) for p in (prefix, *e["loc"]) if p != "")
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             msg = "unknown key"

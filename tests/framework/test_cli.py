@@ -137,3 +137,11 @@ def test_eval_bad_file(app, tmp_path):
     f.write_text("0 1 2\n")
     res = invoke(app, "eval", str(f), str(f))
     assert res.exit_code == 2 and f"{f}:1: expected 8 columns" in res.output
+
+
+def test_every_command_help_exits_cleanly(app):
+    for cmd in (["run"], ["texture"], ["eval"], ["plugins"], ["validate"], ["config", "defaults"],
+                ["config", "show"], ["simulate"]):
+        res = invoke(app, *cmd, "--help")
+        assert res.exit_code == 0, (cmd, res.output)
+        assert "Traceback" not in res.output and "unexpected error" not in res.output
