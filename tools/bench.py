@@ -302,10 +302,10 @@ def _plugins():
 
 
 def run_pipeline(scene: Scene, n_particles: int, repeat: int, snapshot: dict, motion_ok: bool,
-                 seed: int = 0) -> dict[str, Any]:
+                 seed: int = 0, obs_params: dict | None = None) -> dict[str, Any]:
     from pfslam.types import ParticleSet
 
-    obs = build("observation", "correlation", {"search_xy": 4})
+    obs = build("observation", "correlation", {"search_xy": 4, **(obs_params or {})})
     mapper = build("mapper", "logodds")
     try:
         resampler = build("resampler", "systematic", {"neff_threshold": 0.5}, seed)
@@ -630,12 +630,22 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, Any] = {"per_n": {}}
     # compile everything once before timing
     run_pipeline(scene, 10, 1, snapshot, motion_ok)
-    layer = numba.threading_layer()
+    run_pipeline(scene, 10, 1, snapshot, motion_ok, obs_params={"parallel_min_particles": 1})
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel region ran (one thread)
+        layer = "none"
     for n in ns:
         results["per_n"][str(n)] = run_pipeline(scene, n, repeat, snapshot, motion_ok)
         r = results["per_n"][str(n)]
         print(f"  N={n:5d}: total {r['total']['median_ms']:.3f} ms/scan", flush=True)
 
+    # the default scores small particle sets on one thread; the same N=100 on all threads:
+    forced = None
+    if numba.get_num_threads() > 1 and 100 in ns:
+        forced = run_pipeline(scene, 100, repeat, snapshot, motion_ok,
+                              obs_params={"parallel_min_particles": 1})
+        results["n100_all_threads"] = forced
     ref = reference_comparison(scene, snapshot, 3 if args.quick else 10)
     fit_ns = [n for n in ns if 100 <= n <= 3000]
     fits = {}
@@ -673,6 +683,12 @@ def main(argv: list[str] | None = None) -> int:
         tot = r["total"]
         print(f"{n:6d} " + " ".join(cells) + f" {tot['median_ms']:9.3f} {1e3 / tot['median_ms']:8.0f}"
               f" {tot['min_ms']:6.2f}-{tot['max_ms']:<6.2f} {r['max_position_error_m']:6.2f}")
+    if forced is not None:
+        par = build("observation", "correlation").params.parallel_min_particles
+        print(f"(correlate runs on one thread below N={par}; N=100 on {numba.get_num_threads()} "
+              f"threads: correlate {forced['correlate']['median_ms']:.3f} ms "
+              f"[{forced['correlate']['min_ms']:.3f}-{forced['correlate']['max_ms']:.3f}], "
+              f"total {forced['total']['median_ms']:.3f} ms)")
     print()
     c, m = ref["correlate_ms"], ref["map_ms"]
     print(f"course-style reference (N={ref['particles']}, {ref['scans']} scans):")

@@ -6,10 +6,11 @@ the vehicle leaves it). The observation model reads a dense uint8 occupied bitma
 table's area (1 byte per cell of the bounding box), updated incrementally for the touched cells
 only, so :meth:`LogOddsMapper.view` is free (no copy).
 
-Memory, for scale: a 1.5 km x 1.5 km bounding box at 0.25 m is 36 M cells -> 36 MB of bitmap
-(plus the growth margin); a few km of city streets seen within ±80 m are ~1 km² of tiles ->
-~64 MB of float32 log-odds. :meth:`grid` materialises one dense float32 array over the touched
-tiles (4 bytes per cell of their bounding box), for outputs only.
+Memory at the default 0.25 m: 64 MB of float32 log-odds per km² *seen* (whole tiles), plus the
+bitmap's 16 MB per km² of the bounding box (plus its growth margin). ``tools/bench.py`` drives
+8 km at random through a 1.7 km square city: 0.54 km² seen -> 35 MB of tiles, a 37 MB bitmap,
+and 98 MB for one :meth:`grid` (a dense float32 array over the touched tiles' bounding box,
+materialised for outputs only).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ class LogOddsMapper(Component):
         resolution: float = Field(
             0.25, gt=0.0, le=10.0,
             description="cell size in metres (0.25: a 9x9 correlation window searches ±1 m; "
-                        "~40 MB of map per km² seen)",
+                        "64 MB of log-odds per km² seen)",
         )
         l_occ: float = Field(
             0.85, gt=0.0,
@@ -115,6 +116,7 @@ class LogOddsMapper(Component):
         self.state = np.zeros(2, dtype=np.int64)  # [tiles used, occupied cells]
         self.n_updates = 0
         self._cells = np.zeros((0, 2), dtype=np.int64)
+        self._no_free = np.zeros((0, 2), dtype=np.float64)
 
     @property
     def n_tiles(self) -> int:
@@ -175,7 +177,7 @@ class LogOddsMapper(Component):
         free = scan.free
         use_free = bool(self.params.mark_free_for_no_return) and free is not None and len(free) > 0
         free = (np.ascontiguousarray(free, dtype=np.float64).reshape(-1, 2) if use_free
-                else np.empty((0, 2)))
+                else self._no_free)
         n_cells = 1 + points.shape[0] + free.shape[0]
         if self._cells.shape[0] < n_cells:
             self._cells = np.zeros((max(n_cells, 2 * self._cells.shape[0]), 2), dtype=np.int64)

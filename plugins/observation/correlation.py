@@ -28,7 +28,13 @@ from pydantic import Field, model_validator
 from pfslam.components import Component, Params as _Params
 from pfslam.types import MapView, Scan
 
-from pfslam.plugins.observation.kernels import apply_best, buffer_width, candidate_ranks, correlate
+from pfslam.plugins.observation.kernels import (
+    apply_best,
+    buffer_width,
+    candidate_ranks,
+    correlate,
+    correlate_serial,
+)
 
 
 class CorrelationObservation(Component):
@@ -59,6 +65,12 @@ class CorrelationObservation(Component):
         )
         refine: bool = Field(
             True, description="move each particle by its best offset (else only weight it)",
+        )
+        parallel_min_particles: int = Field(
+            256, ge=1,
+            description="score on all numba threads from this many particles on, below it on one "
+                        "(same result; at 100 particles one thread takes ~0.4 ms, and a parallel "
+                        "region can stall ~10 ms when other processes keep the cores busy)",
         )
 
         @model_validator(mode="after")
@@ -91,8 +103,13 @@ class CorrelationObservation(Component):
         self._base = np.zeros((0, 0), dtype=np.int64)
         self._best = np.zeros((0, 4), dtype=np.int32)
 
+    def _parallel(self, n_particles: int) -> bool:
+        return n_particles >= self.params.parallel_min_particles and numba.get_num_threads() > 1
+
     def _buffers(self, n_particles: int, n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        chunks = max(1, min(n_particles, self.chunks_per_thread * numba.get_num_threads()))
+        chunks = 1
+        if self._parallel(n_particles):
+            chunks = max(1, min(n_particles, self.chunks_per_thread * numba.get_num_threads()))
         if self._acc.shape[0] < chunks:
             self._acc = np.zeros((chunks, 2 * self.search + 1, self.width), dtype=np.int32)
         if self._base.shape[0] < chunks or self._base.shape[1] < n_points:
@@ -114,10 +131,11 @@ class CorrelationObservation(Component):
         elif occ.dtype != np.uint8:
             occ = (occ != 0).astype(np.uint8)
         g = view.geometry
-        correlate(np.ascontiguousarray(poses, dtype=np.float64),
-                  np.ascontiguousarray(scan.points, dtype=np.float64),
-                  np.ascontiguousarray(occ), float(g.x0), float(g.y0), float(g.resolution),
-                  self.yaw_offsets, self.search, self.rank, acc, base, best)
+        kernel = correlate if self._parallel(poses.shape[0]) else correlate_serial
+        kernel(np.ascontiguousarray(poses, dtype=np.float64),
+               np.ascontiguousarray(scan.points, dtype=np.float64),
+               np.ascontiguousarray(occ), float(g.x0), float(g.y0), float(g.resolution),
+               self.yaw_offsets, self.search, self.rank, acc, base, best)
         return best
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:

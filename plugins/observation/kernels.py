@@ -115,6 +115,22 @@ def correlate(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, b
 
 
 @njit(cache=True)
+def correlate_serial(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, base, best):
+    """:func:`correlate` on the calling thread only (one chunk): the same result, bit for bit.
+
+    For small particle sets: a parallel region costs tens of microseconds to start and, on a
+    machine whose other cores are busy, can wait a whole scheduler time slice (~10 ms) for a
+    worker thread.
+    """
+    n_part = poses.shape[0]
+    n = 2 * search + 1
+    width = acc.shape[2]
+    _score_chunk(0, 0, n_part, poses, points, occ, occ.reshape(-1), x0, y0, res, yaw_offsets,
+                 search, rank, acc, base, best, points.shape[0], occ.shape[0], occ.shape[1],
+                 yaw_offsets.shape[0], n, width, width // 8)
+
+
+@njit(cache=True)
 def _score_chunk(ch, p0, p1, poses, points, occ, flat, x0, y0, res, yaw_offsets, search, rank,
                  acc, base, best, n_pts, n_rows, n_cols, n_yaw, n, width, n_words):
     """Particles ``p0..p1-1`` with the buffer rows of chunk ``ch`` (see :func:`correlate`)."""

@@ -86,6 +86,7 @@ def one_per_chunk(obs: CorrelationObservation) -> CorrelationObservation:
     """One particle per work-buffer row, so that after a call (with one yaw candidate) the
     buffer ``obs._acc[p]`` holds every offset's score of particle ``p``."""
     obs.chunks_per_thread = 10**6
+    obs.params.parallel_min_particles = 1
     return obs
 
 
@@ -336,9 +337,12 @@ def test_identical_with_one_and_two_threads_and_any_chunking():
     old = numba.get_num_threads()
     out = []
     try:
-        for nt, per_thread in ((1, 4), (2, 4), (1, 1), (2, 1000), (2, 3)):
+        # one thread, the parallel kernel with any chunking, and the serial kernel on 2 threads
+        for nt, per_thread, min_parallel in ((1, 4, 1), (2, 4, 1), (1, 1, 1), (2, 1000, 1),
+                                             (2, 3, 1), (2, 4, 10**6)):
             numba.set_num_threads(nt)
             obs.chunks_per_thread = per_thread  # chunking of the particles must not matter either
+            obs.params.parallel_min_particles = min_parallel
             p, lw = poses.copy(), np.zeros(len(poses))
             obs.update(p, lw, scan_of(points), MapView(geom, occ))
             out.append((p, lw))
