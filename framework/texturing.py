@@ -13,8 +13,12 @@ every used stereo frame it
 
 The cloud is voxel-downsampled *as it accumulates*: each point is added to the running mean
 (position and colour) of its ``voxel_size`` voxel in a hash table (a numba kernel), so memory is
-bounded by the number of occupied voxels, not the number of frames; the result equals
-``voxel_down_sample`` of all points at once (with voxels anchored at the world origin).
+bounded by the number of occupied voxels, not the number of frames (and by ``max_cloud_voxels``,
+beyond which the voxels double in size); the result equals ``voxel_down_sample`` of all points at
+once (with voxels anchored at the world origin). It is written as an Open3D point cloud.
+
+Reading, matching and painting overlap in three threads (``pipeline=True``); every component is
+still called from a single thread in frame order, so the result does not depend on it.
 
 :func:`write_texture_outputs` writes the run directory's texture files and :func:`texture_metrics`
 scores a texture against a simulator's true ground texture.
@@ -134,6 +138,8 @@ def _voxel_insert(table, n_used, max_used, mult, shift, pts, cols, keep, inv_vox
             prev_key = key
             prev_h = h
         slot = table[h]
+        if slot["n"] >= 16777216:  # 2^24 points: the mean is settled; uint32 colour sums stay exact
+            continue
         slot["x"] += pts[i, 0]
         slot["y"] += pts[i, 1]
         slot["z"] += pts[i, 2]
@@ -157,6 +163,43 @@ def _voxel_rehash(table, new_table, mult, shift):
         new_table[h] = table[s]
 
 
+@njit(cache=True, nogil=True)
+def _voxel_coarsen(table, new_table, mult, shift):
+    """Merge each 2x2x2 block of voxels into one voxel of twice the size; returns the count."""
+    mask = new_table.shape[0] - 1
+    off = 1 << 20
+    m21 = (1 << 21) - 1
+    n_used = 0
+    for s in range(table.shape[0]):
+        key = table[s]["key"]
+        if key == -1:
+            continue
+        ix = ((key >> 42) & m21) - off
+        iy = ((key >> 21) & m21) - off
+        iz = (key & m21) - off
+        nkey = (((ix >> 1) + off) << 42) | (((iy >> 1) + off) << 21) | ((iz >> 1) + off)  # floor(i/2)
+        h = np.int64((np.uint64(nkey) * mult) >> shift)
+        while True:
+            kk = new_table[h]["key"]
+            if kk == nkey:
+                break
+            if kk == -1:
+                new_table[h]["key"] = nkey
+                n_used += 1
+                break
+            h = (h + 1) & mask
+        a = new_table[h]
+        b = table[s]
+        a["x"] += b["x"]
+        a["y"] += b["y"]
+        a["z"] += b["z"]
+        a["r"] += b["r"]
+        a["g"] += b["g"]
+        a["b"] += b["b"]
+        a["n"] += b["n"]
+    return n_used
+
+
 def _empty_table(cap: int) -> np.ndarray:
     table = np.zeros(cap, dtype=SLOT)
     table["key"] = -1
@@ -168,12 +211,20 @@ class VoxelCloud:
 
     Memory is ``O(occupied voxels)`` (a 48-byte slot each, load factor <= 1/2). Voxels are anchored
     at the world origin; coordinates beyond ``+-2^20 * voxel_size`` are dropped (and counted).
+    When more than ``max_voxels`` are occupied after an :meth:`add`, the voxel size doubles and the
+    cloud is merged into the coarser voxels (exactly what downsampling every point at the larger
+    size gives, as the grids nest), so memory stays bounded on any drive; ``coarsened`` counts it.
     """
 
-    def __init__(self, voxel_size: float, capacity: int = 1 << 18):
+    def __init__(self, voxel_size: float, capacity: int = 1 << 18, max_voxels: int | None = 4_000_000):
         if not voxel_size > 0:
             raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+        if max_voxels is not None and max_voxels < 1:
+            raise ValueError(f"max_voxels must be positive, got {max_voxels}")
         self.voxel_size = float(voxel_size)
+        self.initial_voxel_size = float(voxel_size)
+        self.max_voxels = max_voxels
+        self.coarsened = 0
         self.n_used = 0
         self.points_added = 0
         self.dropped = 0
@@ -207,6 +258,16 @@ class VoxelCloud:
             if i < n:
                 self._grow()
         self.points_added += int(np.count_nonzero(keep))
+        while self.max_voxels is not None and self.n_used > self.max_voxels:
+            self._coarsen()
+
+    def _coarsen(self) -> None:
+        cap = max(1 << 10, 1 << int(np.ceil(np.log2(2 * self.n_used + 1))))
+        new = _empty_table(cap)
+        self.n_used = int(_voxel_coarsen(self.table, new, _MULT, self._shift(cap)))
+        self.table = new
+        self.voxel_size *= 2.0
+        self.coarsened += 1
 
     def __len__(self) -> int:
         return self.n_used
@@ -296,6 +357,7 @@ def texture_pass(
     voxel_size: float = 0.2,
     cloud_max_range: float | None = None,
     max_frames: int | None = None,
+    max_cloud_voxels: int | None = 4_000_000,
     progress: Callable[[int, int], None] | None = None,
     pipeline: bool = True,
 ) -> TextureOutputs:
@@ -303,6 +365,8 @@ def texture_pass(
 
     Frames outside the trajectory's time span are skipped (counted in ``metrics``), never painted
     at an extrapolated pose. ``progress(i, n)`` is called after frame ``i`` (0-based) of ``n``.
+    The cloud keeps at most about ``max_cloud_voxels`` voxels (~100 bytes each): beyond, its voxel
+    size doubles (reported as ``metrics["voxel_size"]`` and ``"cloud_coarsened"``).
 
     With ``pipeline`` (the default) three stages overlap: a reader thread loads frame ``k+1`` and
     a worker thread transforms, paints and voxelizes frame ``k-1`` while the calling thread runs
@@ -333,7 +397,7 @@ def texture_pass(
     poses = trajectory.interpolate(st.t[idx]) if n else np.zeros((0, 3))
 
     painter.begin(geometry)
-    cloud = VoxelCloud(voxel_size)
+    cloud = VoxelCloud(voxel_size, max_voxels=max_cloud_voxels)
     max_r2 = np.inf if cloud_max_range is None else float(cloud_max_range) ** 2
     frames: list[FrameStats] = []
     points_total = 0
@@ -434,7 +498,9 @@ def texture_pass(
         "every": int(every),
         "points_total": int(points_total),
         "points": int(cpts.shape[0]),
-        "voxel_size": float(voxel_size),
+        "voxel_size": cloud.voxel_size,
+        "voxel_size_requested": float(voxel_size),
+        "cloud_coarsened": int(cloud.coarsened),
         "cloud_max_range": cloud_max_range,
         "cloud_dropped": int(cloud.dropped),
         "painted_cells": int(np.count_nonzero(count)),
@@ -446,7 +512,7 @@ def texture_pass(
     if sequence.truth is not None and sequence.truth.texture is not None:
         metrics.update(texture_metrics(texture, count, tex_geo, sequence.truth))
     return TextureOutputs(texture=texture, count=np.asarray(count, dtype=np.int32), geometry=tex_geo,
-                          cloud_points=cpts, cloud_colors=ccols, voxel_size=float(voxel_size),
+                          cloud_points=cpts, cloud_colors=ccols, voxel_size=cloud.voxel_size,
                           frames=frames, timings=timings, metrics=metrics)
 
 

@@ -78,19 +78,21 @@ def sim_sequence(preset: str):
     return seq, seq.reference
 
 
-def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float]:
-    """(seconds of matcher.compute alone, seconds of read + demosaic + rectify + compute)."""
+def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float, float]:
+    """Seconds of (matcher.compute alone, read + demosaic + rectify + compute, read + the stereo
+    component's whole compute(), i.e. also the reprojection to points)."""
+    import cv2
+
     from pfslam.texturing import read_image
 
     rig = seq.calibration.stereo
-    match = full = 0.0
+    match = full = component = 0.0
     for k in frames:
         t0 = time.perf_counter()
         left = read_image(seq.stereo.left[k], rig, "left")
         right = read_image(seq.stereo.right[k], rig, "right")
+        t_read = time.perf_counter() - t0
         a, b, _ = stereo.prepare(left, right, rig)
-        import cv2
-
         a = a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_BGR2GRAY)
         b = b if b.ndim == 2 else cv2.cvtColor(b, cv2.COLOR_BGR2GRAY)
         t1 = time.perf_counter()
@@ -98,7 +100,10 @@ def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float]:
         t2 = time.perf_counter()
         match += t2 - t1
         full += t2 - t0
-    return match, full
+        t3 = time.perf_counter()
+        stereo.compute(left, right, rig)
+        component += t_read + time.perf_counter() - t3
+    return match, full, component
 
 
 def main() -> int:
@@ -141,11 +146,11 @@ def main() -> int:
 
         texture_pass(seq, traj, geo, stereo, painter, max_frames=1, voxel_size=args.voxel)  # compile
 
-        best_match = best_full = best_pass = np.inf
+        best_match = best_full = best_comp = best_pass = np.inf
         out = None
         for _ in range(args.repeat):
-            m, f = bare_sgbm(seq, stereo, frames)
-            best_match, best_full = min(best_match, m), min(best_full, f)
+            m, f, c = bare_sgbm(seq, stereo, frames)
+            best_match, best_full, best_comp = min(best_match, m), min(best_full, f), min(best_comp, c)
             t0 = time.perf_counter()
             out = texture_pass(seq, traj, geo, stereo, painter, max_frames=len(frames), voxel_size=args.voxel,
                                pipeline=not args.no_pipeline)
@@ -157,9 +162,11 @@ def main() -> int:
               f"{stereo.params.num_disparities} disparities, best of {args.repeat}")
         print(f"bare SGBM (matcher.compute only)           : {best_match:8.3f} s  {1e3 * best_match / n:7.1f} ms/frame")
         print(f"read + demosaic + rectify + SGBM           : {best_full:8.3f} s  {1e3 * best_full / n:7.1f} ms/frame")
+        print(f"read + stereo component (SGBM + 3D points) : {best_comp:8.3f} s  {1e3 * best_comp / n:7.1f} ms/frame")
         print(f"texture pass (everything)                  : {best_pass:8.3f} s  {1e3 * best_pass / n:7.1f} ms/frame")
         print(f"ratio texture pass / bare SGBM             : {best_pass / best_match:8.3f}  (target <= 1.25)")
         print(f"ratio texture pass / read+rectify+SGBM     : {best_pass / best_full:8.3f}")
+        print(f"ratio texture pass / read+stereo component : {best_pass / best_comp:8.3f}")
         print("last pass, per stage (ms/frame): " + ", ".join(
             f"{k[:-2]} {1e3 * tm[k] / n:.1f}" for k in
             ("read_s", "stereo_s", "sgbm_s", "transform_s", "paint_s", "cloud_s")))

@@ -11,11 +11,15 @@ Pipeline of :meth:`SgbmStereo.compute` for one stored image pair:
 3. **Match** with ``cv2.StereoSGBM`` (all of its parameters are exposed) on gray or colour images;
    an optional left-right consistency check runs a second matcher on the horizontally flipped pair
    (opencv-contrib's ``ximgproc`` is not a dependency).
-4. **Reproject** the valid disparities (fixed point / 16; ``d <= min_disparity`` or ``d < 0`` is
-   invalid and masked *before* reprojection) with the rectified projection matrices:
+4. **Reproject** the valid disparities (fixed point / 16; ``d <= min_disparity`` or ``d <= 0``, no
+   finite depth, is invalid and masked *before* reprojection) with the rectified projection matrices:
    ``Z = f_x B / (d + c_x' - c_x)``, ``X = (u - c_x) Z / f_x``, ``Y = (v - c_y) Z / f_y`` -- the
    same as ``cv2.reprojectImageTo3D`` with :func:`q_matrix`, but only for the kept pixels --, keep
    depths in ``[min_depth, max_depth]``, optionally every ``stride``-th pixel.
+
+Defaults suit a driving scene: mode ``3way`` (on two cores about twice as fast as the 5-path
+``sgbm`` mode, and no less accurate on Middlebury), 96 disparities, 5 px blocks, uniqueness 5 %.
+``valid_fraction`` is the share of all pixels of the (rectified) image with a valid disparity.
 
 Points are returned in the rectified left camera frame (OpenCV: x right, y down, z forward) with
 ``camera_from_rectified = R_left^T`` (rectified-left -> raw-left camera), so that

@@ -381,6 +381,24 @@ def test_voxel_cloud_equals_downsampling_everything_at_once():
     assert vc.points_added == 60000 and vc.dropped == 0
 
 
+def test_voxel_cloud_coarsens_to_stay_bounded():
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-20, 20, (40000, 3))
+    cols = rng.integers(0, 256, (40000, 3)).astype(np.uint8)
+    vc = VoxelCloud(0.25, max_voxels=3000)
+    for part in np.array_split(np.arange(40000), 8):
+        vc.add(pts[part], cols[part])
+        assert len(vc) <= 3000
+    assert vc.coarsened >= 1 and vc.voxel_size == 0.25 * 2 ** vc.coarsened
+    assert vc.capacity <= 8192  # the table shrank with the cloud
+    p, c = vc.arrays()
+    u, mp, mc = _voxel_means(pts, cols, vc.voxel_size)  # = downsampling everything at the final size
+    order = np.lexsort(np.floor(p / vc.voxel_size).astype(np.int64).T[::-1])
+    assert p.shape[0] == u.shape[0]
+    np.testing.assert_allclose(p[order], mp, atol=1e-9)
+    np.testing.assert_array_equal(c[order], mc)
+
+
 def test_voxel_cloud_keep_mask_and_out_of_range():
     vc = VoxelCloud(0.1)
     pts = np.array([[0.0, 0.0, 0.0], [1e6, 0.0, 0.0], [0.01, 0.02, 0.03], [5.0, 5.0, 5.0]])
@@ -436,3 +454,25 @@ def test_texture_image_block_means_for_big_maps():
     assert tuple(img[1, 0]) == (150, 0, 0)  # bottom-left block (north up): mean of painted cells
     assert np.all(img[0] == 255) and tuple(img[1, 1]) == (255, 255, 255)
     assert image_step((100, 20000)) == 3 and image_step((10, 10)) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("raw", [False, True], ids=["rectified", "raw-distorted"])
+def test_pass_on_the_simulator_matches_its_true_texture(plugins, tmp_path_factory, raw):
+    """The KAIST-layout simulator, with rectified or raw views (the real YAMLs' distortion and
+    camera rotations): painted with the true trajectory, the texture matches the true one."""
+    pytest.importorskip("pfslam.plugins.datasets.sim")
+    cache = tmp_path_factory.mktemp("sim-cache")
+    ds = plugins.registry.build("dataset", {"name": "sim", "params": {
+        "preset": "tiny", "duration_s": 4.0, "raw_stereo": raw, "cache_dir": str(cache)}})
+    seq = ds.load()
+    assert seq.calibration.stereo.rectified is (not raw) and len(seq.stereo.t) >= 2
+    stereo = plugins.registry.build("stereo", {"name": "sgbm"})
+    painter = plugins.registry.build("texture", {"name": "ground-painter"})
+    out = texture_pass(seq, seq.reference, seq.truth.texture_geometry, stereo, painter)
+    m = out.metrics
+    print(f"sim tiny ({'raw' if raw else 'rectified'} views): colour MAE {m['color_mae']:.1f} over "
+          f"{m['compared_cells']} cells, valid disparity {100 * m['valid_fraction_mean']:.1f}%")
+    assert m["compared_cells"] > 5000
+    # 13.2 / 13.3 measured; painting with the pose shifted 0.4 m (or turned 0.6 degrees) gives 15+
+    assert m["color_mae"] < 14.5

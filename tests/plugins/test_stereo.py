@@ -165,20 +165,21 @@ def _middlebury(shared_data: Path, name: str):
     return lg, rg, gt
 
 
-def reference_sgbm(n: int, **extra) -> SgbmStereo:
-    return make(mode="sgbm", num_disparities=n, block_size=5, p1=8 * 25, p2=32 * 25, disp12_max_diff=1,
+def reference_sgbm(n: int, mode: str = "sgbm", **extra) -> SgbmStereo:
+    return make(mode=mode, num_disparities=n, block_size=5, p1=8 * 25, p2=32 * 25, disp12_max_diff=1,
                 uniqueness_ratio=10, speckle_window_size=100, speckle_range=2, **extra)
 
 
 @pytest.mark.data
+@pytest.mark.parametrize("mode", ["sgbm", "3way"])
 @pytest.mark.parametrize("name", ["tsukuba", "teddy"])
-def test_middlebury_bad_pixels_no_worse_than_reference(shared_data, name):
+def test_middlebury_bad_pixels_no_worse_than_reference(shared_data, name, mode):
     lg, rg, gt = _middlebury(shared_data, name)
     ref = REFERENCE[name]
     h, w = lg.shape
-    res = reference_sgbm(ref["n"]).compute(lg, rg, rectified_rig(w, h))
+    res = reference_sgbm(ref["n"], mode).compute(lg, rg, rectified_rig(w, h))
     bad1, bad2, invalid = _bad_pixels(res.disparity, gt)
-    print(f"{name}: bad>1px {100 * bad1:.2f}% (ref {100 * ref['bad1']:.1f}%), bad>2px {100 * bad2:.2f}%, "
+    print(f"{name} ({mode}): bad>1px {100 * bad1:.2f}% (ref {100 * ref['bad1']:.1f}%), bad>2px {100 * bad2:.2f}%, "
           f"invalid among GT-valid {100 * invalid:.2f}% (ref {100 * ref['invalid']:.1f}%)")
     assert bad1 <= ref["bad1"] + 0.005
     assert bad2 < bad1
