@@ -280,10 +280,13 @@ def test_missing_file_and_no_laser(tmp_path):
 
 
 def test_unknown_param_is_a_config_error(plugins):
-    with pytest.raises(ConfigError, match=r"dataset.params.odometry_nois: unknown key"):
+    # (how the registry quotes the key path is the registry's business: match the tail only)
+    with pytest.raises(ConfigError, match=r"\.odometry_nois: unknown key$"):
         plugins.registry.params("dataset", "carmen", {"path": "x", "odometry_nois": {}})
-    with pytest.raises(ConfigError, match=r"dataset.params.odometry_noise.scael: unknown key"):
+    with pytest.raises(ConfigError, match=r"\.odometry_noise\.scael: unknown key$"):
         plugins.registry.params("dataset", "carmen", {"path": "x", "odometry_noise": {"scael": 1}})
+    with pytest.raises(ConfigError, match=r"\.odometry: Input should be 'raw' or 'logged'"):
+        plugins.registry.params("dataset", "carmen", {"path": "x", "odometry": "corrected"})
 
 
 # --------------------------------------------------------------------------- time stamps
