@@ -2,7 +2,8 @@
 its ground truth, and the ``pfslam simulate`` command.
 
 A vehicle with the real KAIST sensor calibration drives a route through a world of city blocks
-(streets with lane markings, sidewalks, buildings with textured facades, parked vehicles, poles):
+(streets with lane markings, sidewalks, buildings with textured facades, parked vehicles, poles,
+street trees, kiosks):
 
 * wheel encoders: cumulative counts at 100 Hz, 4096 per revolution, with a wheel-diameter error
   and slip;
@@ -38,12 +39,20 @@ from pydantic import Field, ValidationError
 from pfslam import hookimpl
 from pfslam.components import Component, Params as ComponentParams
 from pfslam.errors import ConfigError, DataError
-from pfslam.plugins.datasets.sim_sensors import NoiseTerms
+from pfslam.plugins.datasets.sim_sensors import PROFILES, NoiseTerms
 from pfslam.types import GroundTruth, Sequence
 
 CACHE_ENV = "PFSLAM_CACHE_DIR"
 GEN_FIELDS = ("preset", "seed", "noise", "noise_terms", "stereo_rate_hz", "raw_stereo",
               "duration_s", "truth_resolution", "texture_resolution")
+
+
+_NOISE_TERMS_HELP = (
+    "override single noise terms (null = the profile's value; sources in "
+    "pfslam.plugins.datasets.sim_sensors.NoiseTerms): " + "; ".join(
+        f"{k} (kaist {PROFILES['kaist'][k]:g}, degraded {PROFILES['degraded'][k]:g})"
+        for k in NoiseTerms.model_fields)
+)
 
 
 def default_cache_dir() -> Path:
@@ -70,8 +79,7 @@ class SimDataset(Component):
             "~0.5 m/km dead-reckoning drift), degraded (MEMS gyro, 1 % wheel error and slip: "
             "metres per km), none (ideal sensors)")
         noise_terms: NoiseTerms = Field(
-            default_factory=NoiseTerms, description="override single noise terms of the profile "
-            "(see `pfslam config defaults dataset sim`)")
+            default_factory=NoiseTerms, description=_NOISE_TERMS_HELP)
         stereo_rate_hz: float | None = Field(
             None, ge=0.0, le=20.0, description="stereo pairs per second; 0 = no stereo; default: "
             "the preset's (tiny 0.5, city-loop 0.5, kaist-length 0)")

@@ -43,7 +43,7 @@ from pfslam.types import (
     wrap_angle,
 )
 
-SIM_VERSION = "1"
+SIM_VERSION = "2"
 T0_NS = 1_544_582_648_000_000_000  # a KAIST-like epoch (the sample stereo pair is 1544582648.7 s)
 ENCODER_PERIOD_NS = 10_000_000  # 100 Hz
 FOG_PERIOD_NS = 1_000_000  # 1 kHz
@@ -346,8 +346,9 @@ def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report
         results.save_npy(gt / "occupancy.npy", occ)
         results.write_json(gt / "occupancy.json", {
             **occ_geo.to_dict(), "frame": "world",
-            "what": "true occupancy: cells that overlap the footprint of a building, parked vehicle "
-                    "or pole (every solid reaches from the ground into the lidar's height range); "
+            "what": "true occupancy: cells that overlap the footprint of a solid (building, kiosk, "
+                    "parked vehicle, pole, tree trunk or canopy; each one spans heights the lidar "
+                    "sees, the canopies 2.2-7.3 m); "
                     "cell (row, col) covers x0 + col*res .. and y0 + row*res .., row 0 = lowest y"})
         results.save_png(gt / "occupancy.png", np.where(occ[::-1], 0, 255).astype(np.uint8))
         steps.advance()

@@ -31,6 +31,7 @@ from pfslam.plugins.datasets.sim_world import (
     PARKING,
     PLAZA,
     POLE,
+    TREE,
     ROAD_HALF,
     ROOF,
     SIDEWALK,
@@ -368,6 +369,14 @@ def object_rgb(cls, kind, u, z, fp, rgb, rgb2, par, face):
         if 0.58 * h < z < 0.94 * h and _frac(u / 1.4) > 0.12:
             return rgb2[0] * k, rgb2[1] * k, rgb2[2] * k
         return rgb[0] * k, rgb[1] * k, rgb[2] * k
+    if cls == TREE:
+        seed = np.int64(par[P_SEED])
+        if kind != ROOF and z < par[P_GF_H]:  # trunk (for tops / bottoms z is y)
+            k = 1.0 + 0.15 * _oct(u, z, 0.1, seed, fp) + 0.1 * _oct(u, z, 0.03, seed + 1, fp)
+            return rgb2[0] * k, rgb2[1] * k, rgb2[2] * k
+        k = (1.0 + 0.25 * _oct(u, z, 0.6, seed + 2, fp) + 0.3 * _oct(u, z, 0.15, seed + 3, fp)
+             + 0.25 * _oct(u, z, 0.04, seed + 4, fp))
+        return rgb[0] * k, rgb[1] * k * (1.0 + 0.1 * _oct(u, z, 1.0, seed + 5, fp)), rgb[2] * k
     if cls == POLE:
         seed = np.int64(par[P_SEED])
         k = 1.0 + 0.1 * _oct(u, z, 0.2, seed, fp) + 0.08 * _oct(u, z, 0.03, seed + 1, fp)
@@ -440,7 +449,7 @@ def shade_rays(ox, oy, oz, dirs, t_hit, prim, pix_angle, tri_kind, tri_obj, obj_
             else:
                 cosi = abs(dz) / nrm
                 face = 0
-                ndots = _SZ
+                ndots = _SZ if dz < 0 else -_SZ  # a top seen from above, or a bottom from below
                 uu = x
                 vv = y
             fp = dist * pix_angle[i] / max(cosi, 0.08)

@@ -1,8 +1,8 @@
 """The simulator's world: a grid of city blocks with streets, buildings and street clutter.
 
-Everything solid is an axis-aligned box standing on the ground plane ``z = 0`` (buildings, parked
-vehicles, poles), so the true occupancy is the union of the box footprints and can be rasterized
-exactly. The world is turned into one triangle mesh for Open3D's ``RaycastingScene``; every
+Everything solid is an axis-aligned box (buildings, parked vehicles, poles, kiosks, tree trunks
+standing on the ground plane ``z = 0``; tree canopies from 2.4 m up), so the true occupancy is the
+union of the box footprints and can be rasterized exactly. The world is turned into one triangle mesh for Open3D's ``RaycastingScene``; every
 triangle carries a *kind* (ground / wall facing x / wall facing y / roof) and an *object id* whose
 style (colours, window layout, facade pattern) the shading kernels in ``sim_paint`` use.
 
@@ -29,7 +29,7 @@ LANE_OFFSET = 1.7
 # triangle kinds
 GROUND, WALL_X, WALL_Y, ROOF = 0, 1, 2, 3
 # object classes
-BUILDING, VEHICLE, POLE = 0, 1, 2
+BUILDING, VEHICLE, POLE, TREE = 0, 1, 2, 3
 # facade patterns
 STUCCO, BRICK, CURTAIN, PANELS = 0, 1, 2, 3
 # block ground materials
@@ -68,7 +68,7 @@ class World:
     bounds: tuple[float, float, float, float]  # xmin, xmax, ymin, ymax of the built area
     boxes: np.ndarray  # (K, 6) xmin, ymin, xmax, ymax, zmin, zmax
     box_obj: np.ndarray  # (K,) int32 object id
-    obj_class: np.ndarray  # (O,) int8 BUILDING / VEHICLE / POLE
+    obj_class: np.ndarray  # (O,) int8 BUILDING / VEHICLE / POLE / TREE
     obj_rgb: np.ndarray  # (O, 3) float64 main colour
     obj_rgb2: np.ndarray  # (O, 3) float64 secondary colour (glass)
     obj_par: np.ndarray  # (O, N_PAR) float64 style parameters
@@ -85,7 +85,8 @@ class World:
         """``(vertices (V,3) f32, triangles (T,3) u32, tri_kind (T,) i8, tri_obj (T,) i32)``.
 
         Triangle 0 and 1 are the ground plane (extending 1 km beyond the built area); then ten
-        triangles per box (four walls, a roof; boxes stand on the ground, so no bottom).
+        triangles per box (four walls, the top), and two more (the bottom) for the boxes that do
+        not stand on the ground.
         """
         x0, x1, y0, y1 = self.bounds
         m = 1000.0
@@ -104,15 +105,20 @@ class World:
             [1, 2, 6], [1, 6, 5],  # x = xmax face
             [2, 3, 7], [2, 7, 6],  # y = ymax face
             [3, 0, 4], [3, 4, 7],  # x = xmin face
-            [4, 5, 6], [4, 6, 7],  # roof
+            [4, 5, 6], [4, 6, 7],  # top
         ], dtype=np.int64)
         kinds = np.array([WALL_Y, WALL_Y, WALL_X, WALL_X, WALL_Y, WALL_Y, WALL_X, WALL_X, ROOF, ROOF],
                          dtype=np.int8)
-        tris = (local[None, :, :] + 4 + 8 * np.arange(k)[:, None, None]).reshape(-1, 3)
+        base = 4 + 8 * np.arange(k)
+        tris = (local[None, :, :] + base[:, None, None]).reshape(-1, 3)
+        up = np.flatnonzero(za > 0.0)
+        bottom = (np.array([[0, 2, 1], [0, 3, 2]], dtype=np.int64)[None] + base[up, None, None]).reshape(-1, 3)
         verts = np.concatenate([gv, corners.reshape(-1, 3)], axis=0)
-        tri = np.concatenate([gt, tris], axis=0)
-        tri_kind = np.concatenate([np.array([GROUND, GROUND], np.int8), np.tile(kinds, k)])
-        tri_obj = np.concatenate([np.array([-1, -1], np.int32), np.repeat(self.box_obj, 10)])
+        tri = np.concatenate([gt, tris, bottom], axis=0)
+        tri_kind = np.concatenate([np.array([GROUND, GROUND], np.int8), np.tile(kinds, k),
+                                   np.full(2 * len(up), ROOF, np.int8)])
+        tri_obj = np.concatenate([np.array([-1, -1], np.int32), np.repeat(self.box_obj, 10),
+                                  np.repeat(self.box_obj[up], 2)])
         return verts.astype(np.float32), tri.astype(np.uint32), tri_kind, tri_obj.astype(np.int32)
 
     # ------------------------------------------------------------------ truth rasters
@@ -133,9 +139,10 @@ class World:
         return occ
 
     def footprint_centers(self, geometry: GridGeometry) -> np.ndarray:
-        """Bool grid: cells whose centre lies inside a box footprint (ground hidden there)."""
+        """Bool grid: cells whose centre lies inside the footprint of a box standing on the ground
+        (the ground is hidden there; under a tree canopy it is not)."""
         m = np.zeros(geometry.shape, dtype=bool)
-        _rasterize(m, self.boxes, geometry, centers=True)
+        _rasterize(m, self.boxes[self.boxes[:, 4] <= 0.0], geometry, centers=True)
         return m
 
     def summary(self) -> dict:
@@ -147,6 +154,7 @@ class World:
             "buildings": int(np.sum(cls == BUILDING)),
             "vehicles": int(np.sum(cls == VEHICLE)),
             "poles": int(np.sum(cls == POLE)),
+            "trees": int(np.sum(cls == TREE)),
             "boxes": int(self.boxes.shape[0]),
         }
 
@@ -197,10 +205,11 @@ class _Builder:
         self.obj_par.append(np.asarray(par, dtype=np.float64))
         return len(self.obj_class) - 1
 
-    def box(self, obj: int, xa: float, ya: float, xb: float, yb: float, h: float) -> None:
-        if xb - xa < 0.05 or yb - ya < 0.05 or h <= 0.05:
+    def box(self, obj: int, xa: float, ya: float, xb: float, yb: float, h: float,
+            z0: float = 0.0) -> None:
+        if xb - xa < 0.05 or yb - ya < 0.05 or h - z0 <= 0.05:
             return
-        self.boxes.append([xa, ya, xb, yb, 0.0, h])
+        self.boxes.append([xa, ya, xb, yb, z0, h])
         self.box_obj.append(obj)
 
     # ------------------------------------------------------------------ objects
@@ -346,6 +355,21 @@ class _Builder:
         s = 0.125
         self.box(obj, x - s, y - s, x + s, y + s, h)
 
+    def tree(self, x: float, y: float) -> None:
+        rng = self.rng
+        par = np.zeros(N_PAR)
+        par[P_SEED] = float(rng.integers(1, 2**31 - 1))
+        z0 = float(rng.uniform(2.2, 2.8))
+        par[P_GF_H] = z0  # where the canopy starts
+        top = z0 + float(rng.uniform(2.5, 4.5))
+        par[P_HEIGHT] = top
+        leaf = np.array([0.20, 0.36, 0.14]) * rng.uniform(0.8, 1.2, 3)
+        obj = self.new_object(TREE, leaf, (0.30, 0.22, 0.15), par)
+        t = 0.18
+        self.box(obj, x - t, y - t, x + t, y + t, z0 + 0.3)
+        r = float(rng.uniform(1.2, 1.7))
+        self.box(obj, x - r, y - r, x + r, y + r, top, z0)
+
     def street_side(self, along: str, c_line: float, a: float, b: float) -> None:
         """Parked vehicles and poles along one street segment [a, b] (both sides)."""
         rng = self.rng
@@ -366,13 +390,31 @@ class _Builder:
             # street lights on the sidewalk
             x = a + float(rng.uniform(2.0, 15.0))
             c = c_line + sign * (ROAD_HALF + 0.7)
+            poles = []
             while x < b - 2.0:
                 h = float(rng.uniform(7.0, 9.0))
-                if along == "x":
-                    self.pole(x, c, h)
-                else:
-                    self.pole(c, x, h)
+                self.pole(*((x, c) if along == "x" else (c, x)), h)
+                poles.append(x)
                 x += float(rng.uniform(25.0, 35.0))
+            # a row of street trees on some sides, clear of the lights
+            if rng.random() < 0.45:
+                c = c_line + sign * (ROAD_HALF + 1.9)
+                x = a + float(rng.uniform(1.0, 6.0))
+                while x < b - 2.0:
+                    if not poles or min(abs(x - q) for q in poles) > 2.5:
+                        self.tree(*((x, c) if along == "x" else (c, x)))
+                    x += float(rng.uniform(7.0, 12.0))
+            # now and then a kiosk or bus shelter at the back of the sidewalk
+            if rng.random() < 0.3 and b - a > 20.0:
+                L, W = float(rng.uniform(2.5, 4.0)), float(rng.uniform(1.3, 2.0))
+                x = float(rng.uniform(a + 2.0, b - 2.0 - L))
+                c = c_line + sign * (ROAD_HALF + SIDEWALK - 0.3 - W / 2)
+                obj = self.building_style(2.6)
+                h = float(rng.uniform(2.4, 2.9))
+                if along == "x":
+                    self.box(obj, x, c - W / 2, x + L, c + W / 2, h)
+                else:
+                    self.box(obj, c - W / 2, x, c + W / 2, x + L, h)
 
 
 def build_world(spec: WorldSpec, seed: int) -> World:
