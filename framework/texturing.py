@@ -646,6 +646,14 @@ def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray) -> Non
     o3d = open3d()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if len(points) == 0 and path.suffix.lower() == ".ply":  # Open3D refuses to write no points
+        header = ("ply\nformat binary_little_endian 1.0\nelement vertex 0\n"
+                  + "".join(f"property double {a}\n" for a in "xyz")
+                  + "".join(f"property uchar {c}\n" for c in ("red", "green", "blue"))
+                  + "end_header\n")
+        with results.atomic_open(path, "wb") as f:
+            f.write(header.encode("ascii"))
+        return
     pc = o3d.geometry.PointCloud()
     pc.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64))
     pc.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64) / 255.0)

@@ -2,7 +2,7 @@
 
     python tools/bench_texture.py                      # the KAIST sample pair as an N-frame drive
     python tools/bench_texture.py --frames 20 --repeat 3
-    python tools/bench_texture.py --source sim --preset <name>   # a simulated sequence, if available
+    python tools/bench_texture.py --source sim --preset tiny --sim-rate 2   # simulated frames
 
 "bare SGBM" is ``cv2.StereoSGBM.compute`` (the ``sgbm`` component's matcher, same parameters) on
 the frames' demosaiced, rectified gray images, i.e. the disparity alone. The texture pass is
@@ -67,11 +67,12 @@ def kaist_sample_sequence(frames: int, work: Path, speed: float = 5.0, fps: floa
     return seq, traj
 
 
-def sim_sequence(preset: str):
+def sim_sequence(preset: str, rate: float | None):
     from pfslam.manager import load_plugins
 
     plugins = load_plugins(autoload=False)
-    ds = plugins.registry.build("dataset", {"name": "sim", "params": {"preset": preset}})
+    params = {"preset": preset} if rate is None else {"preset": preset, "stereo_rate_hz": rate}
+    ds = plugins.registry.build("dataset", {"name": "sim", "params": params})
     seq = ds.load()
     if seq.stereo is None or seq.reference is None:
         sys.exit(f"sim preset {preset!r} has no stereo frames or no true trajectory")
@@ -109,7 +110,8 @@ def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--source", choices=("kaist-sample", "sim"), default="kaist-sample")
-    ap.add_argument("--preset", default="city-loop", help="sim preset (with --source sim)")
+    ap.add_argument("--preset", default="tiny", help="sim preset (with --source sim)")
+    ap.add_argument("--sim-rate", type=float, default=2.0, help="sim stereo pairs per second")
     ap.add_argument("--frames", type=int, default=12, help="frames to use")
     ap.add_argument("--repeat", type=int, default=2, help="runs of each; the best is reported")
     ap.add_argument("--voxel", type=float, default=0.2, help="cloud voxel size (m)")
@@ -132,7 +134,7 @@ def main() -> int:
         if args.source == "kaist-sample":
             seq, traj = kaist_sample_sequence(args.frames, work)
         else:
-            seq, traj = sim_sequence(args.preset)
+            seq, traj = sim_sequence(args.preset, args.sim_rate)
         rng = np.random.default_rng(0)
         stereo = SgbmStereo(SgbmStereo.Params(mode=args.mode), rng=rng)
         painter = GroundPainter(GroundPainter.Params(), rng=rng)

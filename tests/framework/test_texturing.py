@@ -341,6 +341,18 @@ def test_write_outputs(street, tmp_path):
     assert top is not None and top.shape[0] > 10 and top.shape[1] > 10 and top.max() > 0
 
 
+def test_no_frame_inside_the_trajectory(street, tmp_path):
+    seq, traj, _, _, _ = street
+    later = Trajectory(t=traj.t + 10**12, poses=traj.poses)
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
+    out = texture_pass(seq, later, TRUTH_GEO, stereo, painter)
+    assert out.metrics["frames"] == 0 and out.metrics["frames_skipped_outside_trajectory"] == 7
+    assert out.count.sum() == 0 and out.cloud_points.shape == (0, 3)
+    m = write_texture_outputs(tmp_path, out, None, later)
+    assert m["points"] == 0 and (tmp_path / "cloud.ply").read_bytes().startswith(b"ply\n")
+
+
 def test_missing_image_names_the_file(tmp_path):
     seq, traj = street_sequence(tmp_path, n_frames=2, extra_outside=False)
     seq.stereo.left[1].unlink()
