@@ -5,6 +5,15 @@ that fall on occupied cells, maximised over a window of cell offsets (and option
 around each particle's pose. The best offset refines the particle's pose (x, y by whole cells,
 yaw by the yaw step); ties go to the offset nearest zero (see ``kernels.candidate_ranks``).
 
+Refinement. Whole-cell moves at every scan (100 Hz on KAIST) are biased: along a wall the score
+is flat except for the few points at the edge of the mapped part, which favour the offsets that
+pull the particle back onto the mapped part (and the map, built from the refined pose, follows).
+A particle therefore moves only when its best offset beats its own pose by ``refine_min_gain``
+hits; every particle is weighted by the best score of its window (a smoothed likelihood). On the
+simulator's city-loop (degraded noise, 100 particles, update on every scan) the ATE was 1.9 m
+with the default 20, 1.7-1.9 m with ``refine: false``, 11-12 m with a gain of 3 (dead
+reckoning: 5.2 m).
+
 Temperature. The score is a count of endpoints (a KAIST scan has up to 286), so ``exp(score)``
 (temperature 1, the course's choice) makes one particle take all the weight whenever it hits a
 single wall cell more than the others. On city scans of ~260 points, the best scores of 100
@@ -64,7 +73,14 @@ class CorrelationObservation(Component):
                         "endpoints on occupied cells: a particle 5 hits better gets e x the weight",
         )
         refine: bool = Field(
-            True, description="move each particle by its best offset (else only weight it)",
+            True, description="move each particle by its best offset (else only weight it, by "
+                              "the best score of the window)",
+        )
+        refine_min_gain: int = Field(
+            20, ge=1,
+            description="move a particle only if its best offset scores at least this many hits "
+                        "more than its pose: along a wall the score is flat but for the points at "
+                        "the map's edge, which otherwise drag particles back a cell per scan",
         )
         parallel_min_particles: int = Field(
             256, ge=1,
@@ -101,7 +117,7 @@ class CorrelationObservation(Component):
         self.chunks_per_thread = 4
         self._acc = np.zeros((0, n, self.width), dtype=np.int32)
         self._base = np.zeros((0, 0), dtype=np.int64)
-        self._best = np.zeros((0, 4), dtype=np.int32)
+        self._best = np.zeros((0, 5), dtype=np.int32)
 
     def _parallel(self, n_particles: int) -> bool:
         return n_particles >= self.params.parallel_min_particles and numba.get_num_threads() > 1
@@ -116,11 +132,12 @@ class CorrelationObservation(Component):
             self._base = np.zeros((max(chunks, self._base.shape[0]),
                                    max(n_points, self._base.shape[1])), dtype=np.int64)
         if self._best.shape[0] < n_particles:
-            self._best = np.zeros((n_particles, 4), dtype=np.int32)
+            self._best = np.zeros((n_particles, 5), dtype=np.int32)
         return self._acc[:chunks], self._base[:chunks], self._best[:n_particles]
 
     def score(self, poses: np.ndarray, scan: Scan, view: MapView) -> np.ndarray:
-        """``(N, 4)`` int32 ``(best score, yaw index, dy, dx)`` per particle, without side effects.
+        """``(N, 5)`` int32 ``(best score, yaw index, dy, dx, score at the pose itself)`` per
+        particle, without side effects.
 
         The returned array is a work buffer: valid until the next call.
         """
@@ -143,7 +160,7 @@ class CorrelationObservation(Component):
             return
         best = self.score(poses, scan, view)
         apply_best(poses, log_weights, best, self.yaw_offsets, float(view.geometry.resolution),
-                   self.inv_temperature, bool(self.params.refine))
+                   self.inv_temperature, bool(self.params.refine), int(self.params.refine_min_gain))
 
 
 class NoObservation(Component):

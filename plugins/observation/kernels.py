@@ -83,10 +83,11 @@ def buffer_width(search: int) -> int:
 
 @njit(cache=True, parallel=True)
 def correlate(poses, points, occ, x0, y0, res, yaw_offsets, search, rank, acc, base, best):
-    """Score every particle over the offset window; write ``best[p] = (score, j, dy, dx)``.
+    """Score every particle over the offset window; write ``best[p] = (score, j, dy, dx, zero)``
+    (the best candidate, and the score of the particle's own pose: zero offset, middle yaw).
 
     Work buffers (kept by the caller, reused): ``acc`` ``(C, 2S+1, buffer_width(S))`` int32 and
-    ``base`` ``(C, >=K)`` int64, one row per *chunk* of particles; output ``best`` ``(>=N, 4)``
+    ``base`` ``(C, >=K)`` int64, one row per *chunk* of particles; output ``best`` ``(>=N, 5)``
     int32. The ``C`` chunks (contiguous particle ranges) run in parallel, each reusing its own
     buffer rows, which stay in cache. A particle's result depends only on its own pose, never on
     the chunking or on the number of threads.
@@ -139,6 +140,7 @@ def _score_chunk(ch, p0, p1, poses, points, occ, flat, x0, y0, res, yaw_offsets,
         y = poses[p, 1]
         yaw = poses[p, 2]
         best_score = -1
+        zero_score = 0
         best_rank = 1 << 30
         best_j = 0
         best_dy = 0
@@ -184,6 +186,8 @@ def _score_chunk(ch, p0, p1, poses, points, occ, flat, x0, y0, res, yaw_offsets,
                         for b in range(8):
                             acc[ch, iy, 8 * wi + b] += np.int32((w >> np.uint64(8 * b)) & _BYTE)
                         k0 = k1
+            if j == (n_yaw - 1) // 2:
+                zero_score = acc[ch, search, search]
             for iy in range(n):
                 for ix in range(n):
                     sc = acc[ch, iy, ix]
@@ -198,15 +202,22 @@ def _score_chunk(ch, p0, p1, poses, points, occ, flat, x0, y0, res, yaw_offsets,
         best[p, 1] = best_j
         best[p, 2] = best_dy
         best[p, 3] = best_dx
+        best[p, 4] = zero_score
 
 
 @njit(cache=True)
-def apply_best(poses, log_weights, best, yaw_offsets, res, inv_temperature, refine):
-    """Add the best score / temperature to the log weights; move each pose by its best offset."""
+def apply_best(poses, log_weights, best, yaw_offsets, res, inv_temperature, refine, min_gain):
+    """Weight and (optionally) move each particle from its row ``best[p] = (score, j, dy, dx,
+    zero_score)``.
+
+    Every particle is weighted by the best score of its window (a smoothed likelihood). With
+    ``refine`` a particle also moves by its best offset, but only when that scores at least
+    ``min_gain`` more than its current pose (``zero_score``).
+    """
     two_pi = 2.0 * math.pi
     for p in range(poses.shape[0]):
         log_weights[p] += best[p, 0] * inv_temperature
-        if refine:
+        if refine and best[p, 0] - best[p, 4] >= min_gain:
             poses[p, 0] += best[p, 3] * res
             poses[p, 1] += best[p, 2] * res
             off = yaw_offsets[best[p, 1]]

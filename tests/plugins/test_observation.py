@@ -43,10 +43,11 @@ def reference_scores(poses, points, occ, geom, yaw_offsets, search):
 
 def reference_best(scores, search):
     """The tie rule: max score; among equal scores the nearest yaw step to the middle, then the
-    smallest dx^2 + dy^2, then the first in (yaw, dy, dx) order."""
+    smallest dx^2 + dy^2, then the first in (yaw, dy, dx) order. Rows: (score, yaw index, dy, dx,
+    score of the zero offset at the middle yaw)."""
     n_part, n_yaw, n, _ = scores.shape
     mid = (n_yaw - 1) // 2
-    best = np.zeros((n_part, 4), dtype=np.int64)
+    best = np.zeros((n_part, 5), dtype=np.int64)
     for p in range(n_part):
         cands = []
         for j in range(n_yaw):
@@ -55,7 +56,7 @@ def reference_best(scores, search):
                     dy, dx = iy - search, ix - search
                     cands.append((-scores[p, j, iy, ix], abs(j - mid), dy * dy + dx * dx, j, iy, ix))
         neg, _, _, j, iy, ix = min(cands)
-        best[p] = (-neg, j, iy - search, ix - search)
+        best[p] = (-neg, j, iy - search, ix - search, scores[p, mid, search, search])
     return best
 
 
@@ -178,7 +179,8 @@ def test_ties_go_to_the_zero_offset():
         occ = np.full((80, 80), fill, dtype=np.uint8)
         best = obs.score(poses, scan_of(points), MapView(geom, occ))
         np.testing.assert_array_equal(best[:, 0], fill * len(points))
-        np.testing.assert_array_equal(best[:, 1:], 0)
+        np.testing.assert_array_equal(best[:, 1:4], 0)
+        np.testing.assert_array_equal(best[:, 4], fill * len(points))
 
 
 def test_long_scans_unpack_before_byte_lanes_overflow():
@@ -195,18 +197,22 @@ def test_long_scans_unpack_before_byte_lanes_overflow():
 # --------------------------------------------------------------------------- the model
 
 
-def test_update_adds_score_over_temperature_and_moves_pose():
+@pytest.mark.parametrize("min_gain", [1, 3, 10])
+def test_update_adds_score_over_temperature_and_moves_pose(min_gain):
     rng = np.random.default_rng(3)
-    poses, points, occ, geom = random_case(rng, n_part=10, density=0.2)
-    obs = make_obs(search_xy=4, search_yaw_deg=3.0, yaw_steps=5, temperature=2.5)
-    lw = rng.normal(size=10)
+    poses, points, occ, geom = random_case(rng, n_part=40, density=0.2)
+    obs = make_obs(search_xy=4, search_yaw_deg=3.0, yaw_steps=5, temperature=2.5,
+                   refine_min_gain=min_gain)
+    lw = rng.normal(size=40)
     p0, lw0 = poses.copy(), lw.copy()
     ref = reference_best(reference_scores(poses, points, occ, geom, obs.yaw_offsets, 4), 4)
     obs.update(poses, lw, scan_of(points), MapView(geom, occ))
     np.testing.assert_array_equal(lw, lw0 + ref[:, 0] * (1.0 / 2.5))
-    np.testing.assert_array_equal(poses[:, 0], p0[:, 0] + ref[:, 3] * geom.resolution)
-    np.testing.assert_array_equal(poses[:, 1], p0[:, 1] + ref[:, 2] * geom.resolution)
-    dyaw = obs.yaw_offsets[ref[:, 1]]
+    moved = ref[:, 0] - ref[:, 4] >= min_gain
+    assert moved.any() and (~moved).any() or min_gain == 1
+    np.testing.assert_array_equal(poses[:, 0], p0[:, 0] + np.where(moved, ref[:, 3], 0) * geom.resolution)
+    np.testing.assert_array_equal(poses[:, 1], p0[:, 1] + np.where(moved, ref[:, 2], 0) * geom.resolution)
+    dyaw = np.where(moved, obs.yaw_offsets[ref[:, 1]], 0.0)
     expect = np.where(dyaw == 0.0, p0[:, 2], (p0[:, 2] + dyaw + np.pi) % (2 * np.pi) - np.pi)
     np.testing.assert_allclose(poses[:, 2], expect, rtol=0, atol=1e-12)
     assert np.all(poses[:, 2] >= -np.pi) and np.all(poses[:, 2] < np.pi)
