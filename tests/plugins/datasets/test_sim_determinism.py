@@ -14,7 +14,7 @@ def _digest(root: Path) -> dict[str, str]:
 
 
 def test_same_seed_same_bytes_other_seed_other_drive(tmp_path):
-    params = dict(preset="tiny", duration_s=3.0, stereo_rate_hz=1.0)
+    params = dict(preset="tiny", duration_s=2.0, stereo_rate_hz=1.0)
     a = _digest(_gen(tmp_path / "a", seed=5, **params))
     b = _digest(_gen(tmp_path / "b", seed=5, **params))
     assert len(a) > 20 and any(k.startswith("stereo_images/") for k in a)
