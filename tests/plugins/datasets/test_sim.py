@@ -253,3 +253,20 @@ def test_simulate_command(tmp_path, plugins):
                               "--set", "duration_s=100"])
     assert res.exit_code == 2 and "longer than the preset's route" in res.output
     assert not (tmp_path / "y").exists()
+
+
+def test_a_later_detector_is_asked_first_and_can_defer_to_sim(tiny):
+    from pfslam import hookimpl
+    from pfslam.manager import load_plugins
+
+    class Claims:
+        @hookimpl
+        def pfslam_detect_dataset(self, path):
+            return {"name": "mine", "params": {"path": str(path)}} if path.name == "tiny" else None
+
+    p = load_plugins(autoload=False, extra=[Claims()])
+    assert p.hook.pfslam_detect_dataset(path=tiny)["name"] == "mine"
+    assert p.hook.pfslam_detect_dataset(path=tiny.parent) is None  # nobody knows it
+    other = tiny.parent / "elsewhere"
+    other.symlink_to(tiny)
+    assert p.hook.pfslam_detect_dataset(path=other) == {"name": "sim", "params": {"path": str(other)}}
