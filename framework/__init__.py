@@ -1,6 +1,11 @@
 """pfslam: particle-filter SLAM for ground vehicles."""
 
+import os
 from importlib.metadata import PackageNotFoundError, version
+
+# numba's default order tries TBB first and warns when the installed TBB is too old; OpenMP
+# (shipped with numba's wheels) is as fast for our prange kernels. Set before numba is imported.
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
 
 try:
     __version__ = version("pfslam")

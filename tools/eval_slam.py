@@ -1,0 +1,86 @@
+"""Accuracy of pfslam against dead reckoning on the simulator (issue: SLAM core targets).
+
+    python tools/eval_slam.py [--seeds 0 1 2 3] [--profiles degraded kaist] [--preset city-loop]
+                              [--particles 100] [--json out.json] [--set KEY=VALUE ...]
+
+For every noise profile and seed: the same simulated drive (world, route and sensor noise from
+the seed) is run once as dead reckoning (configs/dead-reckoning.yaml) and once with the filter
+(configs/default.yaml), and the table reports ATE RMSE (unaligned: both start at the true first
+pose), the ratio, and the occupied-cell precision / recall of both maps against the true grid.
+Targets: degraded -- filter ATE <= DR/4 and <= 1.0 m; kaist -- filter ATE <= DR + half a cell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from pfslam import config as cfgmod
+from pfslam.manager import load_plugins
+from pfslam.runner import run
+
+
+def one(config: str, profile: str, seed: int, preset: str, particles: int | None, extra: list[str]):
+    overrides = [f"seed={seed}", f"dataset.params.seed={seed}", f"dataset.params.noise={profile}",
+                 f"dataset.params.preset={preset}", "output.map_png=false", *extra]
+    if particles is not None and config == "default":
+        overrides.append(f"particles={particles}")
+    cfg, src = cfgmod.load_config(config, overrides)
+    t0 = time.perf_counter()
+    res = run(cfg, source=src, plugins=load_plugins(), write=False)
+    m = res.metrics
+    return {
+        "ate_rmse": m["accuracy"]["ate"]["rmse"],
+        "ate_aligned_rmse": m["accuracy"].get("ate_aligned", {}).get("rmse"),
+        "precision": m["map_accuracy"]["precision"],
+        "recall": m["map_accuracy"]["recall"],
+        "precision_1cell": m["map_accuracy"]["precision_1cell"],
+        "recall_1cell": m["map_accuracy"]["recall_1cell"],
+        "resolution": m["map"]["resolution"],
+        "loop_s": m["timing"]["loop_s"],
+        "wall_s": time.perf_counter() - t0,
+        "path_m": res.sequence.reference.path_length() if res.sequence.reference is not None else None,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--profiles", nargs="+", default=["degraded", "kaist"])
+    ap.add_argument("--preset", default="city-loop")
+    ap.add_argument("--particles", type=int, default=None)
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="extra filter override")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+
+    rows = []
+    print(f"{'profile':9} {'seed':>4} {'path m':>7} {'DR ATE':>8} {'PF ATE':>8} {'PF/DR':>6} "
+          f"{'DR prec':>7} {'PF prec':>7} {'DR rec':>7} {'PF rec':>7}  target")
+    ok_all = True
+    for profile in args.profiles:
+        for seed in args.seeds:
+            dr = one("dead-reckoning", profile, seed, args.preset, None, [])
+            pf = one("default", profile, seed, args.preset, args.particles, args.sets)
+            ratio = pf["ate_rmse"] / dr["ate_rmse"] if dr["ate_rmse"] > 0 else float("inf")
+            if profile == "degraded":
+                ok = pf["ate_rmse"] <= dr["ate_rmse"] / 4 and pf["ate_rmse"] <= 1.0
+            else:
+                ok = pf["ate_rmse"] <= dr["ate_rmse"] + pf["resolution"] / 2
+            ok_map = pf["precision"] >= dr["precision"] or pf["recall"] >= dr["recall"]
+            ok_all &= ok
+            rows.append({"profile": profile, "seed": seed, "dead_reckoning": dr, "filter": pf,
+                         "ratio": ratio, "ate_target_met": ok, "map_better": ok_map})
+            print(f"{profile:9} {seed:>4} {dr['path_m']:>7.0f} {dr['ate_rmse']:>8.3f} {pf['ate_rmse']:>8.3f} "
+                  f"{ratio:>6.2f} {dr['precision']:>7.3f} {pf['precision']:>7.3f} {dr['recall']:>7.3f} "
+                  f"{pf['recall']:>7.3f}  {'met' if ok else 'NOT met'}", flush=True)
+    if args.json:
+        from pfslam.results import write_json
+
+        write_json(args.json, {"rows": rows, "all_targets_met": ok_all})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
