@@ -103,6 +103,9 @@ class MotionModel(Protocol):
 
 @runtime_checkable
 class ObservationModel(Protocol):
+    """``weights_particles: ClassVar[bool] = False`` marks a model that never weighs (the runner
+    then skips it and counts no weight updates)."""
+
     name: ClassVar[str]
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:

@@ -40,7 +40,7 @@ def format_validation_error(err: ValidationError, prefix: str, source: str | Non
     """One line per field: ``file: key.path: message``."""
     lines = []
     for e in err.errors():
-        loc = ".".join(_key(p) for p in (prefix, *e["loc"]) if p != "")
+        loc = ".".join([prefix] * bool(prefix) + [_key(p) for p in e["loc"]])
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             msg = "unknown key"

@@ -133,6 +133,8 @@ class Filter:
         self.updates = 0
         self.neff_sum = 0.0
         self.last_step_s = 0.0
+        # a model that declares it does not weigh (the `none` model of dead reckoning) is skipped
+        self.weighs = bool(getattr(comps.observation, "weights_particles", True))
 
     # ------------------------------------------------------------------ one scan
     def step(self) -> StepInfo:
@@ -147,7 +149,7 @@ class Filter:
         scan = self.project(int(self.times[k]), self.seq.lidar.ranges[k])
         t2 = time.perf_counter()
         resampled = False
-        if k % self.cfg.update_every == 0 and scan.points.shape[0] > 0:
+        if self.weighs and k % self.cfg.update_every == 0 and scan.points.shape[0] > 0:
             view = c.mapper.view()
             if not view.empty:
                 c.observation.update(p.poses, p.log_weights, scan, view)
