@@ -8,6 +8,10 @@ paint the cell they fall in:
   kept, so the result does not depend on how the points were split into frames);
 * ``latest`` -- the mean colour of the most recent frame that saw the cell.
 
+With ``distance_weight = p > 0`` each point counts ``(1 m / d)^p`` (``d`` its planar distance from
+the vehicle, at least 1 m), so that sharp near views outweigh blurred far ones. ``count`` is always
+the number of points that painted a cell.
+
 Everything is vectorized (``np.bincount`` over the frame's bounding window of cells), no per-point
 Python loop. The grid is the geometry given to :meth:`GroundPainter.begin`, or a finer/coarser grid
 over the same extent when ``resolution`` is set.
