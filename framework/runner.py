@@ -161,6 +161,8 @@ class Filter:
         w = p.weights()
         neff = float(1.0 / np.dot(w, w))
         self.neff_sum += neff
+        # the most likely particle, chosen before resampling equalizes the weights
+        best = p.poses[int(np.argmax(w))].copy()
         if len(p) > 1 and c.resampler.should_resample(w):
             idx = np.asarray(c.resampler.indices(w))
             if idx.shape != (len(p),) or idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= len(p):
@@ -172,7 +174,6 @@ class Filter:
             resampled = True
             self.resamples += 1
         t4 = time.perf_counter()
-        best = p.poses[p.best()].copy()
         c.mapper.update(best, scan)
         t5 = time.perf_counter()
         self.traj[k] = best

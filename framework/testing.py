@@ -261,13 +261,17 @@ def check_stereo(obj: Any, rig) -> StereoResult:
     rng = np.random.default_rng(0)
     tex = (rng.random((h, w + 64)) * 255).astype(np.uint8)
     d = 20
-    left = np.ascontiguousarray(tex[:, d:d + w])
-    right = np.ascontiguousarray(tex[:, :w])
+    # a fronto-parallel plane at disparity d: x_right = x_left - d
+    left = np.ascontiguousarray(tex[:, :w])
+    right = np.ascontiguousarray(tex[:, d:d + w])
     res = obj.compute(np.dstack([left] * 3), np.dstack([right] * 3), rig)
     assert isinstance(res, StereoResult), "compute() must return a StereoResult"
     assert res.points.ndim == 2 and res.points.shape[1] == 3
     assert res.colors.shape == res.points.shape and res.colors.dtype == np.uint8
     assert np.all(np.isfinite(res.points)), "points must be finite (mask invalid disparities)"
+    if res.disparity is not None:
+        med = float(np.nanmedian(res.disparity))
+        assert abs(med - d) < 1.0, f"median disparity {med:.2f} px, expected {d} px"
     return res
 
 
