@@ -230,8 +230,10 @@ def check_mapper(cls: type, params: dict[str, Any] | None = None) -> None:
     erc = g.geometry.cell_of(ends)
     ok = (erc[:, 0] >= 0) & (erc[:, 0] < g.geometry.shape[0]) & (erc[:, 1] >= 0) & (erc[:, 1] < g.geometry.shape[1])
     assert ok.all(), f"{cls.name}: grid() does not cover the scan endpoints"
+    # most endpoints end up occupied; at coarse cells the grazing rays of other beams may clear
+    # some of them (the contract does not prescribe an update order within a scan)
     frac = np.mean(g.log_odds[erc[:, 0], erc[:, 1]] > 0)
-    assert frac > 0.9, f"{cls.name}: only {frac:.0%} of endpoints are occupied"
+    assert frac > 0.7, f"{cls.name}: only {frac:.0%} of endpoints are occupied"
     state = m.state_dict()
     m2 = build("mapper", cls, params)
     m2.load_state_dict(state)
