@@ -1,14 +1,19 @@
-# The built-in default: the KAIST-format simulator's city-loop preset (about 1 km with a loop).
+# The built-in default: the KAIST-format simulator's city-loop preset (about 1 km with a loop),
+# with the real KAIST sensor classes (navigation-grade FOG, calibrated wheel encoders).
 # `pfslam run` with no arguments uses this file; `pfslam config show` prints it with every default.
 seed: 0
 particles: 100
 update_every: 1
 dataset:     {name: sim, params: {preset: city-loop, noise: kaist}}
-motion:      {name: diffdrive-fog}
-observation: {name: correlation}
+# Motion noise matched to a navigation-grade FOG + 4096-tick encoders: larger values let the
+# particles wander in directions the lidar cannot observe at the map's resolution, and the map,
+# built from the best particle, follows them (measured in tools/eval_slam.py).
+motion:      {name: diffdrive-fog, params: {sigma_v: 0.005, sigma_w: 0.0005}}
+observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine_min_gain: 20}}
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}
-mapper:      {name: logodds}
+mapper:      {name: logodds, params: {resolution: 0.25}}
 stereo:      {name: sgbm}
 texture:     {name: ground-painter}
+# the KAIST lidar is rolled 142 deg: its beams sweep up and forward; ground hits lie below 0.5 m
 scan:        {min_range: 1.0, z_min: 0.5, z_max: 30.0}
 output:      {dir: runs}

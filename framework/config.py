@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -48,6 +48,13 @@ class ScanSpec(_Strict):
         description="no-return beams mark free space up to this distance (m); 0 disables",
     )
     beam_stride: int = Field(1, ge=1, description="use every k-th beam")
+    observe_margin: float = Field(
+        0.0, ge=0.0,
+        description="the observation model scores only endpoints at least this far (m) inside the "
+                    "mapped band: range <= max_range - margin and z <= z_max - margin. The edge of "
+                    "the band is the edge of what earlier scans mapped, where points have no map "
+                    "to match yet and drag the correlation backwards; the mapper still uses all",
+    )
 
 
 class OutputSpec(_Strict):
@@ -65,6 +72,9 @@ class RunConfig(_Strict):
     particles: int = Field(100, ge=1, le=1_000_000, description="number of particles")
     update_every: int = Field(1, ge=1, description="weight update on every k-th scan")
     max_scans: int | None = Field(None, ge=1, description="stop after this many scans")
+    map_pose: Literal["best", "mean"] = Field(
+        "best", description="pose that updates the map and the trajectory: the most likely "
+                            "particle, or the weighted mean of all particles")
     dataset: ComponentSpec = ComponentSpec(name="sim", params={"preset": "city-loop"})
     motion: ComponentSpec = ComponentSpec(name="diffdrive-fog")
     observation: ComponentSpec = ComponentSpec(name="correlation")

@@ -15,7 +15,8 @@ from pfslam.types import Calibration, Scan
 class ScanProjector:
     def __init__(self, calibration: Calibration, *, min_range: float = 0.0,
                  max_range: float | None = None, z_min: float | None = None,
-                 z_max: float | None = None, free_range: float = 0.0, beam_stride: int = 1):
+                 z_max: float | None = None, free_range: float = 0.0, beam_stride: int = 1,
+                 observe_margin: float = 0.0):
         lidar = calibration.lidar
         ext = calibration.vehicle_from_lidar
         self.beams = np.arange(0, lidar.n_beams, beam_stride)
@@ -30,6 +31,7 @@ class ScanProjector:
         self.z_min = z_min
         self.z_max = z_max
         self.free_range = float(free_range)
+        self.observe_margin = float(observe_margin)
 
     def __call__(self, t: int, ranges: np.ndarray) -> Scan:
         r = np.asarray(ranges, dtype=np.float64)[self.beams]
@@ -42,6 +44,13 @@ class ScanProjector:
         if self.z_max is not None:
             keep &= pts[:, 2] <= self.z_max
         pts = pts[keep]
+        observe = None
+        if self.observe_margin > 0.0:
+            m = self.observe_margin
+            inner = r[valid][keep] <= self.max_range - m
+            if self.z_max is not None:
+                inner &= pts[:, 2] <= self.z_max - m
+            observe = inner
         if self.free_range > 0.0:
             nr = finite & ((r == self.no_return) | (r > self.max_range))
             free = self.origin3 + self.free_range * self.dirs_v[nr]
@@ -54,4 +63,5 @@ class ScanProjector:
             origin=self.origin,
             free=free2,
             heights=pts[:, 2].copy(),
+            observe=observe,
         )

@@ -90,6 +90,14 @@ def _plugin_of(obj: Any) -> str:
     return getattr(obj, "_pfslam_plugin", type(obj).__module__)
 
 
+def weighted_mean_pose(poses: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted mean of (x, y) and circular mean of yaw."""
+    x = float(np.dot(w, poses[:, 0]))
+    y = float(np.dot(w, poses[:, 1]))
+    yaw = float(np.arctan2(np.dot(w, np.sin(poses[:, 2])), np.dot(w, np.cos(poses[:, 2]))))
+    return np.array([x, y, yaw])
+
+
 def _check_finite(arr: np.ndarray, what: str, component: Any, role: str, k: int) -> None:
     if not np.all(np.isfinite(arr)):
         bad = int(np.count_nonzero(~np.isfinite(arr)))
@@ -123,7 +131,7 @@ class Filter:
         s = cfg.scan
         self.project = ScanProjector(seq.calibration, min_range=s.min_range, max_range=s.max_range,
                                      z_min=s.z_min, z_max=s.z_max, free_range=s.free_range,
-                                     beam_stride=s.beam_stride)
+                                     beam_stride=s.beam_stride, observe_margin=s.observe_margin)
         comps.motion.bind(seq, self.times)
         self.particles = ParticleSet.at(_initial_pose(seq, int(self.times[0])), cfg.particles)
         self.traj = np.zeros((n, 3))
@@ -149,10 +157,11 @@ class Filter:
         scan = self.project(int(self.times[k]), self.seq.lidar.ranges[k])
         t2 = time.perf_counter()
         resampled = False
-        if self.weighs and k % self.cfg.update_every == 0 and scan.points.shape[0] > 0:
+        obs_scan = scan.for_observation() if self.weighs else scan
+        if self.weighs and k % self.cfg.update_every == 0 and obs_scan.points.shape[0] > 0:
             view = c.mapper.view()
             if not view.empty:
-                c.observation.update(p.poses, p.log_weights, scan, view)
+                c.observation.update(p.poses, p.log_weights, obs_scan, view)
                 _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
                 _check_finite(p.poses, "poses", c.observation, "observation", k)
                 p.normalize()
@@ -161,8 +170,12 @@ class Filter:
         w = p.weights()
         neff = float(1.0 / np.dot(w, w))
         self.neff_sum += neff
-        # the most likely particle, chosen before resampling equalizes the weights
-        best = p.poses[int(np.argmax(w))].copy()
+        # the pose that builds the map: the most likely particle (chosen before resampling
+        # equalizes the weights) or the weighted mean of the particles
+        if self.cfg.map_pose == "mean":
+            best = weighted_mean_pose(p.poses, w)
+        else:
+            best = p.poses[int(np.argmax(w))].copy()
         if len(p) > 1 and c.resampler.should_resample(w):
             idx = np.asarray(c.resampler.indices(w))
             if idx.shape != (len(p),) or idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= len(p):

@@ -322,6 +322,14 @@ class Scan:
     origin: np.ndarray  # (2,) lidar position in the vehicle frame
     free: np.ndarray  # (F, 2) points at the free-space distance of no-return beams (may be empty)
     heights: np.ndarray | None = None  # (K,) z of the endpoints in the vehicle frame
+    observe: np.ndarray | None = None  # (K,) bool: endpoints the observation model scores (None: all)
+
+    def for_observation(self) -> "Scan":
+        """The scan restricted to the endpoints the observation model should score."""
+        if self.observe is None:
+            return self
+        return Scan(t=self.t, points=np.ascontiguousarray(self.points[self.observe]), origin=self.origin,
+                    free=self.free, heights=None if self.heights is None else self.heights[self.observe])
 
 
 @dataclass

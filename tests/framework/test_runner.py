@@ -140,3 +140,36 @@ def test_config_file_written_is_resolved(box_plugins, tmp_path):
     run(cfg, source=src, plugins=box_plugins, out_dir=tmp_path / "r", write=True)
     data = yaml.safe_load((tmp_path / "r" / "config.yaml").read_text())
     assert "resolution" in data["mapper"]["params"] and "neff_threshold" in data["resampler"]["params"]
+
+
+def test_map_pose_mean_runs_and_differs(box_plugins, tmp_path):
+    cfg, src = box_cfg(tmp_path, ["max_scans=60"])
+    best = run(cfg, source=src, plugins=box_plugins, write=False)
+    cfg_m, _ = box_cfg(tmp_path, ["max_scans=60", "map_pose=mean"])
+    mean = run(cfg_m, source=src, plugins=box_plugins, write=False)
+    assert mean.metrics["accuracy"]["ate"]["rmse"] < 0.2
+    assert not np.array_equal(best.trajectory.poses, mean.trajectory.poses)
+
+
+def test_weighted_mean_pose_wraps_yaw():
+    from pfslam.runner import weighted_mean_pose
+
+    poses = np.array([[0.0, 0.0, np.pi - 0.01], [2.0, 4.0, -np.pi + 0.01]])
+    m = weighted_mean_pose(poses, np.array([0.5, 0.5]))
+    assert m[0] == pytest.approx(1.0) and m[1] == pytest.approx(2.0)
+    assert abs(abs(m[2]) - np.pi) < 1e-9
+
+
+def test_observe_margin_keeps_inner_points_for_the_observation():
+    from pfslam.geometry import ScanProjector
+    from pfslam.testing import box_sequence
+
+    seq = box_sequence(2)
+    r = seq.lidar.ranges[0].astype(float)
+    proj = ScanProjector(seq.calibration, max_range=20.0, observe_margin=2.0)
+    scan = proj(0, r)
+    obs = scan.for_observation()
+    valid = (r > 0) & (r <= 20.0)
+    assert scan.points.shape[0] == int(valid.sum())  # the mapper still gets every endpoint
+    assert obs.points.shape[0] == int(((r > 0) & (r <= 18.0)).sum())
+    assert ScanProjector(seq.calibration, max_range=20.0)(0, r).for_observation().points.shape[0] == scan.points.shape[0]
