@@ -173,3 +173,32 @@ def test_observe_margin_keeps_inner_points_for_the_observation():
     assert scan.points.shape[0] == int(valid.sum())  # the mapper still gets every endpoint
     assert obs.points.shape[0] == int(((r > 0) & (r <= 18.0)).sum())
     assert ScanProjector(seq.calibration, max_range=20.0)(0, r).for_observation().points.shape[0] == scan.points.shape[0]
+
+
+def test_resampler_returning_bad_indices_names_the_plugin(tmp_path):
+    import types
+
+    from pfslam import hookimpl
+    from pfslam.components import Params as BaseParams
+    from pfslam.components import ResamplerBase
+
+    class Broken(ResamplerBase):
+        name = "broken"
+
+        class Params(BaseParams):
+            neff_threshold: float = 1.0
+
+        def indices(self, weights):
+            return np.arange(weights.shape[0] - 1)  # one short
+
+    mod = types.ModuleType("brokenplugin")
+
+    @hookimpl
+    def pfslam_register_components(registry):
+        registry.add("resampler", Broken)
+
+    mod.pfslam_register_components = pfslam_register_components
+    pl = load_plugins(autoload=False, extra=[box_plugin(), mod])
+    cfg, src = box_cfg(tmp_path, ["resampler.name=broken", "resampler.params={}"])
+    with pytest.raises(PluginError, match=r"resampler 'broken' \(plugin 'brokenplugin'\) returned invalid indices at scan 0: expected 30 ints"):
+        run(cfg, source=src, plugins=pl, write=False)
