@@ -26,8 +26,6 @@ scores a texture against a simulator's true ground texture.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -657,18 +655,9 @@ def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray) -> Non
     pc = o3d.geometry.PointCloud()
     pc.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64))
     pc.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64) / 255.0)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        if not o3d.io.write_point_cloud(tmp, pc, write_ascii=False, compressed=False):
+    with results.atomic_path(path, suffix=path.suffix) as tmp:  # Open3D picks the format by suffix
+        if not o3d.io.write_point_cloud(str(tmp), pc, write_ascii=False, compressed=False):
             raise OSError(f"{path}: Open3D could not write the point cloud")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupancy: OccupancyGrid | None,
