@@ -202,3 +202,20 @@ def test_resampler_returning_bad_indices_names_the_plugin(tmp_path):
     cfg, src = box_cfg(tmp_path, ["resampler.name=broken", "resampler.params={}"])
     with pytest.raises(PluginError, match=r"resampler 'broken' \(plugin 'brokenplugin'\) returned invalid indices at scan 0: expected 30 ints"):
         run(cfg, source=src, plugins=pl, write=False)
+
+
+def test_identical_results_with_one_and_two_threads(box_plugins, tmp_path):
+    """300 particles: above the correlation's parallel threshold, so the threads really split."""
+    import numba
+
+    cfg, src = box_cfg(tmp_path, ["particles=300", "max_scans=60"])
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = run(cfg, source=src, plugins=box_plugins, write=False)
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        two = run(cfg, source=src, plugins=box_plugins, write=False)
+    finally:
+        numba.set_num_threads(before)
+    assert np.array_equal(one.trajectory.poses, two.trajectory.poses)
+    assert np.array_equal(one.grid.log_odds, two.grid.log_odds)
