@@ -119,14 +119,18 @@ def make_app(plugins=None) -> typer.Typer:
 def _load(config: str | None, overrides: list[str] | None, data: Path | None, plugins):
     from pfslam import config as cfgmod
 
-    cfg, source = cfgmod.load_config(config, overrides or [])
-    if data is not None:
-        spec = plugins.hook.pfslam_detect_dataset(path=data.expanduser().resolve())
-        if spec is None:
-            names = ", ".join(plugins.registry.names("dataset"))
-            raise ConfigError(f"{data}: no dataset plugin recognizes this path (installed: {names})")
-        cfg = cfg.model_copy(update={"dataset": cfgmod.ComponentSpec(**spec)})
-    return cfg, source
+    if data is None:
+        return cfgmod.load_config(config, overrides or [])
+    spec = plugins.hook.pfslam_detect_dataset(path=data.expanduser().resolve())
+    if spec is None:
+        names = ", ".join(plugins.registry.names("dataset"))
+        raise ConfigError(f"{data}: no dataset plugin recognizes this path (installed: {names})")
+    spec = dict(spec)
+    base = spec.pop("config", None)
+    # the data set is set before the overrides, so --set dataset.params.X still applies
+    cfg, source = cfgmod.load_config(config if config is not None else base)
+    cfg = cfg.model_copy(update={"dataset": cfgmod.ComponentSpec(**spec)})
+    return cfgmod.override(cfg, list(overrides or []), source), source
 
 
 class ProgressBar:

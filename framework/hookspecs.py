@@ -59,8 +59,10 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
     """Recognize the data at ``path``.
 
     Return a dataset spec ``{"name": ..., "params": {...}}`` that loads ``path``, or ``None``
-    when this plugin does not recognize it. Plugins are asked in registration order, newest first;
-    the first non-``None`` answer wins.
+    when this plugin does not recognize it. The spec may add ``"config": NAME``, a shipped config
+    (or a path) whose sensor settings suit the data: ``pfslam run --data PATH`` without a CONFIG
+    starts from it instead of configs/default.yaml. Plugins are asked in registration order,
+    newest first; the first non-``None`` answer wins.
     """
 
 

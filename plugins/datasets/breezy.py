@@ -188,4 +188,5 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
         return None
     if not sniff_breezy(path):
         return None
-    return {"name": "breezy", "params": {"path": str(path)}}
+    # the shipped config's sensor settings (2D lidar: no height band; indoor cells)
+    return {"name": "breezy", "params": {"path": str(path)}, "config": "breezy-mines"}

@@ -657,4 +657,5 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
         return None
     if not sniff_carmen(path):
         return None
-    return {"name": "carmen", "params": {"path": str(path)}}
+    # the shipped config's sensor settings (2D lidar: no height band; indoor cells)
+    return {"name": "carmen", "params": {"path": str(path)}, "config": "carmen-intel"}

@@ -111,7 +111,8 @@ def test_malformed_rows_name_file_and_line(tmp_path):
 def test_registered_and_detected(plugins, tmp_path):
     assert plugins.registry.get("dataset", "breezy").cls is BreezyDataset
     p = write(tmp_path, simple_rows())
-    assert plugins.hook.pfslam_detect_dataset(path=p) == {"name": "breezy", "params": {"path": str(p)}}
+    assert plugins.hook.pfslam_detect_dataset(path=p) == {"name": "breezy", "params": {"path": str(p)},
+                                                          "config": "breezy-mines"}
     q = write(tmp_path, ["1 2 3"], "y.dat")
     assert plugins.hook.pfslam_detect_dataset(path=q) is None
 

@@ -327,7 +327,8 @@ def test_registered_and_detected(plugins, tmp_path):
     lines, _, _ = corrected_log()
     for name in ("a.log", "a.log.gz", "a.clf"):
         p = write(tmp_path, lines, name)
-        assert plugins.hook.pfslam_detect_dataset(path=p) == {"name": "carmen", "params": {"path": str(p)}}
+        assert plugins.hook.pfslam_detect_dataset(path=p) == {"name": "carmen", "params": {"path": str(p)},
+                                                              "config": "carmen-intel"}
     assert plugins.hook.pfslam_detect_dataset(path=write(tmp_path, ["hello world"], "b.log")) is None
     assert plugins.hook.pfslam_detect_dataset(path=tmp_path) is None
 
