@@ -190,13 +190,7 @@ def resolve(cfg: RunConfig, registry: Registry, source: str) -> RunConfig:
     out = cfg.model_copy(deep=True)
     for key in COMPONENT_KEYS:
         spec: ComponentSpec = getattr(out, key)
-        try:
-            params = registry.params(key, spec.name, spec.params, key=f"{key}.params", source=source)
-        except ConfigError as e:
-            msg = str(e)
-            if "unknown name" in msg:
-                raise ConfigError(f"{source}: {key}.name: {msg.split(': ', 1)[1]}") from None
-            raise
+        params = registry.params(key, spec.name, spec.params, key=f"{key}.params", source=source)
         spec.params = params.model_dump(mode="json")
     return out
 

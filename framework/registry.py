@@ -98,19 +98,22 @@ class Registry:
             for name in sorted(self._entries[r]):
                 yield self._entries[r][name]
 
-    def get(self, role: str, name: str) -> Entry:
+    def get(self, role: str, name: str, *, source: str | None = None) -> Entry:
+        """The entry of ``name``; an unknown one is an error listing the role's names (with
+        ``source``: ``file: role.name: ...``, as config errors read)."""
         if role not in self._entries:
             raise ConfigError(f"unknown role {role!r}; roles are: {', '.join(self._entries)}")
         try:
             return self._entries[role][name]
         except KeyError:
             avail = ", ".join(self.names(role)) or "(none registered)"
-            raise ConfigError(f"{role}: unknown name {name!r}; available: {avail}") from None
+            where = f"{source}: {role}.name" if source else role
+            raise ConfigError(f"{where}: unknown name {name!r}; available: {avail}") from None
 
     def params(self, role: str, name: str, values: dict[str, Any] | None, *,
                key: str | None = None, source: str | None = None) -> BaseModel:
         """Validate ``values`` against the component's Params; errors name the key path."""
-        entry = self.get(role, name)
+        entry = self.get(role, name, source=source)
         try:
             return entry.cls.Params.model_validate(values or {})
         except ValidationError as e:
@@ -121,7 +124,7 @@ class Registry:
         """Build a component from ``spec`` (``{"name", "params"}`` mapping or object with those)."""
         name = spec["name"] if isinstance(spec, dict) else spec.name
         values = spec.get("params", {}) if isinstance(spec, dict) else spec.params
-        entry = self.get(role, name)
+        entry = self.get(role, name, source=source)
         params = self.params(role, name, values, key=key, source=source)
         if rng is None:
             rng = np.random.default_rng(0)
