@@ -117,11 +117,10 @@ def _initial_pose(seq: Sequence, t0: int) -> np.ndarray:
 class Filter:
     """The state of one run and its step; separate from I/O so it can be checkpointed."""
 
-    def __init__(self, cfg: cfgmod.RunConfig, comps: _Components, seq: Sequence, rng: np.random.Generator):
+    def __init__(self, cfg: cfgmod.RunConfig, comps: _Components, seq: Sequence):
         self.cfg = cfg
         self.c = comps
         self.seq = seq
-        self.rng = rng
         lidar = seq.lidar
         n = len(lidar.t) if cfg.max_scans is None else min(len(lidar.t), cfg.max_scans)
         if n == 0:
@@ -216,7 +215,6 @@ class Filter:
             "log_weights": self.particles.log_weights,
             "traj": self.traj[: self.k],
             "rngs": rngs,
-            "runner_rng": self.rng.bit_generator.state,
             "components": {role: getattr(self.c, role).state_dict()
                            for role in ("motion", "observation", "resampler", "mapper")
                            if hasattr(getattr(self.c, role), "state_dict")},
@@ -230,7 +228,6 @@ class Filter:
         self.traj[: self.k] = st["traj"]
         for role, s in st["rngs"].items():
             getattr(self.c, role).rng.bit_generator.state = s
-        self.rng.bit_generator.state = st["runner_rng"]
         for role, s in st["components"].items():
             getattr(self.c, role).load_state_dict(s)
         cnt = st["counters"]
@@ -313,8 +310,7 @@ def _run(cfg, source, plugins, out_dir, write, resume) -> RunResult:
         t_load0 = time.perf_counter()
         seq = comps.dataset.load()
         t_load = time.perf_counter() - t_load0
-        rng = component_rngs(cfg.seed)["dataset"]  # the runner itself draws nothing today
-        filt = Filter(cfg, comps, seq, rng)
+        filt = Filter(cfg, comps, seq)
         if resume_state is not None:
             filt.restore(resume_state)
         info = RunInfo(config=cfg, run_dir=run_dir, sequence=seq, n_scans=filt.n, start_scan=filt.k)
