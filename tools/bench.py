@@ -341,10 +341,10 @@ def run_pipeline(scene: Scene, n_particles: int, repeat: int, snapshot: dict, mo
             t3 = time.perf_counter()
             w = p.weights()
             neff = float(1.0 / np.dot(w, w))
+            best = p.poses[int(np.argmax(w))].copy()  # before resampling equalizes the weights, as the runner
             if len(p) > 1 and resampler.should_resample(w):
                 p.take(np.asarray(resampler.indices(w)))
             t4 = time.perf_counter()
-            best = p.poses[p.best()].copy()
             mapper.update(best, scan)
             t5 = time.perf_counter()
             traj[k] = best
