@@ -3,7 +3,7 @@
 :func:`texture_pass` is a library function (``pfslam texture`` calls it; it does no CLI work). For
 every used stereo frame it
 
-1. reads the stored pair (``kaist_format.read_stereo_image``),
+1. reads the stored pair (:func:`pfslam.images.read_stereo_image`),
 2. runs the ``stereo`` component (points in the rectified left camera frame),
 3. maps them rectified-left -> raw-left (``camera_from_rectified``) -> vehicle
    (``rig.vehicle_from_left``) -> world with the planar pose interpolated at the image time,
@@ -36,6 +36,7 @@ from numba import njit
 
 from pfslam import results
 from pfslam.errors import DataError, PluginError
+from pfslam.images import read_stereo_image
 from pfslam.types import (
     GridGeometry,
     GroundTruth,
@@ -46,25 +47,6 @@ from pfslam.types import (
     Trajectory,
     rot_z,
 )
-
-# --------------------------------------------------------------------------- image reading
-
-
-def read_image(path: str | Path, rig: StereoRig, side: str = "left") -> np.ndarray:
-    """One stored stereo image as the stereo component expects it (raw Bayer / BGR), checked."""
-    try:
-        from pfslam.plugins.datasets.kaist_format import read_stereo_image
-    except ImportError:
-        read_stereo_image = None
-    if read_stereo_image is not None:
-        return read_stereo_image(Path(path), rig, side=side)
-    import cv2  # fallback until the KAIST reader is available
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DataError(path, "cannot read the image (missing or not an image file)")
-    return img
-
 
 # --------------------------------------------------------------------------- kernels
 
@@ -402,8 +384,8 @@ def texture_pass(
 
     def load(k: int) -> tuple[np.ndarray, np.ndarray, float]:
         f0 = time.perf_counter()
-        left_raw = read_image(st.left[k], rig, "left")
-        right_raw = read_image(st.right[k], rig, "right")
+        left_raw = read_stereo_image(st.left[k], rig, "left")
+        right_raw = read_stereo_image(st.right[k], rig, "right")
         return left_raw, right_raw, time.perf_counter() - f0
 
     def match(k: int, left_raw: np.ndarray, right_raw: np.ndarray) -> tuple[StereoResult, float, float]:

@@ -84,14 +84,14 @@ def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float, float]:
     component's whole compute(), i.e. also the reprojection to points)."""
     import cv2
 
-    from pfslam.texturing import read_image
+    from pfslam.images import read_stereo_image
 
     rig = seq.calibration.stereo
     match = full = component = 0.0
     for k in frames:
         t0 = time.perf_counter()
-        left = read_image(seq.stereo.left[k], rig, "left")
-        right = read_image(seq.stereo.right[k], rig, "right")
+        left = read_stereo_image(seq.stereo.left[k], rig, "left")
+        right = read_stereo_image(seq.stereo.right[k], rig, "right")
         t_read = time.perf_counter() - t0
         a, b, _ = stereo.prepare(left, right, rig)
         a = a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_BGR2GRAY)

@@ -47,6 +47,7 @@ import numpy as np
 from numba import njit
 
 from pfslam.errors import DataError
+from pfslam.images import read_stereo_image  # noqa: F401  (part of this module's API)
 from pfslam.results import atomic_open, save_npz, save_png, write_text
 from pfslam.types import (
     Calibration,
@@ -1282,43 +1283,6 @@ def list_stereo(root: Path, *, skipped: dict[str, int] | None = None) -> StereoS
         return None
     return StereoStream(t=np.array(common, dtype=np.int64),
                         left=[left[t] for t in common], right=[right[t] for t in common])
-
-
-def read_stereo_image(path: Path, rig: StereoRig, side: str | None = None) -> np.ndarray:
-    """One stored image, as stored (``cv2.IMREAD_UNCHANGED``): ``(H, W)`` uint8 Bayer.
-
-    ``side`` ("left"/"right") picks the camera whose size is checked; by default it is taken
-    from the directory name (``stereo_right`` -> right, otherwise left). For a rig without a
-    Bayer pattern a 3-channel (OpenCV BGR) image is expected.
-    """
-    import cv2
-
-    path = Path(path)
-    if side is None:
-        side = "right" if path.parent.name == "stereo_right" else "left"
-    cam = rig.right if side == "right" else rig.left
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise DataError(path, "missing image") from None
-    except OSError as e:
-        raise DataError(path, f"cannot read: {e.strerror or e}") from None
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if img is None:
-        raise DataError(path, "not a readable image (corrupt or not a PNG)")
-    if img.dtype != np.uint8:
-        raise DataError(path, f"expected an 8-bit image, got {img.dtype}")
-    if rig.bayer:
-        if img.ndim != 2:
-            raise DataError(path, f"expected a single-channel Bayer {rig.bayer} image, got "
-                            f"{img.shape[2]} channels")
-    elif img.ndim != 3 or img.shape[2] != 3:
-        raise DataError(path, "expected a 3-channel colour image")
-    h, w = img.shape[:2]
-    if (w, h) != (cam.width, cam.height):
-        raise DataError(path, f"image is {w}x{h}, the {side} camera's calibration says "
-                        f"{cam.width}x{cam.height}")
-    return img
 
 
 # =========================================================================== the layout
