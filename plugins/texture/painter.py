@@ -12,8 +12,9 @@ With ``distance_weight = p > 0`` each point counts ``(1 m / d)^p`` (``d`` its pl
 the vehicle, at least 1 m), so that sharp near views outweigh blurred far ones. ``count`` is always
 the number of points that painted a cell.
 
-Everything is vectorized (``np.bincount`` over the frame's bounding window of cells), no per-point
-Python loop. The grid is the geometry given to :meth:`GroundPainter.begin`, or a finer/coarser grid
+Two numba kernels do the work: one selects the painting points and their cells, the other sums
+each cell's colours over the frame (in float64, over the frame's bounding window of cells, or its
+distinct cells when that window would be large) and adds them to the map once per cell. The grid is the geometry given to :meth:`GroundPainter.begin`, or a finer/coarser grid
 over the same extent when ``resolution`` is set.
 """
 
@@ -22,11 +23,97 @@ from __future__ import annotations
 from typing import ClassVar, Literal
 
 import numpy as np
+from numba import njit
 from pydantic import Field, model_validator
 
 from pfslam.components import Component, Params as BaseParams
 from pfslam.errors import PluginError
 from pfslam.types import GridGeometry
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True, nogil=True)
+def _select_cells(pts, px, py, z_min, z_max, max_d2, min_d2, x0, y0, res, h, w, sel, row, col, d2):
+    """The points that paint: in the height band, within the distances, inside the grid.
+
+    Writes their index, cell (as ``GridGeometry.cell_of``) and squared planar distance to the
+    vehicle ``(px, py)`` into the first ``n`` entries of ``sel, row, col, d2``; returns
+    ``(n, r0, r1, c0, c1)``, the cells' bounding window (rows ``r0 <= r < r1``).
+    """
+    n = 0
+    r0, r1, c0, c1 = h, 0, w, 0
+    for i in range(pts.shape[0]):
+        z = pts[i, 2]
+        if not (z >= z_min and z <= z_max):
+            continue
+        x, y = pts[i, 0], pts[i, 1]
+        dx, dy = x - px, y - py
+        dd = dx * dx + dy * dy
+        if not (dd <= max_d2 and dd >= min_d2):
+            continue
+        cf = np.floor((x - x0) / res)
+        rf = np.floor((y - y0) / res)
+        if not (cf >= 0.0 and cf < w and rf >= 0.0 and rf < h):
+            continue
+        r, c = int(rf), int(cf)
+        sel[n], row[n], col[n], d2[n] = i, r, c, dd
+        n += 1
+        r0, r1, c0, c1 = min(r0, r), max(r1, r + 1), min(c0, c), max(c1, c + 1)
+    return n, r0, r1, c0, c1
+
+
+@njit(cache=True, nogil=True)
+def _paint_bins(sel, row, col, inv, r0, c0, ww, w, cols, wt, bin_sum, bin_w, bin_cnt, first,
+                count, sums, wsum, latest):
+    """Add one frame's selected points to the texture (flat ``count``, ``sums``/``wsum`` or ``latest``).
+
+    The frame's per-cell colour sums are formed first in float64 (in point order: exact integers
+    without weights) in the zeroed ``bin_*`` arrays -- bin = the cell's place in the window
+    ``(row - r0) * ww + col - c0``, or ``inv`` when given --, then added once per cell, and the
+    bins used are zeroed again. ``wt`` (empty = 1 each) weighs the points; ``sums``, ``wsum`` or
+    ``latest`` may be empty (the mode does not keep them).
+    """
+    n = sel.shape[0]
+    window = inv.shape[0] == 0
+    weighted = wt.shape[0] > 0
+    n_hit = 0
+    for k in range(n):
+        b = (row[k] - r0) * ww + (col[k] - c0) if window else inv[k]
+        if bin_cnt[b] == 0:
+            first[n_hit] = k
+            n_hit += 1
+        bin_cnt[b] += 1
+        i = sel[k]
+        if weighted:
+            wk = wt[k]
+            bin_w[b] += wk
+            for j in range(3):
+                bin_sum[b, j] += cols[i, j] * wk
+        else:
+            for j in range(3):
+                bin_sum[b, j] += cols[i, j]
+    keep_latest = latest.shape[0] > 0
+    for m in range(n_hit):
+        k = first[m]
+        b = (row[k] - r0) * ww + (col[k] - c0) if window else inv[k]
+        f = row[k] * w + col[k]
+        c = bin_cnt[b]
+        wb = bin_w[b] if weighted else np.float64(c)
+        count[f] += c
+        if keep_latest:  # the (weighted) mean colour of this frame
+            for j in range(3):
+                latest[f, j] = np.uint8(min(max(np.rint(bin_sum[b, j] / wb), 0.0), 255.0))
+        else:
+            for j in range(3):
+                sums[f, j] += np.float32(bin_sum[b, j])
+            if wsum.shape[0] > 0:
+                wsum[f] += np.float32(wb)
+        for j in range(3):
+            bin_sum[b, j] = 0.0
+        bin_w[b] = 0.0
+        bin_cnt[b] = 0
 
 
 class GroundPainter(Component):
@@ -66,6 +153,14 @@ class GroundPainter(Component):
         self._wsum: np.ndarray | None = None  # (H, W) float32 sum of weights (distance weighting)
         self.frames = 0
         self.points_painted = 0
+        # per-frame work arrays (grown as needed, never part of the state) and empty stand-ins
+        self._sel = self._row = self._col = self._first = np.empty(0, np.int64)
+        self._d2 = np.empty(0, np.float64)
+        self._bin_sum, self._bin_w = np.zeros((0, 3), np.float64), np.zeros(0, np.float64)
+        self._bin_cnt = np.zeros(0, np.int64)
+        self._no_index, self._no_weight = np.empty(0, np.int64), np.empty(0, np.float64)
+        self._no_sums, self._no_wsum = np.empty((0, 3), np.float32), np.empty(0, np.float32)
+        self._no_latest = np.empty((0, 3), np.uint8)
 
     # ------------------------------------------------------------------ contract
 
@@ -90,6 +185,21 @@ class GroundPainter(Component):
         self.frames = 0
         self.points_painted = 0
 
+    def _buffers(self, n_points: int, n_bins: int) -> None:
+        """Grow the per-frame work arrays (kept between frames: no allocation per frame)."""
+        if self._sel.shape[0] < n_points:
+            cap = max(n_points, 2 * self._sel.shape[0])
+            self._sel = np.empty(cap, np.int64)
+            self._row = np.empty(cap, np.int64)
+            self._col = np.empty(cap, np.int64)
+            self._d2 = np.empty(cap, np.float64)
+            self._first = np.empty(cap, np.int64)
+        if self._bin_cnt.shape[0] < n_bins:  # zero between frames: _paint_bins resets what it used
+            cap = max(n_bins, 2 * self._bin_cnt.shape[0])
+            self._bin_sum = np.zeros((cap, 3), np.float64)
+            self._bin_w = np.zeros(cap, np.float64)
+            self._bin_cnt = np.zeros(cap, np.int64)
+
     def add_frame(self, points_world: np.ndarray, colors: np.ndarray, vehicle_pose: np.ndarray) -> None:
         if self.geometry is None:
             raise PluginError("texture 'ground-painter': add_frame() called before begin()")
@@ -102,66 +212,36 @@ class GroundPainter(Component):
         if pts.shape[0] == 0:
             return
         p = self.params
-        z = pts[:, 2]
-        sel = np.flatnonzero((z >= p.z_min) & (z <= p.z_max))  # the height band first: few points
-        x, y = pts[sel, 0], pts[sel, 1]
+        pts = np.ascontiguousarray(pts, dtype=np.float64)
+        cols = np.ascontiguousarray(cols, dtype=np.uint8)
         pose = np.asarray(vehicle_pose, dtype=np.float64)
-        weighted = p.distance_weight > 0.0
-        d2 = None
-        if p.max_distance is not None or p.min_distance > 0.0 or weighted:
-            dx, dy = x - pose[0], y - pose[1]
-            d2 = dx * dx + dy * dy
-            near = d2 <= (np.inf if p.max_distance is None else p.max_distance ** 2)
-            if p.min_distance > 0.0:
-                near &= d2 >= p.min_distance ** 2
-            sel, x, y, d2 = sel[near], x[near], y[near], d2[near]
         geo = self.geometry
-        col = np.floor((x - geo.x0) / geo.resolution).astype(np.int64)  # as GridGeometry.cell_of
-        row = np.floor((y - geo.y0) / geo.resolution).astype(np.int64)
         h, w = geo.shape
-        inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
-        if not inside.all():
-            sel, row, col = sel[inside], row[inside], col[inside]
-            d2 = None if d2 is None else d2[inside]
-        if sel.shape[0] == 0:
+        self._buffers(pts.shape[0], 0)
+        max_d2 = np.inf if p.max_distance is None else float(p.max_distance) ** 2
+        n, r0, r1, c0, c1 = _select_cells(
+            pts, float(pose[0]), float(pose[1]), float(p.z_min), float(p.z_max), max_d2,
+            float(p.min_distance) ** 2, float(geo.x0), float(geo.y0), float(geo.resolution), h, w,
+            self._sel, self._row, self._col, self._d2)
+        if n == 0:
             return
-        c = cols[sel]
-        # Compact the frame's cells: a bounding window when it is small (one bincount), else unique.
-        r0, r1 = int(row.min()), int(row.max()) + 1
-        c0, c1 = int(col.min()), int(col.max()) + 1
+        sel, row, col = self._sel[:n], self._row[:n], self._col[:n]
+        # Compact the frame's cells: a bounding window when it is small, else the distinct cells.
         ww = c1 - c0
-        n_window = (r1 - r0) * ww
-        if n_window <= max(4 * sel.shape[0], 1 << 16):
-            flat = (row - r0) * ww + (col - c0)
-            cnt = np.bincount(flat, minlength=n_window)
-            hit = np.flatnonzero(cnt)  # window cells painted by this frame
-            full = (hit // ww + r0) * w + (hit % ww + c0)  # their flat index in the grid
-        else:
-            full, inv = np.unique(row * w + col, return_inverse=True)  # flat grid cells
-            flat = inv
-            cnt = np.bincount(inv, minlength=full.shape[0])
-            hit = np.arange(full.shape[0])
-        # per-cell colour sums of this frame: one weighted bincount per channel (exact integers
-        # without distance weighting)
-        if weighted:
-            wt = np.maximum(d2, 1.0) ** (-0.5 * p.distance_weight)
-            ws = np.bincount(flat, weights=wt, minlength=cnt.shape[0])[hit]
-            s = np.stack([np.bincount(flat, weights=c[:, j] * wt, minlength=cnt.shape[0])[hit]
-                          for j in range(3)], axis=1)
-        else:
-            s = np.stack([np.bincount(flat, weights=c[:, j], minlength=cnt.shape[0])[hit]
-                          for j in range(3)], axis=1)
-            ws = cnt[hit].astype(np.float64)
-        n = cnt[hit].astype(np.int32)
-        self._count.reshape(-1)[full] += n  # contiguous: reshape is a view
-        self.points_painted += int(sel.shape[0])
-        if self._sums is not None:
-            self._sums.reshape(-1, 3)[full] += s.astype(np.float32)
-            if self._wsum is not None:
-                self._wsum.reshape(-1)[full] += ws.astype(np.float32)
-        else:
-            mean = np.rint(s / ws[:, None])  # (weighted) mean colour of this frame
-            self._latest.reshape(-1, 3)[full] = np.clip(mean, 0, 255).astype(np.uint8)
+        n_bins = (r1 - r0) * ww
+        inv = self._no_index  # window bins
+        if n_bins > max(4 * n, 1 << 16):
+            cells, inv = np.unique(row * w + col, return_inverse=True)
+            n_bins = cells.shape[0]
+        wt = (np.maximum(self._d2[:n], 1.0) ** (-0.5 * p.distance_weight) if p.distance_weight > 0.0
+              else self._no_weight)
+        self._buffers(0, n_bins)
+        _paint_bins(sel, row, col, inv.astype(np.int64, copy=False), r0, c0, ww, w, cols, wt,
+                    self._bin_sum, self._bin_w, self._bin_cnt, self._first, self._count.reshape(-1),
+                    self._no_sums if self._sums is None else self._sums.reshape(-1, 3),
+                    self._no_wsum if self._wsum is None else self._wsum.reshape(-1),
+                    self._no_latest if self._latest is None else self._latest.reshape(-1, 3))
+        self.points_painted += int(n)
 
     def result(self) -> tuple[np.ndarray, np.ndarray, GridGeometry]:
         if self.geometry is None:

@@ -222,3 +222,72 @@ def test_distance_weight_favours_near_views():
     assert res[0.0] == (100, 0, 100)
     w_far = 1.0 / 16.0 ** 2
     assert res[2.0] == (round(200 / (1 + w_far)), 0, round(200 * w_far / (1 + w_far)))
+
+
+class NumpyPainter(GroundPainter):
+    """The plain numpy reference of the painting kernels (np.bincount over the frame's cells)."""
+
+    def add_frame(self, points_world, colors, vehicle_pose):
+        self.frames += 1
+        pts, cols, pose, p, geo = np.asarray(points_world), np.asarray(colors), vehicle_pose, self.params, self.geometry
+        z = pts[:, 2]
+        sel = np.flatnonzero((z >= p.z_min) & (z <= p.z_max))
+        x, y = pts[sel, 0], pts[sel, 1]
+        dx, dy = x - pose[0], y - pose[1]
+        d2 = dx * dx + dy * dy
+        near = (d2 <= (np.inf if p.max_distance is None else p.max_distance ** 2)) & (d2 >= p.min_distance ** 2)
+        sel, x, y, d2 = sel[near], x[near], y[near], d2[near]
+        with np.errstate(invalid="ignore"):  # NaN / inf coordinates: outside the grid
+            col = np.floor((x - geo.x0) / geo.resolution).astype(np.int64)
+            row = np.floor((y - geo.y0) / geo.resolution).astype(np.int64)
+        h, w = geo.shape
+        inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        sel, row, col, d2 = sel[inside], row[inside], col[inside], d2[inside]
+        if sel.shape[0] == 0:
+            return
+        full, flat = np.unique(row * w + col, return_inverse=True)
+        wt = np.maximum(d2, 1.0) ** (-0.5 * p.distance_weight) if p.distance_weight > 0 else np.ones(len(sel))
+        c = cols[sel]
+        s = np.stack([np.bincount(flat, weights=c[:, j] * wt) for j in range(3)], axis=1)
+        ws = np.bincount(flat, weights=wt)
+        self._count.reshape(-1)[full] += np.bincount(flat).astype(np.int32)
+        self.points_painted += int(sel.shape[0])
+        if self._sums is not None:
+            self._sums.reshape(-1, 3)[full] += s.astype(np.float32)
+            if self._wsum is not None:
+                self._wsum.reshape(-1)[full] += ws.astype(np.float32)
+        else:
+            self._latest.reshape(-1, 3)[full] = np.clip(np.rint(s / ws[:, None]), 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("params", [
+    {}, {"mode": "latest"}, {"distance_weight": 1.5}, {"mode": "latest", "distance_weight": 2.0},
+    {"max_distance": None, "min_distance": 0.0}, {"min_distance": 2.0, "max_distance": 4.0, "z_min": 0.0},
+])
+@pytest.mark.parametrize("geo", [GEO, GridGeometry(-300.0, -300.0, 0.25, (2400, 2400))],
+                         ids=["window", "distinct-cells"])
+def test_kernels_equal_the_numpy_reference(params, geo):
+    """Same counts, colours and state as np.bincount, frame after frame, on both compaction paths."""
+    rng = np.random.default_rng(5)
+    kernel = make(**params)
+    ref = NumpyPainter(GroundPainter.Params(**params), rng=rng)
+    for p in (kernel, ref):
+        p.begin(geo)
+    for f in range(4):
+        n = int(rng.integers(1, 3000))
+        pts = np.vstack([ground_points(rng, n, GEO, z=0.5), [[np.nan, 0.0, 0.0], [0.0, np.inf, 0.1]]])
+        if geo is not GEO:
+            pts[: n // 3, :2] *= 40.0  # spread over the big grid: the distinct-cells path
+        cols = rng.integers(0, 256, (pts.shape[0], 3)).astype(np.uint8)
+        pose = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), 0.0])
+        for p in (kernel, ref):
+            p.add_frame(pts, cols, pose)
+    assert kernel.points_painted == ref.points_painted > 0
+    tk, ck, _ = kernel.result()
+    tr, cr, _ = ref.result()
+    np.testing.assert_array_equal(ck, cr)
+    np.testing.assert_array_equal(tk, tr)
+    sk, sr = kernel.state_dict(), ref.state_dict()
+    for key in ("sums", "latest", "wsum"):
+        if sr[key] is not None:
+            np.testing.assert_array_equal(sk[key], sr[key])
