@@ -180,6 +180,24 @@ def _voxel_coarsen(table, new_table, mult, shift):
     return n_used
 
 
+@njit(cache=True, nogil=True)
+def _voxel_means(table, pts, cols):
+    """The occupied slots' mean position and (rounded) mean colour, in slot order."""
+    k = 0
+    for s in range(table.shape[0]):
+        slot = table[s]
+        if slot["key"] == -1:
+            continue
+        n = np.float64(slot["n"])
+        pts[k, 0] = slot["x"] / n
+        pts[k, 1] = slot["y"] / n
+        pts[k, 2] = slot["z"] / n
+        cols[k, 0] = np.uint8(min(np.rint(slot["r"] / n), 255.0))
+        cols[k, 1] = np.uint8(min(np.rint(slot["g"] / n), 255.0))
+        cols[k, 2] = np.uint8(min(np.rint(slot["b"] / n), 255.0))
+        k += 1
+
+
 def _empty_table(cap: int) -> np.ndarray:
     table = np.zeros(cap, dtype=SLOT)
     table["key"] = -1
@@ -254,11 +272,10 @@ class VoxelCloud:
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """``(points (M, 3) float64, colors (M, 3) uint8 RGB)``: the mean of each voxel."""
-        t = self.table[self.table["key"] != -1]
-        n = t["n"].astype(np.float64)
-        pts = np.stack([t["x"] / n, t["y"] / n, t["z"] / n], axis=1)
-        cols = np.stack([t["r"] / n, t["g"] / n, t["b"] / n], axis=1)
-        return pts, np.clip(np.rint(cols), 0, 255).astype(np.uint8)
+        pts = np.empty((self.n_used, 3), np.float64)
+        cols = np.empty((self.n_used, 3), np.uint8)
+        _voxel_means(self.table, pts, cols)
+        return pts, cols
 
     def nbytes(self) -> int:
         return int(self.table.nbytes)
