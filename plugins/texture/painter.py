@@ -116,6 +116,25 @@ def _paint_bins(sel, row, col, inv, r0, c0, ww, w, cols, wt, bin_sum, bin_w, bin
         bin_cnt[b] = 0
 
 
+
+@njit(cache=True, nogil=True)
+def _mean_colors(sums, count, wsum, rgb):
+    """``rgb (3, H, W)``: each painted cell's rounded mean colour ``sums / weight`` (``wsum``, or
+    ``count`` when ``wsum`` is empty), 0 where unpainted."""
+    h, w = count.shape
+    weighted = wsum.shape[0] > 0
+    for r in range(h):
+        for c in range(w):
+            n = count[r, c]
+            if n <= 0:
+                for j in range(3):
+                    rgb[j, r, c] = 0
+                continue
+            wt = np.float64(wsum[r, c]) if weighted else np.float64(n)
+            for j in range(3):
+                rgb[j, r, c] = np.uint8(min(max(np.rint(np.float64(sums[r, c, j]) / wt), 0.0), 255.0))
+
+
 class GroundPainter(Component):
     """Paint ground-level stereo points into an RGB texture map (running mean or latest)."""
 
@@ -248,13 +267,12 @@ class GroundPainter(Component):
             raise PluginError("texture 'ground-painter': result() called before begin()")
         count = self._count.copy()
         if self._sums is not None:
-            wsum = count if self._wsum is None else self._wsum
-            n = np.where(count > 0, wsum, 1).astype(np.float64)[:, :, None]
-            mean = np.where(count[:, :, None] > 0, np.rint(self._sums / n), 0)  # 0 where unpainted
-            rgb = np.clip(mean, 0, 255).astype(np.uint8)
+            h, w = count.shape
+            rgb = np.empty((3, h, w), np.uint8)
+            _mean_colors(self._sums, count, self._no_wsum.reshape(0, 0) if self._wsum is None else self._wsum, rgb)
         else:
-            rgb = self._latest.copy()
-        return np.ascontiguousarray(rgb.transpose(2, 0, 1)), count, self.geometry
+            rgb = np.ascontiguousarray(self._latest.transpose(2, 0, 1))
+        return rgb, count, self.geometry
 
     # ------------------------------------------------------------------ checkpoints
 

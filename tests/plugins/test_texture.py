@@ -225,7 +225,8 @@ def test_distance_weight_favours_near_views():
 
 
 class NumpyPainter(GroundPainter):
-    """The plain numpy reference of the painting kernels (np.bincount over the frame's cells)."""
+    """The plain numpy reference of the painting kernels (np.bincount over the frame's cells,
+    array expressions for the mean colours)."""
 
     def add_frame(self, points_world, colors, vehicle_pose):
         self.frames += 1
@@ -258,6 +259,14 @@ class NumpyPainter(GroundPainter):
                 self._wsum.reshape(-1)[full] += ws.astype(np.float32)
         else:
             self._latest.reshape(-1, 3)[full] = np.clip(np.rint(s / ws[:, None]), 0, 255).astype(np.uint8)
+
+    def result(self):
+        count = self._count.copy()
+        if self._sums is None:
+            return self._latest.transpose(2, 0, 1).copy(), count, self.geometry
+        n = np.where(count > 0, count if self._wsum is None else self._wsum, 1).astype(np.float64)[:, :, None]
+        mean = np.where(count[:, :, None] > 0, np.rint(self._sums / n), 0)
+        return np.clip(mean, 0, 255).astype(np.uint8).transpose(2, 0, 1).copy(), count, self.geometry
 
 
 @pytest.mark.parametrize("params", [
