@@ -188,7 +188,11 @@ class TexturePainter(Protocol):
         ...
 
     def add_frame(self, points_world: np.ndarray, colors: np.ndarray, vehicle_pose: np.ndarray) -> None:
-        """Paint the ground cells hit by ``(P, 3)`` world points with their RGB colours."""
+        """Paint the ground cells hit by ``(P, 3)`` world points with their RGB colours.
+
+        The arrays are valid during the call only (the texture pass reuses them for the next
+        frame): copy what you keep.
+        """
         ...
 
     def result(self) -> tuple[np.ndarray, np.ndarray, GridGeometry]:

@@ -286,6 +286,15 @@ class VoxelCloud:
 
 @dataclass
 class FrameStats:
+    """One frame's counts and times.
+
+    The stage times ``read_s``, ``transform_s``, ``paint_s`` and ``cloud_s`` are CPU seconds of the
+    thread that ran the stage (``time.thread_time``: in a pipeline, time spent waiting for a core
+    held by another stage is not counted). ``stereo_s`` and ``sgbm_s`` are wall seconds of the
+    calls, as OpenCV runs them on its own threads too. ``wall_s`` is the frame's share of the
+    pass's wall time: from the previous frame's completion (or the start) to its own.
+    """
+
     index: int  # index into sequence.stereo
     t: int  # ns
     valid_fraction: float
@@ -299,6 +308,7 @@ class FrameStats:
     paint_s: float
     cloud_s: float
     work_s: float  # the frame's stage times summed (stages of different frames overlap in a pipeline)
+    wall_s: float = 0.0
 
 
 @dataclass
@@ -384,6 +394,7 @@ def texture_pass(
     sname = getattr(stereo, "name", type(stereo).__name__)
 
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
     idx = np.arange(0, len(st.t), every)
     inside = (st.t[idx] >= trajectory.t[0]) & (st.t[idx] <= trajectory.t[-1])
     skipped_outside = int(np.count_nonzero(~inside))
@@ -400,10 +411,10 @@ def texture_pass(
     points_total = 0
 
     def load(k: int) -> tuple[np.ndarray, np.ndarray, float]:
-        f0 = time.perf_counter()
+        c0 = time.thread_time()
         left_raw = read_stereo_image(st.left[k], rig, "left")
         right_raw = read_stereo_image(st.right[k], rig, "right")
-        return left_raw, right_raw, time.perf_counter() - f0
+        return left_raw, right_raw, time.thread_time() - c0
 
     def match(k: int, left_raw: np.ndarray, right_raw: np.ndarray) -> tuple[StereoResult, float, float]:
         f1 = time.perf_counter()
@@ -418,32 +429,42 @@ def texture_pass(
         timings = getattr(stereo, "last_timings", None) or {}
         return res, dt, float(timings.get("match", dt))
 
+    world_buf = np.empty((0, 3), np.float64)  # reused by every frame: finish() runs one at a time
+    keep_buf = np.empty(0, np.bool_)
+
     def finish(k: int, pose: np.ndarray, res: StereoResult, read_s: float, stereo_s: float,
                sgbm_s: float) -> FrameStats:
-        f2 = time.perf_counter()
+        nonlocal world_buf, keep_buf
+        c2 = time.thread_time()
         pts = np.ascontiguousarray(res.points, dtype=np.float64)
         cols = np.ascontiguousarray(res.colors, dtype=np.uint8)
         M, t = _world_from_rectified(pose, rig, res.camera_from_rectified)
-        world = np.empty_like(pts)
-        keep = np.empty(pts.shape[0], dtype=np.bool_)
+        if world_buf.shape[0] < pts.shape[0]:
+            world_buf = np.empty((max(pts.shape[0], 2 * world_buf.shape[0]), 3), np.float64)
+            keep_buf = np.empty(world_buf.shape[0], np.bool_)
+        world, keep = world_buf[:pts.shape[0]], keep_buf[:pts.shape[0]]
         n_cloud = _to_world(pts, M, t, max_r2, world, keep)
-        f3 = time.perf_counter()
+        c3 = time.thread_time()
         before = getattr(painter, "points_painted", None)
         painter.add_frame(world, cols, pose)
         after = getattr(painter, "points_painted", None)
-        f4 = time.perf_counter()
+        c4 = time.thread_time()
         cloud.add(world, cols, keep)
-        f5 = time.perf_counter()
+        c5 = time.thread_time()
         return FrameStats(
             index=int(k), t=int(st.t[k]), valid_fraction=float(res.valid_fraction),
             points=int(pts.shape[0]),
             ground_points=int(after - before) if isinstance(before, int) and isinstance(after, int) else -1,
             cloud_points=int(n_cloud), read_s=read_s, stereo_s=stereo_s, sgbm_s=sgbm_s,
-            transform_s=f3 - f2, paint_s=f4 - f3, cloud_s=f5 - f4,
-            work_s=read_s + stereo_s + (f5 - f2))
+            transform_s=c3 - c2, paint_s=c4 - c3, cloud_s=c5 - c4,
+            work_s=read_s + stereo_s + (c5 - c2))
+
+    last_done = time.perf_counter()
 
     def done(i: int, fs: FrameStats) -> None:
-        nonlocal points_total
+        nonlocal points_total, last_done
+        now = time.perf_counter()
+        fs.wall_s, last_done = now - last_done, now
         frames.append(fs)
         points_total += fs.points
         if progress is not None:
@@ -486,8 +507,9 @@ def texture_pass(
         return float(sum(getattr(f, name) for f in frames))
 
     timings = {name: tsum(name) for name in
-               ("read_s", "stereo_s", "sgbm_s", "transform_s", "paint_s", "cloud_s", "work_s")}
+               ("read_s", "stereo_s", "sgbm_s", "transform_s", "paint_s", "cloud_s", "work_s", "wall_s")}
     timings["total_s"] = total
+    timings["cpu_s"] = time.process_time() - cpu_start  # every thread's, OpenCV's included
     timings["total_over_sgbm"] = total / timings["sgbm_s"] if timings["sgbm_s"] > 0 else None
     metrics: dict[str, Any] = {
         "frames": n,
@@ -504,6 +526,7 @@ def texture_pass(
         "valid_fraction_mean": float(np.mean([f.valid_fraction for f in frames])) if frames else None,
         "sgbm_s": timings["sgbm_s"],
         "total_s": total,
+        "pipeline": bool(pipeline and n > 1),
         "texture_geometry": tex_geo.to_dict(),
     }
     if sequence.truth is not None and sequence.truth.texture is not None:

@@ -79,15 +79,16 @@ def sim_sequence(preset: str, rate: float | None):
     return seq, seq.reference
 
 
-def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float, float]:
+def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float, float, float]:
     """Seconds of (matcher.compute alone, read + demosaic + rectify + compute, read + the stereo
-    component's whole compute(), i.e. also the reprojection to points)."""
+    component's whole compute(), i.e. also the reprojection to points), and the CPU seconds (all
+    threads) of matcher.compute alone."""
     import cv2
 
     from pfslam.images import read_stereo_image
 
     rig = seq.calibration.stereo
-    match = full = component = 0.0
+    match = full = component = match_cpu = 0.0
     for k in frames:
         t0 = time.perf_counter()
         left = read_stereo_image(seq.stereo.left[k], rig, "left")
@@ -96,15 +97,16 @@ def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float, float]:
         a, b, _ = stereo.prepare(left, right, rig)
         a = a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_BGR2GRAY)
         b = b if b.ndim == 2 else cv2.cvtColor(b, cv2.COLOR_BGR2GRAY)
-        t1 = time.perf_counter()
+        c1, t1 = time.process_time(), time.perf_counter()
         stereo.matcher.compute(a, b)
         t2 = time.perf_counter()
+        match_cpu += time.process_time() - c1
         match += t2 - t1
         full += t2 - t0
         t3 = time.perf_counter()
         stereo.compute(left, right, rig)
         component += t_read + time.perf_counter() - t3
-    return match, full, component
+    return match, full, component, match_cpu
 
 
 def main() -> int:
@@ -120,9 +122,9 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
     ap.add_argument("--no-pipeline", action="store_true", help="run the pass's stages one after another")
     args = ap.parse_args()
-    if args.threads is not None:
-        import cv2
+    import cv2
 
+    if args.threads is not None:
         cv2.setNumThreads(args.threads)
 
     from pfslam.plugins.texture import GroundPainter, SgbmStereo
@@ -148,15 +150,17 @@ def main() -> int:
 
         texture_pass(seq, traj, geo, stereo, painter, max_frames=1, voxel_size=args.voxel)  # compile
 
-        best_match = best_full = best_comp = best_pass = np.inf
+        best_match = best_full = best_comp = best_pass = best_match_cpu = best_pass_cpu = np.inf
         out = None
         for _ in range(args.repeat):
-            m, f, c = bare_sgbm(seq, stereo, frames)
+            m, f, c, mc = bare_sgbm(seq, stereo, frames)
             best_match, best_full, best_comp = min(best_match, m), min(best_full, f), min(best_comp, c)
-            t0 = time.perf_counter()
+            best_match_cpu = min(best_match_cpu, mc)
+            c0, t0 = time.process_time(), time.perf_counter()
             out = texture_pass(seq, traj, geo, stereo, painter, max_frames=len(frames), voxel_size=args.voxel,
                                pipeline=not args.no_pipeline)
             best_pass = min(best_pass, time.perf_counter() - t0)
+            best_pass_cpu = min(best_pass_cpu, time.process_time() - c0)
         n = len(frames)
         tm = out.timings
         print(f"source: {seq.name}, {n} frames of {seq.calibration.stereo.left.width}x"
@@ -169,9 +173,15 @@ def main() -> int:
         print(f"ratio texture pass / bare SGBM             : {best_pass / best_match:8.3f}  (target <= 1.25)")
         print(f"ratio texture pass / read+rectify+SGBM     : {best_pass / best_full:8.3f}")
         print(f"ratio texture pass / read+stereo component : {best_pass / best_comp:8.3f}")
-        print("last pass, per stage (ms/frame): " + ", ".join(
-            f"{k[:-2]} {1e3 * tm[k] / n:.1f}" for k in
-            ("read_s", "stereo_s", "sgbm_s", "transform_s", "paint_s", "cloud_s")))
+        print(f"CPU time (all threads): bare SGBM {1e3 * best_match_cpu / n:.1f} ms/frame, texture pass "
+              f"{1e3 * best_pass_cpu / n:.1f} ms/frame, ratio {best_pass_cpu / best_match_cpu:.3f}")
+        mode = ("pipelined: a reader thread and a paint/cloud thread overlap the SGBM of the calling thread"
+                if out.metrics["pipeline"] else "sequential: one stage after another")
+        print(f"texture pass stages ({mode}; OpenCV threads: {cv2.getNumThreads()})")
+        print(f"  last pass: wall {1e3 * tm['wall_s'] / n:.1f} ms/frame, CPU {1e3 * tm['cpu_s'] / n:.1f} ms/frame "
+              f"(all threads); stage CPU (ms/frame): " + ", ".join(
+                  f"{k[:-2]} {1e3 * tm[k] / n:.1f}" for k in ("read_s", "transform_s", "paint_s", "cloud_s"))
+              + f"; stereo component wall {1e3 * tm['stereo_s'] / n:.1f} (of which SGBM {1e3 * tm['sgbm_s'] / n:.1f})")
         print(f"points/frame {out.metrics['points_total'] / n:.0f}, cloud {out.metrics['points']} "
               f"voxels ({args.voxel} m), painted cells {out.metrics['painted_cells']}")
     finally:

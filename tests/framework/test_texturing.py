@@ -285,6 +285,11 @@ def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
     np.testing.assert_array_equal(seq_out.count, out.count)
     np.testing.assert_array_equal(seq_out.cloud_points, out.cloud_points)
     np.testing.assert_array_equal(seq_out.cloud_colors, out.cloud_colors)
+    assert out.metrics["pipeline"] and not seq_out.metrics["pipeline"]
+    for o in (out, seq_out):  # frame wall times add up to the loop; stage times are positive
+        tm = o.timings
+        assert 0 < tm["wall_s"] <= tm["total_s"] and tm["cpu_s"] > 0
+        assert all(f.wall_s > 0 and f.read_s > 0 and f.cloud_s > 0 for f in o.frames)
 
 
 def test_every_and_cloud_range(street):
