@@ -111,17 +111,24 @@ def q_matrix(fx: float, cx: float, cy: float, doffs: float, baseline: float, fy:
 @njit(cache=True, nogil=True)
 def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, doffs, baseline,
                min_depth, max_depth, stride, disparity_out):
-    """Fixed-point disparities -> float disparity map (NaN invalid), points and BGR colours.
+    """Fixed-point disparities -> float disparity map (NaN invalid), points and RGB colours.
 
     ``right16`` is the right view's disparity for a left-right check, or a (0, 0) array for none.
-    Two passes: count, then fill exact-size outputs (the caller owns them).
+    One pass over the image; the points and colours are the first rows of arrays sized for every
+    strided pixel (``np.empty``: the pages of the unused rows are never touched).
     """
     h, w = disp16.shape
     lr = right16.shape[0] == h and right16.shape[1] == w
     fb = fx * baseline
+    gray = image.shape[2] == 1
+    n_max = ((h + stride - 1) // stride) * ((w + stride - 1) // stride)
+    pts = np.empty((n_max, 3), dtype=np.float64)
+    cols = np.empty((n_max, 3), dtype=np.uint8)
     n_valid = 0
-    n_pts = 0
+    k = 0
     for v in range(h):
+        row_kept = v % stride == 0
+        su = 0  # u % stride, without a division per pixel
         for u in range(w):
             raw = disp16[v, u]
             d = raw * np.float32(1.0 / 16.0)
@@ -138,40 +145,30 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
             if ok:
                 disparity_out[v, u] = d
                 n_valid += 1
-                if v % stride == 0 and u % stride == 0:
+                if row_kept and su == 0:
                     dd = d + doffs
                     if dd > 0.0:
                         z = fb / dd
                         if z >= min_depth and z <= max_depth:
-                            n_pts += 1
+                            pts[k, 0] = (u - cx) * z / fx
+                            pts[k, 1] = (v - cy) * z / fy
+                            pts[k, 2] = z
+                            if gray:
+                                g = image[v, u, 0]
+                                cols[k, 0] = g
+                                cols[k, 1] = g
+                                cols[k, 2] = g
+                            else:  # BGR -> RGB
+                                cols[k, 0] = image[v, u, 2]
+                                cols[k, 1] = image[v, u, 1]
+                                cols[k, 2] = image[v, u, 0]
+                            k += 1
             else:
                 disparity_out[v, u] = np.nan
-    pts = np.empty((n_pts, 3), dtype=np.float64)
-    cols = np.empty((n_pts, 3), dtype=np.uint8)
-    gray = image.shape[2] == 1
-    k = 0
-    for v in range(0, h, stride):
-        for u in range(0, w, stride):
-            d = disparity_out[v, u]
-            if d == d:  # not NaN
-                dd = d + doffs
-                if dd > 0.0:
-                    z = fb / dd
-                    if z >= min_depth and z <= max_depth:
-                        pts[k, 0] = (u - cx) * z / fx
-                        pts[k, 1] = (v - cy) * z / fy
-                        pts[k, 2] = z
-                        if gray:
-                            g = image[v, u, 0]
-                            cols[k, 0] = g
-                            cols[k, 1] = g
-                            cols[k, 2] = g
-                        else:  # BGR -> RGB
-                            cols[k, 0] = image[v, u, 2]
-                            cols[k, 1] = image[v, u, 1]
-                            cols[k, 2] = image[v, u, 0]
-                        k += 1
-    return pts, cols, n_valid
+            su += 1
+            if su == stride:
+                su = 0
+    return pts[:k], cols[:k], n_valid
 
 
 # --------------------------------------------------------------------------- the component
@@ -259,6 +256,10 @@ class SgbmStereo(Component):
                         "cubic": cv2.INTER_CUBIC}[p.interpolation]
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self._empty = np.zeros((0, 0), dtype=np.int16)
+        # compute()'s intermediate images by name, reused between calls (prepare() and match()
+        # called directly return new images: self._work is None then)
+        self._work_images: dict[str, np.ndarray] = {}
+        self._work: dict[str, np.ndarray] | None = None
         #: wall-clock seconds of the last compute(): prepare (demosaic+rectify), match, reproject
         self.last_timings: dict[str, float] = {}
 
@@ -289,6 +290,15 @@ class SgbmStereo(Component):
             self._maps[key] = maps
         return maps
 
+    def _cv(self, key: str, fn, *args):
+        """``fn(*args)`` (an OpenCV call) writing into the work image kept under ``key`` while
+        :meth:`compute` runs (``self._work`` is then a dict), else into a new image."""
+        if self._work is None:
+            return fn(*args)
+        out = fn(*args, dst=self._work.get(key))  # OpenCV reallocates it when the size changes
+        self._work[key] = out
+        return out
+
     def _to_color(self, img: np.ndarray, bayer: str | None, which: str) -> np.ndarray:
         img = np.asarray(img)
         if img.dtype != np.uint8:
@@ -300,11 +310,11 @@ class SgbmStereo(Component):
                 return img  # gray
             if bayer not in BAYER_CODES:
                 raise DataError(None, f"unknown Bayer pattern {bayer!r}; expected one of {sorted(BAYER_CODES)}")
-            return cv2.cvtColor(img, bayer_conversion(bayer, self.params.demosaic))
+            return self._cv(f"{which}-bgr", cv2.cvtColor, img, bayer_conversion(bayer, self.params.demosaic))
         if img.ndim == 3 and img.shape[2] == 3:
             return img  # already BGR
         if img.ndim == 3 and img.shape[2] == 4:
-            return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+            return self._cv(f"{which}-bgr", cv2.cvtColor, img, cv2.COLOR_BGRA2BGR)
         raise DataError(None, f"{which} image: unsupported shape {img.shape}")
 
     def prepare(self, left_raw: np.ndarray, right_raw: np.ndarray,
@@ -331,10 +341,10 @@ class SgbmStereo(Component):
         if self._rectifies(rig):
             lm = self._rect_maps(rig.left, (w, h))
             rm = self._rect_maps(rig.right, (w, h))
-            left = cv2.remap(left, lm[0], lm[1], self._interp)
-            if not self.params.color and right.ndim == 3:
-                right = cv2.cvtColor(right, cv2.COLOR_BGR2GRAY)  # the right view only feeds the matcher
-            right = cv2.remap(right, rm[0], rm[1], self._interp)
+            left = self._cv("left-rect", cv2.remap, left, lm[0], lm[1], self._interp)
+            if not self.params.color and right.ndim == 3:  # the right view only feeds the matcher
+                right = self._cv("right-gray", cv2.cvtColor, right, cv2.COLOR_BGR2GRAY)
+            right = self._cv("right-rect", cv2.remap, right, rm[0], rm[1], self._interp)
             return left, right, True
         return left, right, bool(rig.rectified)
 
@@ -342,11 +352,11 @@ class SgbmStereo(Component):
         """Fixed-point (x16) int16 disparities of the left view, and of the right view if lr_check."""
         p = self.params
         if p.color:
-            a = left if left.ndim == 3 else cv2.cvtColor(left, cv2.COLOR_GRAY2BGR)
-            b = right if right.ndim == 3 else cv2.cvtColor(right, cv2.COLOR_GRAY2BGR)
+            a = left if left.ndim == 3 else self._cv("left-match", cv2.cvtColor, left, cv2.COLOR_GRAY2BGR)
+            b = right if right.ndim == 3 else self._cv("right-match", cv2.cvtColor, right, cv2.COLOR_GRAY2BGR)
         else:
-            a = left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_BGR2GRAY)
-            b = right if right.ndim == 2 else cv2.cvtColor(right, cv2.COLOR_BGR2GRAY)
+            a = left if left.ndim == 2 else self._cv("left-match", cv2.cvtColor, left, cv2.COLOR_BGR2GRAY)
+            b = right if right.ndim == 2 else self._cv("right-match", cv2.cvtColor, right, cv2.COLOR_BGR2GRAY)
         disp = self.matcher.compute(a, b)
         right_disp = None
         if p.lr_check:
@@ -361,10 +371,14 @@ class SgbmStereo(Component):
     def compute(self, left_raw: np.ndarray, right_raw: np.ndarray, rig: StereoRig) -> StereoResult:
         p = self.params
         t0 = time.perf_counter()
-        left, right, rectified = self.prepare(left_raw, right_raw, rig)
-        t1 = time.perf_counter()
-        disp16, right16 = self.match(left, right)
-        t2 = time.perf_counter()
+        self._work = self._work_images  # intermediate images are reused from frame to frame
+        try:
+            left, right, rectified = self.prepare(left_raw, right_raw, rig)
+            t1 = time.perf_counter()
+            disp16, right16 = self.match(left, right)
+            t2 = time.perf_counter()
+        finally:
+            self._work = None
         fx, fy, cx, cy, doffs, baseline = rectified_intrinsics(rig, rectified)
         if not baseline > 0:
             raise DataError(None, f"stereo baseline must be positive, got {baseline}")
