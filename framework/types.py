@@ -336,12 +336,15 @@ class Scan:
 class MapView:
     """What an observation model sees of the map: a dense occupancy bitmap and its geometry.
 
-    ``occupied`` is ``uint8`` (1 = occupied); it is valid until the next map update.
+    ``occupied`` is ``uint8`` (1 = occupied); ``known``, when the mapper provides it, is ``uint8``
+    of the same shape (1 = observed at least once, hit or passed through; 0 = never seen). Both
+    are valid until the next map update.
     """
 
     geometry: GridGeometry
     occupied: np.ndarray  # (rows, cols) uint8
     empty: bool = False  # True before anything was mapped
+    known: np.ndarray | None = None  # (rows, cols) uint8, or None: the mapper does not say
 
 
 @dataclass

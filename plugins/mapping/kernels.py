@@ -70,13 +70,14 @@ def scan_cells(pose, points, origin, free, use_free, res, cells):
 
 
 @njit(cache=True)
-def integrate(tiles, table, bitmap, state, cells, n_pts, n_free, tr0, tc0, shift,
+def integrate(tiles, table, bitmap, known, state, cells, n_pts, n_free, tr0, tc0, shift,
               l_occ, l_free, lmin, lmax, thr):
     """Integrate one scan given its cells (from :func:`scan_cells`).
 
     First every ray marks free cells: the hit rays ``sensor -> endpoint`` excluding the endpoint,
     then the no-return rays ``sensor -> free point`` including it; then every endpoint gets
-    ``l_occ``. Every update clips to ``[lmin, lmax]`` and refreshes the cell's bitmap byte.
+    ``l_occ``. Every update clips to ``[lmin, lmax]``, refreshes the cell's bitmap byte and sets
+    its ``known`` byte (1: observed at least once).
     ``state = [tiles used, occupied cells]`` is updated in place. The caller guarantees that the
     table covers every cell of the scan and that the pool has room for every tile it can allocate.
 
@@ -133,6 +134,7 @@ def integrate(tiles, table, bitmap, state, cells, n_pts, n_free, tr0, tc0, shift
             # unconditional store and count (a conditional one slowed this loop ~4x)
             state[1] += np.int64(occ) - np.int64(bitmap[r - br0, c - bc0])
             bitmap[r - br0, c - bc0] = occ
+            known[r - br0, c - bc0] = 1
             e += 2 * small
             minor = e >= 0
             if minor:
@@ -159,8 +161,9 @@ def missing_tiles(table, rt0, rt1, ct0, ct1):
 
 
 @njit(cache=True)
-def rebuild_bitmap(tiles, table, bitmap, shift, thr):
-    """Recompute the bitmap from the tiles (after a load); returns the number of occupied cells."""
+def rebuild_bitmap(tiles, table, bitmap, known, shift, thr):
+    """Recompute the bitmap (and the known cells: log-odds not 0) from the tiles (after a load);
+    returns the number of occupied cells."""
     tsize = 1 << shift
     n_occ = 0
     for i in range(table.shape[0]):
@@ -172,5 +175,6 @@ def rebuild_bitmap(tiles, table, bitmap, shift, thr):
                 for b in range(tsize):
                     o = np.uint8(1) if np.float64(tiles[t, a, b]) > thr else np.uint8(0)
                     bitmap[i * tsize + a, j * tsize + b] = o
+                    known[i * tsize + a, j * tsize + b] = 1 if tiles[t, a, b] != 0.0 else 0
                     n_occ += o
     return n_occ

@@ -113,6 +113,7 @@ class LogOddsMapper(Component):
         self.table = np.full((0, 0), -1, dtype=np.int32)
         self.tiles = np.zeros((0, self.tile, self.tile), dtype=np.float32)
         self.bitmap = np.zeros((0, 0), dtype=np.uint8)
+        self.known = np.zeros((0, 0), dtype=np.uint8)
         self.state = np.zeros(2, dtype=np.int64)  # [tiles used, occupied cells]
         self.n_updates = 0
         self._cells = np.zeros((0, 2), dtype=np.int64)
@@ -128,8 +129,8 @@ class LogOddsMapper(Component):
         return int(self.state[1])
 
     def nbytes(self) -> int:
-        """Bytes held by the map (tile pool capacity + table + bitmap)."""
-        return int(self.tiles.nbytes + self.table.nbytes + self.bitmap.nbytes)
+        """Bytes held by the map (tile pool capacity + table + bitmap + known cells)."""
+        return int(self.tiles.nbytes + self.table.nbytes + self.bitmap.nbytes + self.known.nbytes)
 
     def _ensure_table(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int) -> None:
         """Grow the tile table (and the bitmap) to cover tiles rt_min..rt_max x ct_min..ct_max."""
@@ -151,12 +152,14 @@ class LogOddsMapper(Component):
         nr, nc = new_r1 - new_r0 + 1, new_c1 - new_c0 + 1
         table = np.full((nr, nc), -1, dtype=np.int32)
         bitmap = np.zeros((nr * self.tile, nc * self.tile), dtype=np.uint8)
+        known = np.zeros_like(bitmap)
         if rows:
             i, j = self.tr0 - new_r0, self.tc0 - new_c0
             table[i:i + rows, j:j + cols] = self.table
             t = self.tile
             bitmap[i * t:(i + rows) * t, j * t:(j + cols) * t] = self.bitmap
-        self.table, self.bitmap = table, bitmap
+            known[i * t:(i + rows) * t, j * t:(j + cols) * t] = self.known
+        self.table, self.bitmap, self.known = table, bitmap, known
         self.tr0, self.tc0 = new_r0, new_c0
 
     def _ensure_pool(self, needed: int) -> None:
@@ -196,7 +199,7 @@ class LogOddsMapper(Component):
         miss = missing_tiles(self.table, i0, rt1 - self.tr0, j0, ct1 - self.tc0)
         self._ensure_pool(self.n_tiles + miss)
         p = self.params
-        integrate(self.tiles, self.table, self.bitmap, self.state, self._cells,
+        integrate(self.tiles, self.table, self.bitmap, self.known, self.state, self._cells,
                   points.shape[0], free.shape[0], self.tr0, self.tc0, s,
                   float(p.l_occ), float(p.l_free), float(p.clip_min), float(p.clip_max), self._thr)
         self.n_updates += 1
@@ -208,8 +211,9 @@ class LogOddsMapper(Component):
                             shape=(int(self.bitmap.shape[0]), int(self.bitmap.shape[1])))
 
     def view(self) -> MapView:
-        """The live occupied bitmap (no copy): valid until the next :meth:`update`."""
-        return MapView(geometry=self.geometry(), occupied=self.bitmap, empty=self.n_occupied == 0)
+        """The live occupied and known bitmaps (no copy): valid until the next :meth:`update`."""
+        return MapView(geometry=self.geometry(), occupied=self.bitmap, empty=self.n_occupied == 0,
+                       known=self.known)
 
     def grid(self) -> OccupancyGrid:
         """One dense float32 log-odds grid over the bounding box of the allocated tiles."""
@@ -270,6 +274,7 @@ class LogOddsMapper(Component):
         self.table = table
         self.tiles = np.ascontiguousarray(tiles)
         self.bitmap = np.zeros((table.shape[0] * tile, table.shape[1] * tile), dtype=np.uint8)
-        n_occ = rebuild_bitmap(self.tiles, self.table, self.bitmap, self.shift, self._thr)
+        self.known = np.zeros_like(self.bitmap)
+        n_occ = rebuild_bitmap(self.tiles, self.table, self.bitmap, self.known, self.shift, self._thr)
         self.state = np.array([n, n_occ], dtype=np.int64)
         self.n_updates = n_updates
