@@ -1,0 +1,182 @@
+"""Numba kernels of the likelihood-field observation model.
+
+The field ``D`` holds, at the centre of each cell of a crop of the occupancy bitmap, the Euclidean
+distance in cells to the centre of the nearest occupied cell, clipped at ``cut``: ``D[i, j]``
+belongs to bitmap cell ``(r0 + i, c0 + j)``, i.e. to the world point
+``(x0 + (c0 + j + 0.5) * res, y0 + (r0 + i + 0.5) * res)``. Between centres it is interpolated
+bilinearly, so it is continuous, with a gradient of about one cell per cell near the walls, and a
+scan can be aligned to it to a fraction of a cell (the idea of Kohlbrecher et al.'s Hector SLAM
+matcher and of chamfer matching).
+
+For a pose ``xi = (x, y, yaw)`` and vehicle-frame points ``p_k``, ``d_k = D(R(yaw) p_k + t)``.
+:func:`refine` minimises ``sum_k w_k d_k^2 + (xi - xi0)' L (xi - xi0)`` by Gauss-Newton steps, the
+weights ``w_k = exp(-d_k^2 / (2 sigma^2))`` recomputed at each step (iteratively reweighted least
+squares: endpoints far from any mapped wall, e.g. on a new building, hardly pull), and
+``L = diag(lam_xy, lam_xy, lam_yaw)`` a damping toward the predicted pose ``xi0`` for the
+directions the scan leaves open (along a straight wall). Endpoints in cells never observed
+(``known == 0``) take no part: the newest part of a wall, just beyond the mapped end, would
+otherwise pull the pose back onto the mapped part at every scan. The score of a pose is
+``sum_k exp(-d_k^2 / (2 sigma^2))`` over ``d_k < cut``: its endpoints on occupied cells, counted
+smoothly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, inline="always")
+def _sample(field, u, v, far):
+    """Bilinear value and gradient (per cell) of ``field`` at fractional index ``(v, u)``
+    (``far`` outside the field)."""
+    n_rows = field.shape[0]
+    n_cols = field.shape[1]
+    if not (u >= 0.0 and v >= 0.0 and u < n_cols - 1 and v < n_rows - 1):
+        return far, 0.0, 0.0
+    j = int(u)
+    i = int(v)
+    a = u - j
+    b = v - i
+    f00 = field[i, j]
+    f01 = field[i, j + 1]
+    f10 = field[i + 1, j]
+    f11 = field[i + 1, j + 1]
+    val = (1.0 - b) * ((1.0 - a) * f00 + a * f01) + b * ((1.0 - a) * f10 + a * f11)
+    du = (1.0 - b) * (f01 - f00) + b * (f11 - f10)
+    dv = (1.0 - a) * (f10 - f00) + a * (f11 - f01)
+    return val, du, dv
+
+
+@njit(cache=True, inline="always")
+def _known(known, u, v):
+    """Whether the cell under fractional field index ``(v, u)`` was ever observed (outside the
+    crop: no)."""
+    i = math.floor(v + 0.5)
+    j = math.floor(u + 0.5)
+    if i < 0 or j < 0 or i >= known.shape[0] or j >= known.shape[1]:
+        return False
+    return known[i, j] != 0
+
+
+@njit(cache=True)
+def field_score(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut):
+    """``sum_k exp(-d_k^2 / (2 sigma^2))`` over the endpoints nearer than ``cut`` cells to an
+    occupied cell: the number of endpoints on occupied cells, counted smoothly (0..K)."""
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    total = 0.0
+    for k in range(points.shape[0]):
+        px = points[k, 0]
+        py = points[k, 1]
+        u = (c * px - s * py + pose[0] - ox) * inv_res
+        v = (s * px + c * py + pose[1] - oy) * inv_res
+        if not _known(known, u, v):
+            continue
+        d, du, dv = _sample(field, u, v, cut)
+        if d < cut:
+            total += math.exp(-d * d * inv_two_sigma2)
+    return total
+
+
+@njit(cache=True)
+def _refine_one(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+                iterations, max_step_xy, max_step_yaw):
+    """Gauss-Newton on one pose (in place); returns the field score at the final pose."""
+    x0 = pose[0]
+    y0 = pose[1]
+    t0 = pose[2]
+    for _ in range(iterations):
+        c = math.cos(pose[2])
+        s = math.sin(pose[2])
+        h00 = lam_xy
+        h11 = lam_xy
+        h22 = lam_yaw
+        h01 = 0.0
+        h02 = 0.0
+        h12 = 0.0
+        g0 = -lam_xy * (pose[0] - x0)
+        g1 = -lam_xy * (pose[1] - y0)
+        g2 = -lam_yaw * (pose[2] - t0)
+        for k in range(points.shape[0]):
+            px = points[k, 0]
+            py = points[k, 1]
+            rx = c * px - s * py
+            ry = s * px + c * py
+            u = (rx + pose[0] - ox) * inv_res
+            v = (ry + pose[1] - oy) * inv_res
+            if not _known(known, u, v):
+                continue
+            d, du, dv = _sample(field, u, v, cut)
+            if d >= cut:
+                continue
+            w = math.exp(-d * d * inv_two_sigma2)
+            # d (cells) as a function of (x, y, yaw) in metres and radians
+            jx = du * inv_res
+            jy = dv * inv_res
+            jt = jx * (-ry) + jy * rx
+            wd = w * d
+            g0 -= jx * wd
+            g1 -= jy * wd
+            g2 -= jt * wd
+            h00 += w * jx * jx
+            h01 += w * jx * jy
+            h02 += w * jx * jt
+            h11 += w * jy * jy
+            h12 += w * jy * jt
+            h22 += w * jt * jt
+        # solve the symmetric 3x3 system H e = g (Cholesky; H is positive definite: lam > 0)
+        l00 = math.sqrt(h00)
+        l10 = h01 / l00
+        l20 = h02 / l00
+        d11 = h11 - l10 * l10
+        if d11 <= 0.0:
+            break
+        l11 = math.sqrt(d11)
+        l21 = (h12 - l20 * l10) / l11
+        d22 = h22 - l20 * l20 - l21 * l21
+        if d22 <= 0.0:
+            break
+        l22 = math.sqrt(d22)
+        z0 = g0 / l00
+        z1 = (g1 - l10 * z0) / l11
+        z2 = (g2 - l20 * z0 - l21 * z1) / l22
+        e2 = z2 / l22
+        e1 = (z1 - l21 * e2) / l11
+        e0 = (z0 - l10 * e1 - l20 * e2) / l00
+        n = math.sqrt(e0 * e0 + e1 * e1)
+        if n > max_step_xy:
+            e0 *= max_step_xy / n
+            e1 *= max_step_xy / n
+        if e2 > max_step_yaw:
+            e2 = max_step_yaw
+        elif e2 < -max_step_yaw:
+            e2 = -max_step_yaw
+        pose[0] += e0
+        pose[1] += e1
+        pose[2] += e2
+        if n < 1e-4 and abs(e2) < 1e-6:
+            break
+    a = pose[2] + math.pi
+    pose[2] = a - 2.0 * math.pi * math.floor(a / (2.0 * math.pi)) - math.pi
+    return field_score(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut)
+
+
+@njit(cache=True, parallel=True)
+def refine(poses, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+           iterations, max_step_xy, max_step_yaw, scores):
+    """:func:`_refine_one` for every particle (in parallel); ``scores[p]`` = field score."""
+    for p in prange(poses.shape[0]):
+        scores[p] = _refine_one(poses[p], points, field, known, ox, oy, inv_res, inv_two_sigma2, cut,
+                                lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)
+
+
+@njit(cache=True)
+def refine_serial(poses, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+                  iterations, max_step_xy, max_step_yaw, scores):
+    """:func:`refine` on the calling thread (the same result)."""
+    for p in range(poses.shape[0]):
+        scores[p] = _refine_one(poses[p], points, field, known, ox, oy, inv_res, inv_two_sigma2, cut,
+                                lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)

@@ -1,0 +1,197 @@
+"""The likelihood-field observation model: kernel == numpy reference, sub-cell pose recovery,
+unknown cells ignored, serial == parallel, and a filter run on the exact box room."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from pfslam import config as cfgmod
+from pfslam.manager import load_plugins
+from pfslam.plugins.mapping.logodds import LogOddsMapper
+from pfslam.plugins.observation.field import LikelihoodFieldObservation
+from pfslam.plugins.observation.field_kernels import field_score
+from pfslam.runner import run
+from pfslam.types import GridGeometry, MapView, Scan
+
+from ..framework.helpers import BOX_CONFIG, box_plugin
+
+RES = 0.25
+
+
+def reference_score(pose, points, field, known, ox, oy, res, sigma, cut):
+    """``sum exp(-d^2 / 2 sigma^2)`` over known endpoints nearer than ``cut``, numpy, plainly."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    u = (c * points[:, 0] - s * points[:, 1] + pose[0] - ox) / res
+    v = (s * points[:, 0] + c * points[:, 1] + pose[1] - oy) / res
+    rows, cols = field.shape
+    total = 0.0
+    for uk, vk in zip(u, v):
+        i, j = math.floor(vk + 0.5), math.floor(uk + 0.5)
+        if not (0 <= i < rows and 0 <= j < cols) or known[i, j] == 0:
+            continue
+        if not (0 <= uk < cols - 1 and 0 <= vk < rows - 1):
+            continue  # outside the field: as far as the cut
+        j0, i0 = int(uk), int(vk)
+        a, b = uk - j0, vk - i0
+        d = ((1 - b) * ((1 - a) * field[i0, j0] + a * field[i0, j0 + 1])
+             + b * ((1 - a) * field[i0 + 1, j0] + a * field[i0 + 1, j0 + 1]))
+        if d < cut:
+            total += math.exp(-d * d / (2 * sigma * sigma))
+    return total
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_score_equals_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    field = rng.uniform(0.0, 3.0, (40, 50)).astype(np.float32)
+    known = (rng.uniform(size=field.shape) < 0.8).astype(np.uint8)
+    points = rng.uniform(-8.0, 8.0, (300, 2))
+    for _ in range(5):
+        pose = np.array([rng.uniform(3, 9), rng.uniform(3, 7), rng.uniform(-np.pi, np.pi)])
+        got = field_score(pose, points, field, known, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
+        want = reference_score(pose, points, field, known, 0.1, -0.2, RES, 1.0, 3.0)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+WALLS = [((10.125, 0.0), (10.125, 100.0)), ((60.125, 0.0), (60.125, 100.0)),
+         ((0.0, 15.125), (100.0, 15.125)), ((0.0, 70.125), (100.0, 70.125)),
+         ((20.0, 20.0), (50.0, 60.0))]
+
+
+def _room():
+    """Occupied cells on five walls whose straight parts run along cell centres, a scan of them
+    from ``true`` (vehicle frame), and the view."""
+    occ = np.zeros((400, 400), np.uint8)
+    for a, b in WALLS:
+        t = np.linspace(0.0, 1.0, 4000, endpoint=False)[:, None]
+        p = np.asarray(a) + t * (np.asarray(b) - np.asarray(a))
+        occ[(p[:, 1] / RES).astype(int), (p[:, 0] / RES).astype(int)] = 1
+    true = np.array([35.0, 40.0, 0.3])
+    pts = []
+    for th in np.linspace(-np.pi, np.pi, 720, endpoint=False):
+        d = np.array([math.cos(th + true[2]), math.sin(th + true[2])])
+        best = np.inf
+        for a, b in WALLS:
+            a, b = np.asarray(a), np.asarray(b)
+            m = np.array([d, a - b]).T
+            if abs(np.linalg.det(m)) < 1e-12:
+                continue
+            t, s = np.linalg.solve(m, a - true[:2])
+            if t > 0 and 0 <= s <= 1:
+                best = min(best, t)
+        if best < 80:
+            pts.append(best * np.array([math.cos(th), math.sin(th)]))
+    sc = Scan(t=0, points=np.array(pts), origin=np.zeros(2), free=np.zeros((0, 2)))
+    return MapView(GridGeometry(0.0, 0.0, RES, occ.shape), occ), true, sc
+
+
+def make(**kw):
+    return LikelihoodFieldObservation(LikelihoodFieldObservation.Params(**kw),
+                                      rng=np.random.default_rng(0))
+
+
+def test_refines_to_a_fraction_of_a_cell():
+    view, true, sc = _room()
+    rng = np.random.default_rng(1)
+    start = true + np.c_[rng.normal(0, 0.15, (20, 2)), rng.normal(0, math.radians(0.5), 20)]
+    poses, lw = start.copy(), np.zeros(20)
+    obs = make(prior_xy=0.05, prior_yaw_deg=0.5, iterations=8)
+    obs.update(poses, lw, sc, view)
+    err = np.abs(poses - true)
+    # a fifth of a cell at worst (the diagonal wall is a staircase of cells), 1.5 cm on average
+    assert err[:, :2].max() < 0.2 * RES and err[:, :2].mean() < 0.015
+    assert np.degrees(err[:, 2]).max() < 0.02
+    assert np.abs(start - true)[:, :2].mean() > 0.08  # it had something to do
+    # the weight is the smooth count of endpoints on walls: nearly all of them
+    assert lw.min() * obs.params.temperature > 0.95 * len(sc.points)
+
+
+def test_strong_damping_holds_the_predicted_pose():
+    view, true, sc = _room()
+    start = true + np.array([0.1, -0.1, 0.003])
+    loose, tight = start[None].copy(), start[None].copy()
+    make(prior_xy=0.05).update(loose, np.zeros(1), sc, view)
+    make(prior_xy=1e-4, prior_yaw_deg=1e-4).update(tight, np.zeros(1), sc, view)
+    assert np.abs(loose - true)[0, :2].max() < 0.03
+    np.testing.assert_allclose(tight, start[None], atol=1e-3)
+
+
+def test_unknown_cells_take_no_part():
+    view, true, sc = _room()
+    start = true + np.array([0.1, -0.1, 0.003])
+    poses, lw = start[None].copy(), np.zeros(1)
+    unknown = MapView(view.geometry, view.occupied, known=np.zeros_like(view.occupied))
+    make().update(poses, lw, sc, unknown)
+    np.testing.assert_allclose(poses, start[None], rtol=0, atol=1e-12)  # (yaw is re-wrapped)
+    assert lw[0] == 0.0
+
+
+def test_no_refine_only_weights_and_serial_equals_parallel():
+    view, true, sc = _room()
+    rng = np.random.default_rng(2)
+    start = true + np.c_[rng.normal(0, 0.1, (300, 2)), rng.normal(0, 0.005, 300)]
+    a, b, c = start.copy(), start.copy(), start.copy()
+    wa, wb, wc = np.zeros(300), np.zeros(300), np.zeros(300)
+    make(parallel_min_particles=1).update(a, wa, sc, view)
+    make(parallel_min_particles=10_000).update(b, wb, sc, view)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(wa, wb)
+    make(refine=False).update(c, wc, sc, view)
+    np.testing.assert_array_equal(c, start)
+    # closer particles score higher, before refinement
+    d = np.hypot(*(start[:, :2] - true[:2]).T)
+    assert np.corrcoef(d, wc)[0, 1] < -0.5
+
+
+def test_empty_map_and_empty_scan_change_nothing():
+    view, true, sc = _room()
+    poses, lw = true[None].copy(), np.zeros(1)
+    empty = MapView(GridGeometry(0.0, 0.0, RES, (0, 0)), np.zeros((0, 0), np.uint8), empty=True)
+    make().update(poses, lw, sc, empty)
+    make().update(poses, lw, Scan(t=0, points=np.zeros((0, 2)), origin=np.zeros(2),
+                                  free=np.zeros((0, 2))), view)
+    np.testing.assert_array_equal(poses, true[None])
+    assert lw[0] == 0.0
+
+
+def test_params_validation():
+    with pytest.raises(ValidationError):
+        make(prior_xy=0.0)
+    with pytest.raises(ValidationError):
+        make(iterations=-1)
+    with pytest.raises(ValidationError):
+        make(sigma=-0.1)
+
+
+def test_with_the_mapper_known_cells():
+    """The mapper's known bitmap: every traced cell, occupied or free; nothing else."""
+    m = LogOddsMapper(LogOddsMapper.Params(resolution=RES), rng=np.random.default_rng(0))
+    m.update(np.zeros(3), Scan(t=0, points=np.array([[5.0, 0.1]]), origin=np.zeros(2),
+                               free=np.zeros((0, 2))))
+    v = m.view()
+    assert v.known is not None and v.known.shape == v.occupied.shape
+    assert np.all(v.known[v.occupied == 1] == 1)
+    assert v.known.sum() == 21  # 20 free cells along the ray + the endpoint
+    g = v.geometry
+    r, c = g.cell_of(np.array([[2.5, 0.1]]))[0]
+    assert v.known[r, c] == 1 and v.occupied[r, c] == 0
+    r, c = g.cell_of(np.array([[2.5, 3.0]]))[0]
+    assert v.known[r, c] == 0
+    m2 = LogOddsMapper(LogOddsMapper.Params(resolution=RES), rng=np.random.default_rng(0))
+    m2.load_state_dict(m.state_dict())
+    np.testing.assert_array_equal(m2.view().known, v.known)
+
+
+def test_filter_run_on_the_box_room(tmp_path):
+    """The filter with this model tracks the exact box room as well as dead reckoning does."""
+    p = tmp_path / "box.yaml"
+    p.write_text(BOX_CONFIG.replace("observation: {name: correlation, params: {}}",
+                                    "observation: {name: likelihood-field, params: {}}"))
+    cfg, src = cfgmod.load_config(p, [])
+    res = run(cfg, source=src, plugins=load_plugins(autoload=False, extra=[box_plugin()]),
+              write=False)
+    assert res.metrics["accuracy"]["ate"]["rmse"] < 0.1
