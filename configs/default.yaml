@@ -5,10 +5,15 @@ seed: 0
 particles: 100
 update_every: 1
 dataset:     {name: sim, params: {preset: city-loop, noise: kaist}}
-# Motion noise matched to a navigation-grade FOG + 4096-tick encoders: larger values let the
-# particles wander in directions the lidar cannot observe at the map's resolution, and the map,
-# built from the best particle, follows them (measured in tools/eval_slam.py).
-motion:      {name: diffdrive-fog, params: {sigma_v: 0.005, sigma_w: 0.0005}}
+# Motion noise matched to the sensors: the FOG's angle random walk is 0.012 deg/sqrt(h)
+# (3.5e-6 rad/sqrt(s)) and its bias ~1 deg/h, so sigma_w = 1e-5 rad/sqrt(s) covers both over the
+# seconds between corrections; the wheels (4096 ticks, 0.1 % slip) get sigma_v = 1 mm/sqrt(s).
+# Larger values let the particles wander in directions the lidar cannot observe at the map's
+# resolution (yaw below ~0.5 deg, position below a cell), and the map, built from the best
+# particle, follows them: with 0.005 / 0.0005 the ATE on seed 3 was 2.7 m against 0.17 m of dead
+# reckoning, the yaw error 0.46 deg (tools/eval_slam.py). For other sensors, see the motion
+# model's documentation (`pfslam plugins show diffdrive-fog`) and configs/sim-degraded.yaml.
+motion:      {name: diffdrive-fog, params: {sigma_v: 0.001, sigma_w: 0.00001}}
 observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine_min_gain: 20}}
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}
 mapper:      {name: logodds, params: {resolution: 0.25}}

@@ -7,7 +7,7 @@ dataset:     {name: sim, params: {preset: kaist-length, noise: kaist}}
 # Motion noise matched to a navigation-grade FOG + 4096-tick encoders: larger values let the
 # particles wander in directions the lidar cannot observe at the map's resolution, and the map,
 # built from the best particle, follows them (measured in tools/eval_slam.py).
-motion:      {name: diffdrive-fog, params: {sigma_v: 0.005, sigma_w: 0.0005}}
+motion:      {name: diffdrive-fog, params: {sigma_v: 0.001, sigma_w: 0.00001}}  # as default.yaml
 observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine_min_gain: 20}}
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}
 mapper:      {name: logodds, params: {resolution: 0.25}}

@@ -5,7 +5,9 @@
 
 For every noise profile and seed: the same simulated drive (world, route and sensor noise from
 the seed) is run once as dead reckoning (configs/dead-reckoning.yaml) and once with the filter
-(configs/default.yaml), and the table reports ATE RMSE (unaligned: both start at the true first
+configured for that profile's sensors (FILTER_CONFIG: configs/default.yaml for the navigation-grade
+``kaist`` sensors, configs/sim-degraded.yaml for the ``degraded`` ones: the motion noise describes
+the sensors), and the table reports ATE RMSE (unaligned: both start at the true first
 pose), the ratio, and the occupied-cell precision / recall of both maps against the true grid.
 Targets: degraded -- filter ATE <= DR/4 and <= 1.0 m; kaist -- filter ATE <= DR + half a cell.
 """
@@ -22,10 +24,14 @@ from pfslam.manager import load_plugins
 from pfslam.runner import run
 
 
+# the filter's config per noise profile (the motion model's noise is the sensors' own)
+FILTER_CONFIG = {"kaist": "default", "degraded": "sim-degraded", "none": "default"}
+
+
 def one(config: str, profile: str, seed: int, preset: str, particles: int | None, extra: list[str]):
     overrides = [f"seed={seed}", f"dataset.params.seed={seed}", f"dataset.params.noise={profile}",
                  f"dataset.params.preset={preset}", "output.map_png=false", *extra]
-    if particles is not None and config == "default":
+    if particles is not None and config != "dead-reckoning":
         overrides.append(f"particles={particles}")
     cfg, src = cfgmod.load_config(config, overrides)
     t0 = time.perf_counter()
@@ -62,7 +68,7 @@ def main(argv=None) -> int:
     for profile in args.profiles:
         for seed in args.seeds:
             dr = one("dead-reckoning", profile, seed, args.preset, None, [])
-            pf = one("default", profile, seed, args.preset, args.particles, args.sets)
+            pf = one(FILTER_CONFIG.get(profile, "default"), profile, seed, args.preset, args.particles, args.sets)
             ratio = pf["ate_rmse"] / dr["ate_rmse"] if dr["ate_rmse"] > 0 else float("inf")
             if profile == "degraded":
                 ok = pf["ate_rmse"] <= dr["ate_rmse"] / 4 and pf["ate_rmse"] <= 1.0
