@@ -353,6 +353,12 @@ def _check_result(res: Any, name: str) -> StereoResult:
     return res
 
 
+#: initial hash-table slots of the pass's cloud (48 MB): a drive's cloud passes 500 k voxels of
+#: 0.2 m within a few dozen frames (KAIST: 20 frames), so the table starts there rather than
+#: growing (rehashing) twice on the way
+CLOUD_CAPACITY = 1 << 20
+
+
 def texture_pass(
     sequence: Sequence,
     trajectory: Trajectory,
@@ -405,7 +411,7 @@ def texture_pass(
     poses = trajectory.interpolate(st.t[idx]) if n else np.zeros((0, 3))
 
     painter.begin(geometry)
-    cloud = VoxelCloud(voxel_size, max_voxels=max_cloud_voxels)
+    cloud = VoxelCloud(voxel_size, capacity=CLOUD_CAPACITY, max_voxels=max_cloud_voxels)
     max_r2 = np.inf if cloud_max_range is None else float(cloud_max_range) ** 2
     frames: list[FrameStats] = []
     points_total = 0
