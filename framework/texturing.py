@@ -18,7 +18,9 @@ beyond which the voxels double in size); the result equals ``voxel_down_sample``
 once (with voxels anchored at the world origin). It is written as an Open3D point cloud.
 
 Reading, matching and painting overlap in three threads (``pipeline=True``); every component is
-still called from a single thread in frame order, so the result does not depend on it.
+still called from a single thread in frame order, so the result does not depend on it. Each
+frame's :class:`FrameStats` gives the CPU time of every stage (of the thread that ran it) and the
+frame's share of the wall time, so the stage times stay meaningful when stages overlap.
 
 :func:`write_texture_outputs` writes the run directory's texture files and :func:`texture_metrics`
 scores a texture against a simulator's true ground texture.

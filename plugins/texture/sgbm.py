@@ -17,6 +17,9 @@ Pipeline of :meth:`SgbmStereo.compute` for one stored image pair:
    same as ``cv2.reprojectImageTo3D`` with :func:`q_matrix`, but only for the kept pixels --, keep
    depths in ``[min_depth, max_depth]``, optionally every ``stride``-th pixel.
 
+:meth:`SgbmStereo.compute` keeps its intermediate images (demosaiced, rectified, gray) between
+calls and writes into them, so a frame allocates only what it returns.
+
 Defaults suit a driving scene: mode ``3way`` (on two cores about twice as fast as the 5-path
 ``sgbm`` mode, and no less accurate on Middlebury), 96 disparities, 5 px blocks, uniqueness 5 %.
 ``valid_fraction`` is the share of all pixels of the (rectified) image with a valid disparity.
