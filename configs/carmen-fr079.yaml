@@ -18,9 +18,14 @@ dataset:
 motion:
   name: odometry
   params: {alpha1: 0.05, alpha2: 0.01, alpha3: 0.01, alpha4: 0.01}
+# Sub-cell scan matching: a whole-cell correlation search (+-0.2 m, +-4 deg) moves each particle,
+# then Gauss-Newton on the likelihood field refines it. With the corrupted odometry, N = 30,
+# seeds 0-2, ATE intel 0.16-0.39 m, aces 0.58-2.62 m, fr079 0.08 m, against 0.49-2.32, 1.56-5.12
+# and 0.47-1.15 m for the correlation model alone (tools/eval_carmen.py; all numbers in the README).
 observation:
-  name: correlation
-  params: {search_xy: 4, search_yaw_deg: 4.0, yaw_steps: 9, temperature: 5.0}
+  name: likelihood-field
+  params: {coarse_search_xy: 4, coarse_search_yaw_deg: 4.0, coarse_yaw_steps: 9, sigma: 0.1,
+           prior_xy: 0.01, prior_yaw_deg: 0.1, temperature: 5.0}
 resampler: {name: systematic, params: {neff_threshold: 0.5}}
 mapper: {name: logodds, params: {resolution: 0.05}}
 # A 2D SICK scanner: no ground to filter (z_min/z_max null); max-range readings are no returns.

@@ -26,11 +26,12 @@ from typing import ClassVar
 import cv2
 import numba
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from pfslam.components import Component, Params as _Params
 from pfslam.types import MapView, Scan
 
+from pfslam.plugins.observation.correlation import CorrelationObservation
 from pfslam.plugins.observation.field_kernels import refine, refine_serial
 
 
@@ -82,6 +83,25 @@ class LikelihoodFieldObservation(Component):
             256, ge=1,
             description="refine on all numba threads from this many particles on (same result)",
         )
+        coarse_search_xy: int = Field(
+            0, ge=0, le=32,
+            description="before refining, move each particle to the best whole-cell offset of a "
+                        "correlation search of this half-width (0: none); for sparse scans and "
+                        "poor odometry, whose error between scans exceeds the field's capture "
+                        "range of ~2 sigma",
+        )
+        coarse_search_yaw_deg: float = Field(
+            0.0, ge=0.0, le=45.0, description="yaw half-range of that search (degrees)",
+        )
+        coarse_yaw_steps: int = Field(5, ge=1, le=101, description="yaw candidates of that search (odd)")
+
+        @model_validator(mode="after")
+        def _odd_yaw_steps(self):
+            if self.coarse_search_yaw_deg > 0.0 and (self.coarse_yaw_steps < 3
+                                                     or self.coarse_yaw_steps % 2 == 0):
+                raise ValueError("coarse_yaw_steps must be odd and >= 3 when coarse_search_yaw_deg "
+                                 f"> 0 (got {self.coarse_yaw_steps})")
+            return self
 
     def __init__(self, params: Params, *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
@@ -91,6 +111,14 @@ class LikelihoodFieldObservation(Component):
         self._key: tuple | None = None  # (x0, y0, resolution) of the bitmap the field came from
         self._age = 0
         self._scores = np.zeros(0, dtype=np.float64)
+        self._coarse = None
+        p = self.params
+        if p.coarse_search_xy > 0 or p.coarse_search_yaw_deg > 0:
+            cp = CorrelationObservation.Params(
+                search_xy=p.coarse_search_xy, search_yaw_deg=p.coarse_search_yaw_deg,
+                yaw_steps=p.coarse_yaw_steps, refine=True, refine_min_gain=1,
+                parallel_min_particles=p.parallel_min_particles)
+            self._coarse = CorrelationObservation(cp, rng=rng)
 
     def _sigma_cells(self, res: float) -> float:
         return 1.0 if self.params.sigma is None else float(self.params.sigma) / res
@@ -140,6 +168,9 @@ class LikelihoodFieldObservation(Component):
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
         if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
             return
+        if self._coarse is not None and self.params.refine:
+            # moves only: the weight comes from the field at the refined pose
+            self._coarse.update(poses, np.zeros(poses.shape[0]), scan, view)
         self._update_field(poses, scan, view)
         if self._field.size == 0:
             return

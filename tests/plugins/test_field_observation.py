@@ -147,6 +147,18 @@ def test_no_refine_only_weights_and_serial_equals_parallel():
     assert np.corrcoef(d, wc)[0, 1] < -0.5
 
 
+def test_coarse_search_brings_far_poses_into_the_capture_range():
+    view, true, sc = _room()
+    start = np.array([true + [0.6, -0.5, math.radians(1.5)], true + [-0.7, 0.4, -math.radians(2.0)]])
+    fine, both = start.copy(), start.copy()
+    make(prior_xy=0.05).update(fine, np.zeros(2), sc, view)
+    make(prior_xy=0.05, coarse_search_xy=4, coarse_search_yaw_deg=3.0, coarse_yaw_steps=7,
+         iterations=8).update(both, np.zeros(2), sc, view)
+    assert np.abs(fine - true)[:, :2].max() > 0.2 * RES  # five steps of the field alone fall short
+    assert np.abs(both - true)[:, :2].max() < 0.2 * RES
+    assert np.degrees(np.abs(both - true)[:, 2]).max() < 0.05
+
+
 def test_empty_map_and_empty_scan_change_nothing():
     view, true, sc = _room()
     poses, lw = true[None].copy(), np.zeros(1)
@@ -165,6 +177,8 @@ def test_params_validation():
         make(iterations=-1)
     with pytest.raises(ValidationError):
         make(sigma=-0.1)
+    with pytest.raises(ValidationError, match="coarse_yaw_steps"):
+        make(coarse_search_yaw_deg=2.0, coarse_yaw_steps=4)
 
 
 def test_with_the_mapper_known_cells():
