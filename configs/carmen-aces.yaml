@@ -20,8 +20,8 @@ motion:
   params: {alpha1: 0.05, alpha2: 0.01, alpha3: 0.01, alpha4: 0.01}
 # Sub-cell scan matching: a whole-cell correlation search (+-0.2 m, +-4 deg) moves each particle,
 # then Gauss-Newton on the likelihood field refines it. With the corrupted odometry, N = 30,
-# seeds 0-2, ATE intel 0.16-0.39 m, aces 0.58-2.62 m, fr079 0.08 m, against 0.49-2.32, 1.56-5.12
-# and 0.47-1.15 m for the correlation model alone (tools/eval_carmen.py; all numbers in the README).
+# seeds 0-5: fr079 0.08 m on every seed (correlation alone: 0.35-1.15), aces 0.58-3.07 m (1.6-12),
+# intel 0.16-0.85 m and one failed run of 8.4 m (0.40-2.32); tools/eval_carmen.py, README.
 observation:
   name: likelihood-field
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 4.0, coarse_yaw_steps: 9, sigma: 0.1,

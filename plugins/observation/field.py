@@ -94,6 +94,11 @@ class LikelihoodFieldObservation(Component):
             0.0, ge=0.0, le=45.0, description="yaw half-range of that search (degrees)",
         )
         coarse_yaw_steps: int = Field(5, ge=1, le=101, description="yaw candidates of that search (odd)")
+        coarse_min_gain: int = Field(
+            1, ge=1,
+            description="the search moves a particle only if its best offset scores this many hits "
+                        "more than its pose (as correlation's refine_min_gain)",
+        )
 
         @model_validator(mode="after")
         def _odd_yaw_steps(self):
@@ -116,7 +121,7 @@ class LikelihoodFieldObservation(Component):
         if p.coarse_search_xy > 0 or p.coarse_search_yaw_deg > 0:
             cp = CorrelationObservation.Params(
                 search_xy=p.coarse_search_xy, search_yaw_deg=p.coarse_search_yaw_deg,
-                yaw_steps=p.coarse_yaw_steps, refine=True, refine_min_gain=1,
+                yaw_steps=p.coarse_yaw_steps, refine=True, refine_min_gain=p.coarse_min_gain,
                 parallel_min_particles=p.parallel_min_particles)
             self._coarse = CorrelationObservation(cp, rng=rng)
 

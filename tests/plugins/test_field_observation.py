@@ -157,6 +157,10 @@ def test_coarse_search_brings_far_poses_into_the_capture_range():
     assert np.abs(fine - true)[:, :2].max() > 0.2 * RES  # five steps of the field alone fall short
     assert np.abs(both - true)[:, :2].max() < 0.2 * RES
     assert np.degrees(np.abs(both - true)[:, 2]).max() < 0.05
+    # a search that must gain more hits than the scan has never moves: the field alone
+    never = start.copy()
+    make(prior_xy=0.05, coarse_search_xy=4, coarse_min_gain=10_000).update(never, np.zeros(2), sc, view)
+    np.testing.assert_array_equal(never, fine)
 
 
 def test_empty_map_and_empty_scan_change_nothing():
