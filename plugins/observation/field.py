@@ -32,7 +32,7 @@ from pfslam.components import Component, Params as _Params
 from pfslam.types import MapView, Scan
 
 from pfslam.plugins.observation.correlation import CorrelationObservation
-from pfslam.plugins.observation.field_kernels import refine, refine_serial
+from pfslam.plugins.observation.field_kernels import common_known, refine, refine_serial
 
 
 class LikelihoodFieldObservation(Component):
@@ -116,6 +116,7 @@ class LikelihoodFieldObservation(Component):
         self._key: tuple | None = None  # (x0, y0, resolution) of the bitmap the field came from
         self._age = 0
         self._scores = np.zeros(0, dtype=np.float64)
+        self._use = np.zeros(0, dtype=np.uint8)
         self._coarse = None
         p = self.params
         if p.coarse_search_xy > 0 or p.coarse_search_yaw_deg > 0:
@@ -194,7 +195,12 @@ class LikelihoodFieldObservation(Component):
         kernel = refine if parallel else refine_serial
         iterations = int(p.iterations) if p.refine else 0
         s = self._sigma_cells(res)
-        kernel(work, np.ascontiguousarray(scan.points, dtype=np.float64), self._field, self._known,
+        points = np.ascontiguousarray(scan.points, dtype=np.float64)
+        if self._use.shape[0] < points.shape[0]:
+            self._use = np.zeros(points.shape[0], dtype=np.uint8)
+        use = self._use[: points.shape[0]]
+        common_known(poses, points, self._known, float(ox), float(oy), 1.0 / res, use)
+        kernel(work, points, use, self._field,
                float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
                1.0 / math.radians(p.prior_yaw_deg) ** 2, iterations, p.max_step * res,
                math.radians(p.max_step_yaw_deg), scores)

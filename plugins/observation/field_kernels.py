@@ -13,9 +13,12 @@ For a pose ``xi = (x, y, yaw)`` and vehicle-frame points ``p_k``, ``d_k = D(R(ya
 weights ``w_k = exp(-d_k^2 / (2 sigma^2))`` recomputed at each step (iteratively reweighted least
 squares: endpoints far from any mapped wall, e.g. on a new building, hardly pull), and
 ``L = diag(lam_xy, lam_xy, lam_yaw)`` a damping toward the predicted pose ``xi0`` for the
-directions the scan leaves open (along a straight wall). Endpoints in cells never observed
-(``known == 0``) take no part: the newest part of a wall, just beyond the mapped end, would
-otherwise pull the pose back onto the mapped part at every scan. The score of a pose is
+directions the scan leaves open (along a straight wall). Only the endpoints that fall on known
+cells (observed at least once) under *every* particle's pose take part (:func:`common_known`),
+for every particle alike: at the frontier of what has been seen (the newest part of a wall, just
+beyond its mapped end) a pose shifted outward would lose endpoints to unknown cells and one
+shifted inward gain them, a bias toward the mapped part that the filter would otherwise follow
+at every scan. The score of a pose is
 ``sum_k exp(-d_k^2 / (2 sigma^2))`` over ``d_k < cut``: its endpoints on occupied cells, counted
 smoothly.
 """
@@ -62,18 +65,44 @@ def _known(known, u, v):
 
 
 @njit(cache=True)
-def field_score(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut):
+def common_known(poses, points, known, ox, oy, inv_res, use):
+    """``use[k] = 1`` where endpoint ``k`` falls on a known cell under every pose, else 0;
+    returns the number of such endpoints."""
+    n = 0
+    for k in range(points.shape[0]):
+        use[k] = 1
+    for p in range(poses.shape[0]):
+        c = math.cos(poses[p, 2])
+        s = math.sin(poses[p, 2])
+        for k in range(points.shape[0]):
+            if use[k] == 0:
+                continue
+            px = points[k, 0]
+            py = points[k, 1]
+            u = (c * px - s * py + poses[p, 0] - ox) * inv_res
+            v = (s * px + c * py + poses[p, 1] - oy) * inv_res
+            if not _known(known, u, v):
+                use[k] = 0
+    for k in range(points.shape[0]):
+        n += use[k]
+    return n
+
+
+@njit(cache=True)
+def field_score(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut):
     """``sum_k exp(-d_k^2 / (2 sigma^2))`` over the endpoints nearer than ``cut`` cells to an
     occupied cell: the number of endpoints on occupied cells, counted smoothly (0..K)."""
     c = math.cos(pose[2])
     s = math.sin(pose[2])
     total = 0.0
     for k in range(points.shape[0]):
+        if use[k] == 0:
+            continue
         px = points[k, 0]
         py = points[k, 1]
         u = (c * px - s * py + pose[0] - ox) * inv_res
         v = (s * px + c * py + pose[1] - oy) * inv_res
-        if not _known(known, u, v):
+        if use[k] == 0:
             continue
         d, du, dv = _sample(field, u, v, cut)
         if d < cut:
@@ -82,7 +111,7 @@ def field_score(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut
 
 
 @njit(cache=True)
-def _refine_one(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def _refine_one(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
                 iterations, max_step_xy, max_step_yaw):
     """Gauss-Newton on one pose (in place); returns the field score at the final pose."""
     x0 = pose[0]
@@ -101,14 +130,14 @@ def _refine_one(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut
         g1 = -lam_xy * (pose[1] - y0)
         g2 = -lam_yaw * (pose[2] - t0)
         for k in range(points.shape[0]):
+            if use[k] == 0:
+                continue
             px = points[k, 0]
             py = points[k, 1]
             rx = c * px - s * py
             ry = s * px + c * py
             u = (rx + pose[0] - ox) * inv_res
             v = (ry + pose[1] - oy) * inv_res
-            if not _known(known, u, v):
-                continue
             d, du, dv = _sample(field, u, v, cut)
             if d >= cut:
                 continue
@@ -161,22 +190,22 @@ def _refine_one(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut
             break
     a = pose[2] + math.pi
     pose[2] = a - 2.0 * math.pi * math.floor(a / (2.0 * math.pi)) - math.pi
-    return field_score(pose, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut)
+    return field_score(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut)
 
 
 @njit(cache=True, parallel=True)
-def refine(poses, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def refine(poses, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
            iterations, max_step_xy, max_step_yaw, scores):
     """:func:`_refine_one` for every particle (in parallel); ``scores[p]`` = field score."""
     for p in prange(poses.shape[0]):
-        scores[p] = _refine_one(poses[p], points, field, known, ox, oy, inv_res, inv_two_sigma2, cut,
+        scores[p] = _refine_one(poses[p], points, use, field, ox, oy, inv_res, inv_two_sigma2, cut,
                                 lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)
 
 
 @njit(cache=True)
-def refine_serial(poses, points, field, known, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def refine_serial(poses, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
                   iterations, max_step_xy, max_step_yaw, scores):
     """:func:`refine` on the calling thread (the same result)."""
     for p in range(poses.shape[0]):
-        scores[p] = _refine_one(poses[p], points, field, known, ox, oy, inv_res, inv_two_sigma2, cut,
+        scores[p] = _refine_one(poses[p], points, use, field, ox, oy, inv_res, inv_two_sigma2, cut,
                                 lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)

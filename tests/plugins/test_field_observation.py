@@ -13,7 +13,7 @@ from pfslam import config as cfgmod
 from pfslam.manager import load_plugins
 from pfslam.plugins.mapping.logodds import LogOddsMapper
 from pfslam.plugins.observation.field import LikelihoodFieldObservation
-from pfslam.plugins.observation.field_kernels import field_score
+from pfslam.plugins.observation.field_kernels import common_known, field_score
 from pfslam.runner import run
 from pfslam.types import GridGeometry, MapView, Scan
 
@@ -22,18 +22,35 @@ from ..framework.helpers import BOX_CONFIG, box_plugin
 RES = 0.25
 
 
-def reference_score(pose, points, field, known, ox, oy, res, sigma, cut):
-    """``sum exp(-d^2 / 2 sigma^2)`` over known endpoints nearer than ``cut``, numpy, plainly."""
+def _cells(pose, points, ox, oy, res):
+    """Fractional field indices (u, v) of the endpoints under ``pose``."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     u = (c * points[:, 0] - s * points[:, 1] + pose[0] - ox) / res
     v = (s * points[:, 0] + c * points[:, 1] + pose[1] - oy) / res
+    return u, v
+
+
+def reference_common_known(poses, points, known, ox, oy, res):
+    """1 where the endpoint's cell (nearest centre) is known under every pose, numpy."""
+    use = np.ones(len(points), dtype=bool)
+    rows, cols = known.shape
+    for pose in poses:
+        u, v = _cells(pose, points, ox, oy, res)
+        i, j = np.floor(v + 0.5).astype(np.int64), np.floor(u + 0.5).astype(np.int64)
+        inside = (i >= 0) & (i < rows) & (j >= 0) & (j < cols)
+        ok = np.zeros(len(points), dtype=bool)
+        ok[inside] = known[i[inside], j[inside]] != 0
+        use &= ok
+    return use.astype(np.uint8)
+
+
+def reference_score(pose, points, use, field, ox, oy, res, sigma, cut):
+    """``sum exp(-d^2 / 2 sigma^2)`` over the used endpoints nearer than ``cut``, plainly."""
+    u, v = _cells(pose, points, ox, oy, res)
     rows, cols = field.shape
     total = 0.0
-    for uk, vk in zip(u, v):
-        i, j = math.floor(vk + 0.5), math.floor(uk + 0.5)
-        if not (0 <= i < rows and 0 <= j < cols) or known[i, j] == 0:
-            continue
-        if not (0 <= uk < cols - 1 and 0 <= vk < rows - 1):
+    for uk, vk, ok in zip(u, v, use):
+        if not ok or not (0 <= uk < cols - 1 and 0 <= vk < rows - 1):
             continue  # outside the field: as far as the cut
         j0, i0 = int(uk), int(vk)
         a, b = uk - j0, vk - i0
@@ -45,15 +62,20 @@ def reference_score(pose, points, field, known, ox, oy, res, sigma, cut):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_score_equals_numpy_reference(seed):
+def test_kernels_equal_numpy_references(seed):
     rng = np.random.default_rng(seed)
     field = rng.uniform(0.0, 3.0, (40, 50)).astype(np.float32)
-    known = (rng.uniform(size=field.shape) < 0.8).astype(np.uint8)
+    known = (rng.uniform(size=field.shape) < 0.9).astype(np.uint8)
     points = rng.uniform(-8.0, 8.0, (300, 2))
-    for _ in range(5):
-        pose = np.array([rng.uniform(3, 9), rng.uniform(3, 7), rng.uniform(-np.pi, np.pi)])
-        got = field_score(pose, points, field, known, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
-        want = reference_score(pose, points, field, known, 0.1, -0.2, RES, 1.0, 3.0)
+    poses = np.c_[rng.uniform(3, 9, 4), rng.uniform(3, 7, 4), rng.uniform(-np.pi, np.pi, 4)]
+    use = np.zeros(len(points), dtype=np.uint8)
+    n = common_known(poses, points, known, 0.1, -0.2, 1.0 / RES, use)
+    want_use = reference_common_known(poses, points, known, 0.1, -0.2, RES)
+    np.testing.assert_array_equal(use, want_use)
+    assert n == want_use.sum() and 0 < n < len(points)
+    for pose in poses:
+        got = field_score(pose, points, use, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
+        want = reference_score(pose, points, use, field, 0.1, -0.2, RES, 1.0, 3.0)
         assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
 
 
@@ -161,6 +183,33 @@ def test_coarse_search_brings_far_poses_into_the_capture_range():
     never = start.copy()
     make(prior_xy=0.05, coarse_search_xy=4, coarse_min_gain=10_000).update(never, np.zeros(2), sc, view)
     np.testing.assert_array_equal(never, fine)
+
+
+def test_the_frontier_of_the_map_does_not_weigh_along_a_wall():
+    """A wall mapped up to x = 20 m, a scan that sees it up to 25 m: particles spread along the
+    wall must score alike (the wall says nothing about where along it they are), although the
+    ones further ahead put more endpoints beyond the mapped end."""
+    occ = np.zeros((80, 160), np.uint8)
+    known = np.zeros_like(occ)
+    row = int(5.125 / RES)
+    occ[row, : int(20 / RES)] = 1
+    known[: row + 1, : int(20 / RES)] = 1  # the wall and the free space in front of it
+    view = MapView(GridGeometry(0.0, 0.0, RES, occ.shape), occ, known=known)
+    xs = np.arange(0.5, 25.0, 0.1)
+    pts = np.stack([xs - 10.0, np.full_like(xs, 5.125)], 1)  # from the pose (10, 0, 0)
+    sc = Scan(t=0, points=pts, origin=np.zeros(2), free=np.zeros((0, 2)))
+    poses = np.array([[10.0 + dx, 0.0, 0.0] for dx in (-0.2, -0.1, 0.0, 0.1, 0.2)])
+    lw = np.zeros(len(poses))
+    t = make().params.temperature
+    make(refine=False).update(poses.copy(), lw, sc, view)
+    # alike to a quarter of an endpoint (the last half cell of the wall blends with the unknown
+    # cell beyond it in the bilinear interpolation)
+    assert np.ptp(lw) * t < 0.25 and lw[0] * t > 190
+    # per pose, the foremost particle would have lost 4 endpoints to the unknown cells
+    alone = [np.zeros(1) for _ in poses]
+    for p, w in zip(poses, alone):
+        make(refine=False).update(p[None].copy(), w, sc, view)
+    assert (alone[0][0] - alone[-1][0]) * t > 3.0
 
 
 def test_empty_map_and_empty_scan_change_nothing():
