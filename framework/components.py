@@ -94,7 +94,12 @@ class MotionModel(Protocol):
         ...
 
     def predict(self, poses: np.ndarray, k: int) -> None:
-        """Advance ``(N, 3)`` poses in place by step ``k``, with this model's noise."""
+        """Advance ``(N, 3)`` poses in place by step ``k``, with this model's noise.
+
+        A model that keeps state per particle (e.g. each particle's own wheel scale) may define
+        ``resampled(indices)``: the runner calls it after every resampling (new particle ``i`` is
+        old particle ``indices[i]``), for the motion and the observation model alike.
+        """
         ...
 
 

@@ -183,6 +183,11 @@ class Filter:
                     f"invalid indices at scan {k}: expected {len(p)} ints in [0, {len(p)})"
                 )
             p.take(idx)
+            # components that keep per-particle state (a motion model's calibration) follow
+            for comp in (c.motion, c.observation):
+                follow = getattr(comp, "resampled", None)
+                if follow is not None:
+                    follow(idx)
             resampled = True
             self.resamples += 1
         t4 = time.perf_counter()

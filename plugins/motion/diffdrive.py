@@ -44,12 +44,21 @@ without spreading 100 particles over more than the correlation search can tell a
 MEMS gyro / slipping wheels (the sim's ``degraded`` profile, FOG-less rovers) raise ``sigma_w``
 to ~0.01-0.02 and use ``alpha_v`` / ``alpha_w``.
 
+Calibration per particle. White noise cannot stand for a wheel diameter that is 1 % off or a
+gyro bias of 30 deg/h: those errors are constant, and their effect grows with distance and time
+rather than with its square root. With ``scale_sigma`` / ``gyro_bias_sigma`` every particle
+carries its own distance scale ``s ~ N(1, scale_sigma)`` and yaw-rate bias
+``b ~ N(0, gyro_bias_sigma)`` (drawn at its first step, then random walks of ``scale_walk`` per
+sqrt(m) and ``gyro_bias_walk`` per sqrt(s)); it drives ``s * ds`` and turns ``dyaw - b * dt``.
+Resampling keeps the particles, hence the calibrations, that agree with the map (the runner calls
+:meth:`DiffDriveFog.resampled`). All zero (the default): no extra random numbers are drawn.
+
 Outside the encoder's time span there is no motion and no noise.
 """
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -138,6 +147,25 @@ class DiffDriveFog(Component):
             description="yaw from the FOG when the data set has one; false (or no FOG): from the "
                         "wheel distance difference over the wheel base",
         )
+        scale_sigma: float = Field(
+            0.0, ge=0.0, le=0.5,
+            description="per-particle calibration: each particle drives ds * s with its own scale "
+                        "s ~ N(1, scale_sigma) drawn at the first step (0.01: wheel diameters "
+                        "known to 1 %); resampling keeps the scales that match the map",
+        )
+        scale_walk: float = Field(
+            0.0, ge=0.0,
+            description="random walk of each particle's scale per sqrt(m) driven (lets the "
+                        "population keep exploring scales; 0: fixed after the first step)",
+        )
+        gyro_bias_sigma: float = Field(
+            0.0, ge=0.0,
+            description="per-particle calibration: each particle subtracts its own yaw-rate bias "
+                        "b ~ N(0, gyro_bias_sigma) rad/s (1.5e-4: a MEMS gyro's 30 deg/h)",
+        )
+        gyro_bias_walk: float = Field(
+            0.0, ge=0.0, description="random walk of each particle's bias, rad/s per sqrt(s)",
+        )
 
     def __init__(self, params: "DiffDriveFog.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
@@ -148,6 +176,26 @@ class DiffDriveFog(Component):
         self._sd_ds = np.zeros(0)
         self._sd_dyaw = np.zeros(0)
         self._work = np.zeros((4, 0))
+        self.scale = np.zeros(0)  # (N,) per-particle distance scale (with scale_sigma/walk)
+        self.bias = np.zeros(0)  # (N,) per-particle yaw-rate bias, rad/s (with gyro_bias_*)
+
+    @property
+    def _calibrates(self) -> bool:
+        p = self.params
+        return bool(p.scale_sigma or p.scale_walk or p.gyro_bias_sigma or p.gyro_bias_walk)
+
+    def resampled(self, indices: np.ndarray) -> None:
+        """Follow the particles through resampling: particle ``i`` is now old ``indices[i]``."""
+        if self.scale.shape[0]:
+            self.scale = self.scale[indices].copy()
+            self.bias = self.bias[indices].copy()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"scale": self.scale.copy(), "bias": self.bias.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.scale = np.array(state.get("scale", np.zeros(0)), dtype=np.float64)
+        self.bias = np.array(state.get("bias", np.zeros(0)), dtype=np.float64)
 
     # ------------------------------------------------------------------ bind
 
@@ -249,6 +297,8 @@ class DiffDriveFog(Component):
             dyaw_p += self.dyaw[k]
         else:
             dyaw_p.fill(self.dyaw[k])
+        if self._calibrates:
+            self._apply_calibration(ds_p, dyaw_p, k, n)
         # chord of the arc: ds * sin(h)/h with h = dyaw/2 (np.sinc is sin(pi x)/(pi x))
         np.multiply(dyaw_p, 0.5 / np.pi, out=a)
         a[:] = np.sinc(a)
@@ -258,3 +308,17 @@ class DiffDriveFog(Component):
         poses[:, 0] += a * np.cos(b)
         poses[:, 1] += a * np.sin(b)
         poses[:, 2] = wrap_angle(poses[:, 2] + dyaw_p)
+
+    def _apply_calibration(self, ds_p: np.ndarray, dyaw_p: np.ndarray, k: int, n: int) -> None:
+        """Each particle's own scale and gyro bias (drawn at the first step, then walking)."""
+        p = self.params
+        if self.scale.shape[0] != n:
+            self.scale = 1.0 + p.scale_sigma * self.rng.standard_normal(n)
+            self.bias = p.gyro_bias_sigma * self.rng.standard_normal(n)
+        ds_nominal = self.ds[k]
+        ds_p += ds_nominal * (self.scale - 1.0)
+        dyaw_p -= self.bias * self.dt[k]
+        if p.scale_walk > 0.0 and ds_nominal != 0.0:
+            self.scale += p.scale_walk * np.sqrt(abs(ds_nominal)) * self.rng.standard_normal(n)
+        if p.gyro_bias_walk > 0.0 and self.dt[k] > 0.0:
+            self.bias += p.gyro_bias_walk * np.sqrt(self.dt[k]) * self.rng.standard_normal(n)

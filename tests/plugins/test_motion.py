@@ -222,6 +222,80 @@ def test_noise_spread_is_independent_of_the_filter_rate():
         assert sw == pytest.approx(0.01, rel=0.03)
 
 
+# --------------------------------------------------------------------------- diffdrive: calibration
+
+
+def test_per_particle_scale_and_gyro_bias():
+    """Each particle drives with its own scale and subtracts its own gyro bias, fixed over the run
+    (no walk): after the drive its distance is scale * the nominal one, its yaw the nominal yaw
+    minus bias * time."""
+    enc, fog = wheel_streams(2.0, 50, 50, 0.0)  # straight, yaw 0
+    times = lidar_times(2.0)
+    seq = make_sequence(times, encoder=enc, fog=fog)
+    exact = run(diffdrive(**NO_NOISE), seq, times)[0]
+    model = diffdrive(rng=5, **NO_NOISE, scale_sigma=0.01, gyro_bias_sigma=1e-4)
+    n = 20_000
+    poses = run(model, seq, times, n=n)
+    seconds = (times[-1] - times[0]) / 1e9
+    assert model.scale.shape == (n,) and model.bias.shape == (n,)
+    assert model.scale.std() == pytest.approx(0.01, rel=0.03)
+    assert model.bias.std() == pytest.approx(1e-4, rel=0.03)
+    np.testing.assert_allclose(poses[:, 2], -model.bias * seconds, atol=1e-12)
+    dist = np.hypot(poses[:, 0], poses[:, 1])
+    # the arc of a slowly turning particle is a hair shorter than its path
+    np.testing.assert_allclose(dist, model.scale * exact[0], rtol=1e-6)
+
+
+def test_calibration_follows_resampling_and_checkpoints():
+    enc, fog = wheel_streams(1.0, 50, 50, 0.0)
+    times = lidar_times(1.0)
+    seq = make_sequence(times, encoder=enc, fog=fog)
+    model = diffdrive(rng=6, **NO_NOISE, scale_sigma=0.02, scale_walk=0.001,
+                      gyro_bias_sigma=1e-4, gyro_bias_walk=1e-5)
+    model.bind(seq, times)
+    poses = np.zeros((5, 3))
+    model.predict(poses, 1)
+    scale, bias = model.scale.copy(), model.bias.copy()
+    idx = np.array([4, 4, 0, 2, 1])
+    model.resampled(idx)
+    np.testing.assert_array_equal(model.scale, scale[idx])
+    np.testing.assert_array_equal(model.bias, bias[idx])
+    state = model.state_dict()
+    twin = diffdrive(rng=6, **NO_NOISE, scale_sigma=0.02, scale_walk=0.001,
+                     gyro_bias_sigma=1e-4, gyro_bias_walk=1e-5)
+    twin.bind(seq, times)
+    twin.load_state_dict(state)
+    twin.rng.bit_generator.state = model.rng.bit_generator.state
+    a, b = poses.copy(), poses.copy()
+    for k in range(2, 10):
+        model.predict(a, k)
+        twin.predict(b, k)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(model.scale, scale[idx])  # the walk moved them
+
+
+def test_runner_calls_resampled_on_components_that_keep_particle_state():
+    import yaml
+
+    from pfslam import config as cfgmod
+    from pfslam.manager import load_plugins
+    from pfslam.runner import Filter, _Components, build_components
+
+    from ..framework.helpers import BOX_CONFIG, box_plugin
+
+    cfg = cfgmod.RunConfig.model_validate(yaml.safe_load(BOX_CONFIG))
+    plugins = load_plugins(autoload=False, extra=[box_plugin()])
+    comps = _Components(**build_components(cfg, plugins, "<test>"))
+    seq = comps.dataset.load()
+    calls = []
+    comps.motion.resampled = lambda idx: calls.append(np.array(idx))
+    filt = Filter(cfg, comps, seq)
+    while filt.k < filt.n:
+        filt.step()
+    assert filt.resamples > 0 and len(calls) == filt.resamples
+    assert all(c.shape == (cfg.particles,) for c in calls)
+
+
 # --------------------------------------------------------------------------- diffdrive: errors
 
 
