@@ -3,8 +3,17 @@
 seed: 0
 particles: 100
 dataset:     {name: sim, params: {preset: city-loop, noise: degraded}}
-motion:      {name: diffdrive-fog, params: {sigma_v: 0.005, sigma_w: 0.0005}}
-observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine_min_gain: 20}}
+# The motion noise describes these sensors: white noise plus, per particle, a wheel scale (1 %)
+# and a gyro bias (1.5e-4 rad/s = 30 deg/h) that resampling calibrates against the map.
+motion:
+  name: diffdrive-fog
+  params: {sigma_v: 0.005, sigma_w: 0.0005, scale_sigma: 0.01, scale_walk: 0.0005,
+           gyro_bias_sigma: 0.00015}
+# Sub-cell matching: the scale is only seen through along-track offsets far below a cell.
+observation: {name: likelihood-field, params: {prior_xy: 0.002, prior_yaw_deg: 0.003}}
+# The map from the weighted mean pose: with particles spread along track by their scales, the
+# best one changes from scan to scan, and the map would take each one's offset.
+map_pose: mean
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}
 mapper:      {name: logodds, params: {resolution: 0.25}}
 scan:        {min_range: 1.0, z_min: 0.5, z_max: 30.0}
