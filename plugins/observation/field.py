@@ -21,7 +21,7 @@ or when a particle's scan would leave the crop.
 from __future__ import annotations
 
 import math
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import cv2
 import numba
@@ -73,6 +73,14 @@ class LikelihoodFieldObservation(Component):
         )
         refine: bool = Field(True, description="move each particle to its refined pose (else "
                                                "only weight it, at its own pose)")
+        endpoints: Literal["common", "own"] = Field(
+            "common",
+            description="which endpoints count: 'common', those on known cells under every "
+                        "particle's pose (no bias at the frontier of the map; for dense scans and "
+                        "particles within a metre or so of each other); 'own', those on known "
+                        "cells under each particle's pose (particles spread over metres, e.g. "
+                        "sparse scans with poor odometry, where few endpoints are common)",
+        )
         refresh_every: int = Field(
             10, ge=1, description="recompute the field after this many updates",
         )
@@ -199,8 +207,10 @@ class LikelihoodFieldObservation(Component):
         if self._use.shape[0] < points.shape[0]:
             self._use = np.zeros(points.shape[0], dtype=np.uint8)
         use = self._use[: points.shape[0]]
-        common_known(poses, points, self._known, float(ox), float(oy), 1.0 / res, use)
-        kernel(work, points, use, self._field,
+        own = p.endpoints == "own"
+        if not own:
+            common_known(poses, points, self._known, float(ox), float(oy), 1.0 / res, use)
+        kernel(work, points, use, self._known, own, self._field,
                float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
                1.0 / math.radians(p.prior_yaw_deg) ** 2, iterations, p.max_step * res,
                math.radians(p.max_step_yaw_deg), scores)

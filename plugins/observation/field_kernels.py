@@ -18,7 +18,9 @@ cells (observed at least once) under *every* particle's pose take part (:func:`c
 for every particle alike: at the frontier of what has been seen (the newest part of a wall, just
 beyond its mapped end) a pose shifted outward would lose endpoints to unknown cells and one
 shifted inward gain them, a bias toward the mapped part that the filter would otherwise follow
-at every scan. The score of a pose is
+at every scan. (With ``own``, each pose uses the endpoints on known cells under itself: for
+particles spread over metres, after poor odometry, few endpoints are known under all of them.)
+The score of a pose is
 ``sum_k exp(-d_k^2 / (2 sigma^2))`` over ``d_k < cut``: its endpoints on occupied cells, counted
 smoothly.
 """
@@ -89,20 +91,21 @@ def common_known(poses, points, known, ox, oy, inv_res, use):
 
 
 @njit(cache=True)
-def field_score(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut):
+def field_score(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut):
     """``sum_k exp(-d_k^2 / (2 sigma^2))`` over the endpoints nearer than ``cut`` cells to an
-    occupied cell: the number of endpoints on occupied cells, counted smoothly (0..K)."""
+    occupied cell: the number of endpoints on occupied cells, counted smoothly (0..K). The
+    endpoints are those with ``use[k]``, or with ``own``, those on known cells under ``pose``."""
     c = math.cos(pose[2])
     s = math.sin(pose[2])
     total = 0.0
     for k in range(points.shape[0]):
-        if use[k] == 0:
+        if not own and use[k] == 0:
             continue
         px = points[k, 0]
         py = points[k, 1]
         u = (c * px - s * py + pose[0] - ox) * inv_res
         v = (s * px + c * py + pose[1] - oy) * inv_res
-        if use[k] == 0:
+        if own and not _known(known, u, v):
             continue
         d, du, dv = _sample(field, u, v, cut)
         if d < cut:
@@ -111,7 +114,7 @@ def field_score(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut):
 
 
 @njit(cache=True)
-def _refine_one(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def _refine_one(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
                 iterations, max_step_xy, max_step_yaw):
     """Gauss-Newton on one pose (in place); returns the field score at the final pose."""
     x0 = pose[0]
@@ -130,7 +133,7 @@ def _refine_one(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, 
         g1 = -lam_xy * (pose[1] - y0)
         g2 = -lam_yaw * (pose[2] - t0)
         for k in range(points.shape[0]):
-            if use[k] == 0:
+            if not own and use[k] == 0:
                 continue
             px = points[k, 0]
             py = points[k, 1]
@@ -138,6 +141,8 @@ def _refine_one(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, 
             ry = s * px + c * py
             u = (rx + pose[0] - ox) * inv_res
             v = (ry + pose[1] - oy) * inv_res
+            if own and not _known(known, u, v):
+                continue
             d, du, dv = _sample(field, u, v, cut)
             if d >= cut:
                 continue
@@ -190,22 +195,22 @@ def _refine_one(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, 
             break
     a = pose[2] + math.pi
     pose[2] = a - 2.0 * math.pi * math.floor(a / (2.0 * math.pi)) - math.pi
-    return field_score(pose, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut)
+    return field_score(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut)
 
 
 @njit(cache=True, parallel=True)
-def refine(poses, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def refine(poses, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
            iterations, max_step_xy, max_step_yaw, scores):
     """:func:`_refine_one` for every particle (in parallel); ``scores[p]`` = field score."""
     for p in prange(poses.shape[0]):
-        scores[p] = _refine_one(poses[p], points, use, field, ox, oy, inv_res, inv_two_sigma2, cut,
+        scores[p] = _refine_one(poses[p], points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
                                 lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)
 
 
 @njit(cache=True)
-def refine_serial(poses, points, use, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def refine_serial(poses, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
                   iterations, max_step_xy, max_step_yaw, scores):
     """:func:`refine` on the calling thread (the same result)."""
     for p in range(poses.shape[0]):
-        scores[p] = _refine_one(poses[p], points, use, field, ox, oy, inv_res, inv_two_sigma2, cut,
+        scores[p] = _refine_one(poses[p], points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
                                 lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)

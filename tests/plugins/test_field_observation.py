@@ -74,8 +74,13 @@ def test_kernels_equal_numpy_references(seed):
     np.testing.assert_array_equal(use, want_use)
     assert n == want_use.sum() and 0 < n < len(points)
     for pose in poses:
-        got = field_score(pose, points, use, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
+        got = field_score(pose, points, use, known, False, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
         want = reference_score(pose, points, use, field, 0.1, -0.2, RES, 1.0, 3.0)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+        # endpoints: own -- the known cells under this pose alone
+        got = field_score(pose, points, use, known, True, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
+        own = reference_common_known(pose[None], points, known, 0.1, -0.2, RES)
+        want = reference_score(pose, points, own, field, 0.1, -0.2, RES, 1.0, 3.0)
         assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
 
 
@@ -205,11 +210,15 @@ def test_the_frontier_of_the_map_does_not_weigh_along_a_wall():
     # alike to a quarter of an endpoint (the last half cell of the wall blends with the unknown
     # cell beyond it in the bilinear interpolation)
     assert np.ptp(lw) * t < 0.25 and lw[0] * t > 190
-    # per pose, the foremost particle would have lost 4 endpoints to the unknown cells
+    # per pose (alone, or with endpoints: own), the foremost particle loses 4 endpoints to the
+    # unknown cells
     alone = [np.zeros(1) for _ in poses]
     for p, w in zip(poses, alone):
         make(refine=False).update(p[None].copy(), w, sc, view)
     assert (alone[0][0] - alone[-1][0]) * t > 3.0
+    own = np.zeros(len(poses))
+    make(refine=False, endpoints="own").update(poses.copy(), own, sc, view)
+    np.testing.assert_allclose(own, [w[0] for w in alone], rtol=1e-12)
 
 
 def test_empty_map_and_empty_scan_change_nothing():
