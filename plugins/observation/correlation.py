@@ -46,6 +46,12 @@ from pfslam.plugins.observation.kernels import (
 )
 
 
+def check_yaw_steps(half_range_deg: float, steps: int, range_key: str, steps_key: str) -> None:
+    """A yaw search needs an odd number (>= 3) of candidates, so that zero is one of them."""
+    if half_range_deg > 0.0 and (steps < 3 or steps % 2 == 0):
+        raise ValueError(f"{steps_key} must be odd and >= 3 when {range_key} > 0 (got {steps})")
+
+
 class CorrelationObservation(Component):
     """Scan-to-map correlation over a window of cell (and yaw) offsets; refines each pose."""
 
@@ -91,10 +97,7 @@ class CorrelationObservation(Component):
 
         @model_validator(mode="after")
         def _odd_yaw_steps(self):
-            if self.search_yaw_deg > 0.0 and (self.yaw_steps < 3 or self.yaw_steps % 2 == 0):
-                raise ValueError(
-                    f"yaw_steps must be odd and >= 3 when search_yaw_deg > 0 (got {self.yaw_steps})"
-                )
+            check_yaw_steps(self.search_yaw_deg, self.yaw_steps, "search_yaw_deg", "yaw_steps")
             return self
 
     def __init__(self, params: Params, *, rng: np.random.Generator):

@@ -31,7 +31,7 @@ from pydantic import Field, model_validator
 from pfslam.components import Component, Params as _Params
 from pfslam.types import MapView, Scan
 
-from pfslam.plugins.observation.correlation import CorrelationObservation
+from pfslam.plugins.observation.correlation import CorrelationObservation, check_yaw_steps
 from pfslam.plugins.observation.field_kernels import common_known, refine, refine_serial
 
 
@@ -110,10 +110,8 @@ class LikelihoodFieldObservation(Component):
 
         @model_validator(mode="after")
         def _odd_yaw_steps(self):
-            if self.coarse_search_yaw_deg > 0.0 and (self.coarse_yaw_steps < 3
-                                                     or self.coarse_yaw_steps % 2 == 0):
-                raise ValueError("coarse_yaw_steps must be odd and >= 3 when coarse_search_yaw_deg "
-                                 f"> 0 (got {self.coarse_yaw_steps})")
+            check_yaw_steps(self.coarse_search_yaw_deg, self.coarse_yaw_steps,
+                            "coarse_search_yaw_deg", "coarse_yaw_steps")
             return self
 
     def __init__(self, params: Params, *, rng: np.random.Generator):
