@@ -15,7 +15,10 @@ The cloud is voxel-downsampled *as it accumulates*: each point is added to the r
 (position and colour) of its ``voxel_size`` voxel in a hash table (a numba kernel), so memory is
 bounded by the number of occupied voxels, not the number of frames (and by ``max_cloud_voxels``,
 beyond which the voxels double in size); the result equals ``voxel_down_sample`` of all points at
-once (with voxels anchored at the world origin). It is written as an Open3D point cloud.
+once (with voxels anchored at the world origin). A frame's points are first summed per run of
+neighbouring points in one voxel and per distinct voxel in a small cache-resident table, so the
+large table is probed once per voxel of the frame (KAIST sample: 49 k of 347 k points; cloud
+9.2 -> 8.2 ms CPU per frame). It is written as an Open3D point cloud.
 
 Reading, matching and painting overlap in three threads (``pipeline=True``); every component is
 still called from a single thread in frame order, so the result does not depend on it. Each
@@ -77,59 +80,162 @@ SLOT = np.dtype([("key", np.int64), ("x", np.float64), ("y", np.float64), ("z", 
                  ("r", np.uint32), ("g", np.uint32), ("b", np.uint32), ("n", np.uint32)])
 
 
-@njit(cache=True, nogil=True)
-def _voxel_insert(table, n_used, max_used, mult, shift, pts, cols, keep, inv_voxel, start):
-    """Add points ``start..`` (where ``keep``) to the voxel hash; stop early when the table fills.
+#: a voxel's points summed within one :meth:`VoxelCloud.add` (64 bytes: one cache line), before
+#: they are added to the cloud's slot; 64-bit sums cannot overflow within a call
+LOCAL_SLOT = np.dtype([("key", np.int64), ("x", np.float64), ("y", np.float64), ("z", np.float64),
+                       ("r", np.int64), ("g", np.int64), ("b", np.int64), ("n", np.int64)])
 
-    A voxel's key packs its integer coordinates, offset by 2^20, in 21 bits each; the slot is a
-    Fibonacci hash of the key (the top bits of ``key * 0x9E37...``), with linear probing.
-    Returns ``(next_index, n_used, n_dropped)``; the caller grows the table and resumes at
-    ``next_index`` while it is below ``len(pts)``.
+#: points a voxel's mean is settled at: it takes no more (so uint32 colour sums stay exact)
+SETTLED = 1 << 24
+
+
+@njit(cache=True, nogil=True)
+def _local_add(local_hash, local, n_local, mask, mult, local_shift, key, x, y, z, r, g, b, n):
+    """Add a run's sums to voxel ``key``'s row of ``local``; returns ``n_local`` after it, or -1
+    when the voxel is new and ``local`` is full."""
+    h = np.int64((np.uint64(key) * mult) >> local_shift)
+    while True:
+        j = local_hash[h]
+        if j == -1:
+            if n_local == local.shape[0]:
+                return -1
+            j = n_local
+            n_local += 1
+            local_hash[h] = j
+            a = local[j]
+            a["key"] = key
+            a["x"], a["y"], a["z"] = x, y, z
+            a["r"], a["g"], a["b"], a["n"] = r, g, b, n
+            return n_local
+        a = local[j]
+        if a["key"] == key:
+            a["x"] += x
+            a["y"] += y
+            a["z"] += z
+            a["r"] += r
+            a["g"] += g
+            a["b"] += b
+            a["n"] += n
+            return n_local
+        h = (h + 1) & mask
+
+
+@njit(cache=True, nogil=True)
+def _voxel_accumulate(pts, cols, keep, inv_voxel, start, local_hash, local, mult, local_shift):
+    """Sum points ``start..`` (where ``keep``) per voxel into ``local``, the voxels of this call.
+
+    The cloud's table is large (tens of MB), so probing it is a cache miss; neighbouring pixels
+    share voxels, so the points are summed first per run of consecutive points in one voxel (in
+    registers), the runs per voxel in the small ``local`` (its distinct voxels in order of
+    appearance; ``local_hash`` maps a key's Fibonacci hash to its row, -1 = empty, linear
+    probing), and :func:`_voxel_merge` adds each voxel to the table once. A voxel's key packs its
+    integer coordinates, offset by 2^20, in 21 bits each. Stops when ``local`` is full; returns
+    ``(next_index, n_local, n_dropped)`` (points beyond the key range are dropped and counted).
     """
-    mask = table.shape[0] - 1
+    mask = local_hash.shape[0] - 1
+    n_local = 0
     dropped = 0
-    prev_key = -1
-    prev_h = 0
     off = 1 << 20
     lim = 1 << 21
+    run_key = -1  # the current run: its voxel, first point and sums
+    run_start = start
+    dropped_in_run = 0
+    sx = sy = sz = 0.0
+    sr = sg = sb = sn = 0
     for i in range(start, pts.shape[0]):
         if not keep[i]:
             continue
-        if n_used >= max_used:
-            return i, n_used, dropped
-        ix = int(np.floor(pts[i, 0] * inv_voxel)) + off
-        iy = int(np.floor(pts[i, 1] * inv_voxel)) + off
-        iz = int(np.floor(pts[i, 2] * inv_voxel)) + off
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        ix = int(np.floor(x * inv_voxel)) + off
+        iy = int(np.floor(y * inv_voxel)) + off
+        iz = int(np.floor(z * inv_voxel)) + off
         if ix < 0 or iy < 0 or iz < 0 or ix >= lim or iy >= lim or iz >= lim:
             dropped += 1
+            dropped_in_run += 1
             continue
         key = (ix << 42) | (iy << 21) | iz
-        if key == prev_key:  # neighbouring pixels often share a voxel: skip the probe
-            h = prev_h
-        else:
-            h = np.int64((np.uint64(key) * mult) >> shift)
-            while True:
-                kk = table[h]["key"]
-                if kk == key:
-                    break
-                if kk == -1:
-                    table[h]["key"] = key
-                    n_used += 1
-                    break
-                h = (h + 1) & mask
-            prev_key = key
-            prev_h = h
+        if key != run_key:
+            if run_key != -1:
+                m = _local_add(local_hash, local, n_local, mask, mult, local_shift,
+                               run_key, sx, sy, sz, sr, sg, sb, sn)
+                if m < 0:  # full: resume at the run's first point (its drops are counted again)
+                    return run_start, n_local, dropped - dropped_in_run
+                n_local = m
+            run_key = key
+            run_start = i
+            dropped_in_run = 0
+            sx = sy = sz = 0.0
+            sr = sg = sb = sn = 0
+        sx += x
+        sy += y
+        sz += z
+        sr += np.int64(cols[i, 0])
+        sg += np.int64(cols[i, 1])
+        sb += np.int64(cols[i, 2])
+        sn += 1
+    if run_key != -1:
+        m = _local_add(local_hash, local, n_local, mask, mult, local_shift,
+                       run_key, sx, sy, sz, sr, sg, sb, sn)
+        if m < 0:
+            return run_start, n_local, dropped - dropped_in_run
+        n_local = m
+    return pts.shape[0], n_local, dropped
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _slot_of(table, key, mult, shift):
+    """``(slot, 1 if it was claimed now else 0)`` of ``key`` in the hash ``table`` (Fibonacci
+    hash, linear probing; the table must have a free slot)."""
+    mask = table.shape[0] - 1
+    h = np.int64((np.uint64(key) * mult) >> shift)
+    while True:
+        kk = table[h]["key"]
+        if kk == key:
+            return h, 0
+        if kk == -1:
+            table[h]["key"] = key
+            return h, 1
+        h = (h + 1) & mask
+
+
+@njit(cache=True, nogil=True)
+def _voxel_merge(table, n_used, mult, shift, local, n_local, local_hash):
+    """Add the ``n_local`` voxel sums of ``local`` to the hash ``table`` (which has room for them:
+    the caller grows it first) and empty ``local_hash``; returns the table's new ``n_used``.
+
+    A voxel that reaches :data:`SETTLED` points takes a share of the sums (their mean over the
+    points it still takes) and no more afterwards.
+    """
+    for j in range(n_local):
+        a = local[j]
+        key = a["key"]
+        h, new = _slot_of(table, key, mult, shift)
+        n_used += new
         slot = table[h]
-        if slot["n"] >= 16777216:  # 2^24 points: the mean is settled; uint32 colour sums stay exact
+        n_old = np.int64(slot["n"])
+        if n_old >= SETTLED:
             continue
-        slot["x"] += pts[i, 0]
-        slot["y"] += pts[i, 1]
-        slot["z"] += pts[i, 2]
-        slot["r"] += cols[i, 0]
-        slot["g"] += cols[i, 1]
-        slot["b"] += cols[i, 2]
-        slot["n"] += 1
-    return pts.shape[0], n_used, dropped
+        n_add = np.int64(a["n"])
+        if n_old + n_add <= SETTLED:
+            slot["x"] += a["x"]
+            slot["y"] += a["y"]
+            slot["z"] += a["z"]
+            slot["r"] += np.uint32(a["r"])
+            slot["g"] += np.uint32(a["g"])
+            slot["b"] += np.uint32(a["b"])
+            slot["n"] += np.uint32(n_add)
+        else:  # the mean of the points it takes: the sums scaled to SETTLED - n_old points
+            take = SETTLED - n_old
+            f = np.float64(take) / np.float64(n_add)
+            slot["x"] += a["x"] * f
+            slot["y"] += a["y"] * f
+            slot["z"] += a["z"] * f
+            slot["r"] += np.uint32(min(np.rint(np.float64(a["r"]) * f), 255.0 * take))
+            slot["g"] += np.uint32(min(np.rint(np.float64(a["g"]) * f), 255.0 * take))
+            slot["b"] += np.uint32(min(np.rint(np.float64(a["b"]) * f), 255.0 * take))
+            slot["n"] += np.uint32(take)
+    local_hash[:] = -1
+    return n_used
 
 
 @njit(cache=True, nogil=True)
@@ -148,7 +254,6 @@ def _voxel_rehash(table, new_table, mult, shift):
 @njit(cache=True, nogil=True)
 def _voxel_coarsen(table, new_table, mult, shift):
     """Merge each 2x2x2 block of voxels into one voxel of twice the size; returns the count."""
-    mask = new_table.shape[0] - 1
     off = 1 << 20
     m21 = (1 << 21) - 1
     n_used = 0
@@ -160,16 +265,8 @@ def _voxel_coarsen(table, new_table, mult, shift):
         iy = ((key >> 21) & m21) - off
         iz = (key & m21) - off
         nkey = (((ix >> 1) + off) << 42) | (((iy >> 1) + off) << 21) | ((iz >> 1) + off)  # floor(i/2)
-        h = np.int64((np.uint64(nkey) * mult) >> shift)
-        while True:
-            kk = new_table[h]["key"]
-            if kk == nkey:
-                break
-            if kk == -1:
-                new_table[h]["key"] = nkey
-                n_used += 1
-                break
-            h = (h + 1) & mask
+        h, new = _slot_of(new_table, nkey, mult, shift)
+        n_used += new
         a = new_table[h]
         b = table[s]
         a["x"] += b["x"]
@@ -198,6 +295,10 @@ def _voxel_means(table, pts, cols):
         cols[k, 1] = np.uint8(min(np.rint(slot["g"] / n), 255.0))
         cols[k, 2] = np.uint8(min(np.rint(slot["b"] / n), 255.0))
         k += 1
+
+
+#: distinct voxels summed before they are added to the table (a KAIST frame has ~21 k)
+LOCAL_VOXELS = 1 << 15
 
 
 def _empty_table(cap: int) -> np.ndarray:
@@ -229,6 +330,9 @@ class VoxelCloud:
         self.points_added = 0
         self.dropped = 0
         self.table = _empty_table(max(1 << 10, 1 << int(np.ceil(np.log2(capacity)))))
+        # the voxels of the points being added (see _voxel_accumulate): 2 MB, cache-resident
+        self._local = np.empty(LOCAL_VOXELS, LOCAL_SLOT)
+        self._local_hash = np.full(2 * LOCAL_VOXELS, -1, np.int32)
 
     @property
     def capacity(self) -> int:
@@ -250,13 +354,15 @@ class VoxelCloud:
         keep = np.ones(pts.shape[0], dtype=np.bool_) if keep is None else np.ascontiguousarray(keep, np.bool_)
         n = pts.shape[0]
         i = 0
-        while i < n:
-            i, self.n_used, dropped = _voxel_insert(
-                self.table, self.n_used, self.capacity // 2, _MULT, self._shift(self.capacity),
-                pts, cols, keep, 1.0 / self.voxel_size, i)
+        while i < n:  # sum a chunk's points per voxel (as many as `_local` holds), add them to the table
+            i, n_local, dropped = _voxel_accumulate(
+                pts, cols, keep, 1.0 / self.voxel_size, i, self._local_hash, self._local, _MULT,
+                self._shift(self._local_hash.shape[0]))
             self.dropped += int(dropped)
-            if i < n:
+            while self.n_used + n_local > self.capacity // 2:
                 self._grow()
+            self.n_used = int(_voxel_merge(self.table, self.n_used, _MULT, self._shift(self.capacity),
+                                           self._local, n_local, self._local_hash))
         self.points_added += int(np.count_nonzero(keep))
         while self.max_voxels is not None and self.n_used > self.max_voxels:
             self._coarsen()

@@ -398,6 +398,26 @@ def test_voxel_cloud_equals_downsampling_everything_at_once():
     assert vc.points_added == 60000 and vc.dropped == 0
 
 
+def test_voxel_cloud_resumes_when_its_per_call_voxels_fill(monkeypatch):
+    """More distinct voxels in one add() than its per-call sums hold: still every point, once."""
+    import pfslam.texturing as texturing
+
+    monkeypatch.setattr(texturing, "LOCAL_VOXELS", 64)
+    rng = np.random.default_rng(3)
+    pts = rng.normal(0, 5, (5000, 3))
+    pts[::7] = 1e7  # beyond the key range: dropped, counted once
+    cols = rng.integers(0, 256, (5000, 3)).astype(np.uint8)
+    vc = VoxelCloud(0.5, capacity=1024)
+    vc.add(pts, cols)
+    ok = pts[:, 0] < 1e6
+    p, c = vc.arrays()
+    u, mp, mc = _voxel_means(pts[ok], cols[ok], 0.5)
+    order = np.lexsort(np.floor(p / 0.5).astype(np.int64).T[::-1])
+    assert p.shape[0] == u.shape[0] > 64 and vc.dropped == int((~ok).sum())
+    np.testing.assert_allclose(p[order], mp, atol=1e-9)
+    np.testing.assert_array_equal(c[order], mc)
+
+
 def test_voxel_cloud_coarsens_to_stay_bounded():
     rng = np.random.default_rng(5)
     pts = rng.uniform(-20, 20, (40000, 3))
