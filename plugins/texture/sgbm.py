@@ -4,7 +4,9 @@ Pipeline of :meth:`SgbmStereo.compute` for one stored image pair:
 
 1. **Demosaic** single-channel Bayer images (``rig.bayer``, e.g. ``"BG"`` ->
    ``cv2.COLOR_BAYER_BG2BGR``); three-channel inputs are taken as BGR colour images (what
-   ``cv2.imread`` returns) and two-dimensional inputs without a Bayer pattern as gray images.
+   ``cv2.imread`` returns) and two-dimensional inputs without a Bayer pattern as gray images. The
+   right view, when it is rectified here for gray matching, only feeds the matcher: it is
+   demosaiced straight to gray (``cv2.COLOR_BAYER_BG2GRAY``; bilinear demosaicing).
 2. **Rectify** (``rectify: auto`` = when ``rig.rectified`` is false) with
    ``cv2.initUndistortRectifyMap(K, D, R, P)`` per camera; the maps are computed once per rig and
    cached.
@@ -302,7 +304,9 @@ class SgbmStereo(Component):
         self._work[key] = out
         return out
 
-    def _to_color(self, img: np.ndarray, bayer: str | None, which: str) -> np.ndarray:
+    def _to_color(self, img: np.ndarray, bayer: str | None, which: str, gray: bool = False) -> np.ndarray:
+        """The BGR (or gray) image of a stored one; ``gray``: a Bayer image is demosaiced straight
+        to gray (bilinear: ``cv2.COLOR_BAYER_xx2GRAY``), for a view that only feeds the matcher."""
         img = np.asarray(img)
         if img.dtype != np.uint8:
             raise DataError(None, f"{which} image: expected 8-bit pixels, got {img.dtype}")
@@ -313,6 +317,8 @@ class SgbmStereo(Component):
                 return img  # gray
             if bayer not in BAYER_CODES:
                 raise DataError(None, f"unknown Bayer pattern {bayer!r}; expected one of {sorted(BAYER_CODES)}")
+            if gray and self.params.demosaic == "bilinear":
+                return self._cv(f"{which}-gray", cv2.cvtColor, img, getattr(cv2, f"COLOR_BAYER_{bayer}2GRAY"))
             return self._cv(f"{which}-bgr", cv2.cvtColor, img, bayer_conversion(bayer, self.params.demosaic))
         if img.ndim == 3 and img.shape[2] == 3:
             return img  # already BGR
@@ -324,7 +330,8 @@ class SgbmStereo(Component):
                 rig: StereoRig) -> tuple[np.ndarray, np.ndarray, bool]:
         """Demosaic and (if configured) rectify the stored pair: ``(left, right, rectified)``.
 
-        The images are BGR (or gray when the inputs are gray); ``rectified`` says whether they are
+        The images are BGR (or gray when the inputs are gray; the right one also when it is rectified
+        here for gray matching, demosaiced straight to gray); ``rectified`` says whether they are
         row-aligned rectified images (rectified here or already stored so).
         """
         left_raw = np.asarray(left_raw)
@@ -337,11 +344,16 @@ class SgbmStereo(Component):
         if cw > 0 and ch > 0 and (cw, ch) != (w, h):
             raise DataError(None, f"image is {w}x{h} but the calibration is for {cw}x{ch}")
         bayer = self._bayer(rig)
+        rectify = self._rectifies(rig)
         left = self._to_color(left_raw, bayer, "left")
-        right = self._to_color(right_raw, bayer, "right")
-        if left.ndim != right.ndim:
+        # the rectified right view only feeds the matcher: gray unless it matches colours
+        right = self._to_color(right_raw, bayer, "right", gray=rectify and not self.params.color)
+        def is_bayer(a: np.ndarray) -> bool:
+            return bayer is not None and (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 1))
+
+        if left.ndim != right.ndim and not (is_bayer(left_raw) and is_bayer(right_raw)):
             raise DataError(None, "left and right images differ in channels")
-        if self._rectifies(rig):
+        if rectify:
             lm = self._rect_maps(rig.left, (w, h))
             rm = self._rect_maps(rig.right, (w, h))
             left = self._cv("left-rect", cv2.remap, left, lm[0], lm[1], self._interp)
