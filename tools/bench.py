@@ -520,6 +520,7 @@ def map_memory(length_km: float, step: float = 0.5, seed: int = 3) -> dict[str, 
         "tiles": mapper.n_tiles, "tiles_MB": tile_bytes / 1e6, "tile_pool_MB": mapper.tiles.nbytes / 1e6,
         "area_seen_km2": tile_bytes / 4 * mapper.resolution ** 2 / 1e6,
         "bitmap_MB": mapper.bitmap.nbytes / 1e6, "bitmap_shape": list(mapper.bitmap.shape),
+        "known_MB": mapper.known.nbytes / 1e6,
         "grid_MB": grid.log_odds.nbytes / 1e6, "grid_shape": list(grid.log_odds.shape),
         "mapper_total_MB": mapper.nbytes() / 1e6,
         "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
@@ -710,7 +711,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"map memory, {mem['drive_km']:.0f} km drive ({mem['scans']} scans, "
               f"{mem['map_ms_per_scan']:.3f} ms/scan): {mem['tiles']} tiles = {mem['tiles_MB']:.0f} MB "
               f"({mem['area_seen_km2']:.2f} km2 seen; pool {mem['tile_pool_MB']:.0f} MB), bitmap "
-              f"{mem['bitmap_MB']:.0f} MB {tuple(mem['bitmap_shape'])}, grid() {mem['grid_MB']:.0f} MB, "
+              f"{mem['bitmap_MB']:.0f} MB {tuple(mem['bitmap_shape'])} + known cells "
+              f"{mem['known_MB']:.0f} MB, grid() {mem['grid_MB']:.0f} MB, "
               f"peak RSS {mem['peak_rss_MB']:.0f} MB")
     if "end_to_end" in results:
         print(f"end-to-end: {json.dumps(results['end_to_end'], default=str)}")

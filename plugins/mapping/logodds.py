@@ -7,7 +7,8 @@ table's area (1 byte per cell of the bounding box), updated incrementally for th
 only, so :meth:`LogOddsMapper.view` is free (no copy).
 
 Memory at the default 0.25 m: 64 MB of float32 log-odds per km² *seen* (whole tiles), plus the
-bitmap's 16 MB per km² of the bounding box (plus its growth margin). ``tools/bench.py`` drives
+bitmap's and the known-cells bitmap's 16 MB each per km² of the bounding box (plus its growth
+margin). ``tools/bench.py`` drives
 8 km at random through a 1.7 km square city: 0.54 km² seen -> 35 MB of tiles, a 37 MB bitmap,
 and 98 MB for one :meth:`grid` (a dense float32 array over the touched tiles' bounding box,
 materialised for outputs only).
