@@ -8,10 +8,9 @@ only, so :meth:`LogOddsMapper.view` is free (no copy).
 
 Memory at the default 0.25 m: 64 MB of float32 log-odds per km² *seen* (whole tiles), plus the
 bitmap's and the known-cells bitmap's 16 MB each per km² of the bounding box (plus its growth
-margin). ``tools/bench.py`` drives
-8 km at random through a 1.7 km square city: 0.54 km² seen -> 35 MB of tiles, a 37 MB bitmap,
-and 98 MB for one :meth:`grid` (a dense float32 array over the touched tiles' bounding box,
-materialised for outputs only).
+margin). ``tools/bench.py`` drives 8 km at random through a 1.7 km square city: 0.54 km² seen ->
+35 MB of tiles, a 37 MB bitmap (and as much for the known cells), and 98 MB for one :meth:`grid`
+(a dense float32 array over the touched tiles' bounding box, materialised for outputs only).
 """
 
 from __future__ import annotations
