@@ -185,6 +185,31 @@ class StereoMatcher(Protocol):
 
 
 @runtime_checkable
+class StagedStereoMatcher(StereoMatcher, Protocol):
+    """A stereo component whose ``compute`` is split in three stages (optional).
+
+    ``compute(l, r, rig)`` must equal ``stage_finish(stage_match(stage_prepare(l, r, rig)))``.
+    The texture pass then overlaps the stages of consecutive frames on three threads: frame k+1 is
+    prepared and frame k-1 finished while frame k is matched. Each stage is called from one
+    thread only, in frame order, but different stages run at the same time, so the object handed
+    from stage to stage must carry the frame's data and share no buffer with another frame. A
+    ``match_s`` attribute on it (seconds), if present, is reported as the matcher's time.
+    """
+
+    def stage_prepare(self, left: np.ndarray, right: np.ndarray, rig: StereoRig) -> Any:
+        """Work before matching (demosaicing, rectification); returns the frame's state."""
+        ...
+
+    def stage_match(self, frame: Any) -> Any:
+        """The matching itself."""
+        ...
+
+    def stage_finish(self, frame: Any) -> StereoResult:
+        """Work after matching (reprojection): the frame's result."""
+        ...
+
+
+@runtime_checkable
 class TexturePainter(Protocol):
     name: ClassVar[str]
 

@@ -21,7 +21,12 @@ large table is probed once per voxel of the frame (KAIST sample: 49 k of 347 k p
 9.2 -> 8.2 ms CPU per frame). It is written as an Open3D point cloud.
 
 Reading, matching and painting overlap in three threads (``pipeline=True``); every component is
-still called from a single thread in frame order, so the result does not depend on it. Each
+still called from a single thread in frame order, so the result does not depend on it. A stereo
+component that splits its work in stages (:class:`pfslam.components.StagedStereoMatcher`, as
+``sgbm`` does) has its preparation run on the reader thread and its reprojection on the painting
+thread, so the calling thread only matches. On two cores this gains nothing measurable (SGBM's
+3WAY mode already keeps both busy: the pass is CPU-bound); the matcher's thread is then free of
+the other work where there are more cores. Each
 frame's :class:`FrameStats` gives the CPU time of every stage (of the thread that ran it) and the
 frame's share of the wall time, so the stage times stay meaningful when stages overlap.
 
@@ -40,6 +45,7 @@ import numpy as np
 from numba import njit
 
 from pfslam import results
+from pfslam.components import StagedStereoMatcher
 from pfslam.errors import DataError, PluginError
 from pfslam.images import read_stereo_image
 from pfslam.types import (
@@ -489,9 +495,10 @@ def texture_pass(
     The cloud keeps at most about ``max_cloud_voxels`` voxels (~100 bytes each): beyond, its voxel
     size doubles (reported as ``metrics["voxel_size"]`` and ``"cloud_coarsened"``).
 
-    With ``pipeline`` (the default) three stages overlap: a reader thread loads frame ``k+1`` and
-    a worker thread transforms, paints and voxelizes frame ``k-1`` while the calling thread runs
-    the stereo component on frame ``k`` (OpenCV and the numba kernels release the GIL). Each
+    With ``pipeline`` (the default) three stages overlap: a reader thread loads frame ``k+1`` (and
+    runs a staged stereo component's ``stage_prepare``) and a worker thread (``stage_finish``,)
+    transforms, paints and voxelizes frame ``k-1`` while the calling thread runs the stereo
+    component (``stage_match``) on frame ``k`` (OpenCV and the numba kernels release the GIL). Each
     component is still called from one thread only, in frame order, so the result is the same as
     with ``pipeline=False``.
     """
@@ -530,18 +537,34 @@ def texture_pass(
         right_raw = read_stereo_image(st.right[k], rig, "right")
         return left_raw, right_raw, time.thread_time() - c0
 
-    def match(k: int, left_raw: np.ndarray, right_raw: np.ndarray) -> tuple[StereoResult, float, float]:
-        f1 = time.perf_counter()
+    def named(k: int, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(*args)``; a DataError that names no file is given frame ``k``'s left image."""
         try:
-            res = stereo.compute(left_raw, right_raw, rig)
+            return fn(*args)
         except DataError as e:
-            if e.path is None:  # the component does not know the file: name it here
+            if e.path is None:
                 raise DataError(st.left[k], str(e).split(": ", 1)[-1]) from None
             raise
-        res = _check_result(res, sname)
+
+    def match(k: int, left_raw: np.ndarray, right_raw: np.ndarray) -> tuple[StereoResult, float, float]:
+        f1 = time.perf_counter()
+        res = _check_result(named(k, stereo.compute, left_raw, right_raw, rig), sname)
         dt = time.perf_counter() - f1
         timings = getattr(stereo, "last_timings", None) or {}
         return res, dt, float(timings.get("match", dt))
+
+    # a StagedStereoMatcher's stages: prepare (with the read), match, finish (with the painting)
+    def load_prepare(k: int) -> tuple[Any, float, float]:
+        left_raw, right_raw, read_s = load(k)
+        f0 = time.perf_counter()
+        frame = named(k, stereo.stage_prepare, left_raw, right_raw, rig)
+        return frame, read_s, time.perf_counter() - f0
+
+    def finish_staged(k: int, pose: np.ndarray, frame: Any, read_s: float, stereo_s: float,
+                      sgbm_s: float) -> FrameStats:
+        f0 = time.perf_counter()
+        res = _check_result(named(k, stereo.stage_finish, frame), sname)
+        return finish(k, pose, res, read_s, stereo_s + time.perf_counter() - f0, sgbm_s)
 
     world_buf = np.empty((0, 3), np.float64)  # reused by every frame: finish() runs one at a time
     keep_buf = np.empty(0, np.bool_)
@@ -592,21 +615,35 @@ def texture_pass(
     else:
         from concurrent.futures import ThreadPoolExecutor
 
+        staged = isinstance(stereo, StagedStereoMatcher)
         reader = ThreadPoolExecutor(1, thread_name_prefix="pfslam-read")
         worker = ThreadPoolExecutor(1, thread_name_prefix="pfslam-paint")
         try:
-            next_load = reader.submit(load, int(idx[0]))
+            next_load = reader.submit(load_prepare if staged else load, int(idx[0]))
             pending = None  # (i, future) of the frame being painted
             for i, (k, pose) in enumerate(zip(idx, poses)):
-                left_raw, right_raw, read_s = next_load.result()
+                if staged:
+                    frame, read_s, prep_s = next_load.result()
+                else:
+                    left_raw, right_raw, read_s = next_load.result()
                 if i + 1 < n:
-                    next_load = reader.submit(load, int(idx[i + 1]))
-                res, stereo_s, sgbm_s = match(k, left_raw, right_raw)
-                del left_raw, right_raw
+                    next_load = reader.submit(load_prepare if staged else load, int(idx[i + 1]))
+                if staged:
+                    f1 = time.perf_counter()
+                    frame = named(k, stereo.stage_match, frame)
+                    match_s = time.perf_counter() - f1
+                    job = (finish_staged, k, pose, frame, read_s, prep_s + match_s,
+                           float(getattr(frame, "match_s", match_s)))
+                    del frame
+                else:
+                    res, stereo_s, sgbm_s = match(k, left_raw, right_raw)
+                    del left_raw, right_raw
+                    job = (finish, k, pose, res, read_s, stereo_s, sgbm_s)
+                    del res
                 if pending is not None:
                     done(pending[0], pending[1].result())
-                pending = (i, worker.submit(finish, k, pose, res, read_s, stereo_s, sgbm_s))
-                del res
+                pending = (i, worker.submit(*job))
+                del job
             if pending is not None:
                 done(pending[0], pending[1].result())
         finally:

@@ -79,6 +79,18 @@ def sim_sequence(preset: str, rate: float | None):
     return seq, seq.reference
 
 
+class _ComputeOnly:
+    """A stereo component seen through compute() alone (no stage_* methods)."""
+
+    def __init__(self, stereo):
+        self.name, self._stereo = stereo.name, stereo
+
+    def compute(self, left, right, rig):
+        res = self._stereo.compute(left, right, rig)
+        self.last_timings = self._stereo.last_timings
+        return res
+
+
 def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float, float, float]:
     """Seconds of (matcher.compute alone, read + demosaic + rectify + compute, read + the stereo
     component's whole compute(), i.e. also the reprojection to points), and the CPU seconds (all
@@ -121,6 +133,9 @@ def main() -> int:
     ap.add_argument("--mode", default="3way", help="SGBM mode")
     ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
     ap.add_argument("--no-pipeline", action="store_true", help="run the pass's stages one after another")
+    ap.add_argument("--no-stages", action="store_true",
+                    help="hide the stereo component's stages: the pass calls compute() (prepare, match "
+                         "and reprojection on one thread)")
     args = ap.parse_args()
     import cv2
 
@@ -157,7 +172,7 @@ def main() -> int:
             best_match, best_full, best_comp = min(best_match, m), min(best_full, f), min(best_comp, c)
             best_match_cpu = min(best_match_cpu, mc)
             c0, t0 = time.process_time(), time.perf_counter()
-            out = texture_pass(seq, traj, geo, stereo, painter, max_frames=len(frames), voxel_size=args.voxel,
+            out = texture_pass(seq, traj, geo, _ComputeOnly(stereo) if args.no_stages else stereo, painter, max_frames=len(frames), voxel_size=args.voxel,
                                pipeline=not args.no_pipeline)
             best_pass = min(best_pass, time.perf_counter() - t0)
             best_pass_cpu = min(best_pass_cpu, time.process_time() - c0)

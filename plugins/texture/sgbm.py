@@ -20,7 +20,10 @@ Pipeline of :meth:`SgbmStereo.compute` for one stored image pair:
    depths in ``[min_depth, max_depth]``, optionally every ``stride``-th pixel.
 
 :meth:`SgbmStereo.compute` keeps its intermediate images (demosaiced, rectified, gray) between
-calls and writes into them, so a frame allocates only what it returns.
+calls and writes into them, so a frame allocates only what it returns. The same work split in
+``stage_prepare`` (1-2), ``stage_match`` (3) and ``stage_finish`` (4), which allocate fresh images,
+lets the texture pass overlap the stages of consecutive frames
+(:class:`pfslam.components.StagedStereoMatcher`).
 
 Defaults suit a driving scene: mode ``3way`` (on two cores about twice as fast as the 5-path
 ``sgbm`` mode, and no less accurate on Middlebury), 96 disparities, 5 px blocks, uniqueness 5 %.
@@ -34,6 +37,7 @@ Points are returned in the rectified left camera frame (OpenCV: x right, y down,
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import ClassVar, Literal, Union
 
 import cv2
@@ -384,31 +388,68 @@ class SgbmStereo(Component):
     # ------------------------------------------------------------------ contract
 
     def compute(self, left_raw: np.ndarray, right_raw: np.ndarray, rig: StereoRig) -> StereoResult:
-        p = self.params
         t0 = time.perf_counter()
         self._work = self._work_images  # intermediate images are reused from frame to frame
         try:
-            left, right, rectified = self.prepare(left_raw, right_raw, rig)
+            frame = self.stage_prepare(left_raw, right_raw, rig)
             t1 = time.perf_counter()
-            disp16, right16 = self.match(left, right)
+            frame = self.stage_match(frame)
             t2 = time.perf_counter()
         finally:
             self._work = None
+        res = self.stage_finish(frame)
+        t3 = time.perf_counter()
+        self.last_timings = {"prepare": t1 - t0, "match": t2 - t1, "reproject": t3 - t2, "total": t3 - t0}
+        return res
+
+    # ------------------------------------------------------------------ staged contract
+    # compute() in three stages, which the texture pass runs on three threads (frame k+1 is
+    # prepared and frame k-1 reprojected while frame k is matched). Called this way, every stage
+    # returns new images (self._work is None), so frames in flight share no buffer.
+
+    def stage_prepare(self, left_raw: np.ndarray, right_raw: np.ndarray, rig: StereoRig) -> "_Frame":
+        """Demosaic and rectify (:meth:`prepare`)."""
+        left, right, rectified = self.prepare(left_raw, right_raw, rig)
+        return _Frame(rig=rig, left=left, right=right, rectified=rectified)
+
+    def stage_match(self, frame: "_Frame") -> "_Frame":
+        """The matcher (:meth:`match`); its wall time is ``frame.match_s``."""
+        t0 = time.perf_counter()
+        frame.disp16, frame.right16 = self.match(frame.left, frame.right)
+        frame.match_s = time.perf_counter() - t0
+        return frame
+
+    def stage_finish(self, frame: "_Frame") -> StereoResult:
+        """Reprojection of the valid disparities to coloured points."""
+        p = self.params
+        rig, left, rectified = frame.rig, frame.left, frame.rectified
         fx, fy, cx, cy, doffs, baseline = rectified_intrinsics(rig, rectified)
         if not baseline > 0:
             raise DataError(None, f"stereo baseline must be positive, got {baseline}")
         img = left if left.ndim == 3 else left[:, :, None]
+        disp16 = frame.disp16
         disparity = np.empty(disp16.shape, dtype=np.float32)
         pts, cols, n_valid = _reproject(
-            disp16, self._empty if right16 is None else right16, float(p.lr_max_diff),
+            disp16, self._empty if frame.right16 is None else frame.right16, float(p.lr_max_diff),
             np.ascontiguousarray(img), float(p.min_disparity), fx, fy, cx, cy, doffs, baseline,
             float(p.min_depth), float(p.max_depth), int(p.stride), disparity)
-        t3 = time.perf_counter()
         if rectified and not _is_zero(rig.left.R):
             cam_from_rect = np.asarray(rig.left.R, dtype=np.float64).reshape(3, 3).T.copy()
         else:
             cam_from_rect = np.eye(3)
-        self.last_timings = {"prepare": t1 - t0, "match": t2 - t1, "reproject": t3 - t2, "total": t3 - t0}
         return StereoResult(points=pts, colors=cols, disparity=disparity,
                             valid_fraction=float(n_valid) / float(disparity.size),
                             camera_from_rectified=cam_from_rect)
+
+
+@dataclass
+class _Frame:
+    """One pair between the stages of :class:`SgbmStereo`."""
+
+    rig: StereoRig
+    left: np.ndarray
+    right: np.ndarray
+    rectified: bool
+    disp16: np.ndarray | None = None
+    right16: np.ndarray | None = None
+    match_s: float = 0.0

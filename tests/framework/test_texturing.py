@@ -292,6 +292,42 @@ def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
         assert all(f.wall_s > 0 and f.read_s > 0 and f.cloud_s > 0 for f in o.frames)
 
 
+class _ComputeOnly:
+    """A stereo component seen through compute() alone: the pass cannot split it in stages."""
+
+    name = "compute-only"
+
+    def __init__(self, stereo):
+        self._stereo = stereo
+
+    def compute(self, left, right, rig):
+        return self._stereo.compute(left, right, rig)
+
+
+def test_staged_and_compute_only_stereo_give_the_same_result(street):
+    from pfslam.components import StagedStereoMatcher
+
+    seq, traj, out, _, _ = street
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    assert isinstance(stereo, StagedStereoMatcher) and not isinstance(_ComputeOnly(stereo), StagedStereoMatcher)
+    # the stages chained equal compute(), with fresh images (compute() reuses its own)
+    rig = seq.calibration.stereo
+    left = cv2.imread(str(seq.stereo.left[2]), cv2.IMREAD_UNCHANGED)
+    right = cv2.imread(str(seq.stereo.right[2]), cv2.IMREAD_UNCHANGED)
+    a = stereo.compute(left, right, rig)
+    frame = stereo.stage_prepare(left, right, rig)
+    b = stereo.stage_finish(stereo.stage_match(frame))
+    assert frame.match_s > 0 and frame.left is not stereo._work_images["left-rect"]
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.colors, b.colors)
+    np.testing.assert_array_equal(a.disparity, b.disparity)
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    plain = texture_pass(seq, traj, TRUTH_GEO, _ComputeOnly(stereo), painter, voxel_size=0.2)
+    np.testing.assert_array_equal(plain.texture, out.texture)
+    np.testing.assert_array_equal(plain.cloud_points, out.cloud_points)
+    np.testing.assert_array_equal(plain.cloud_colors, out.cloud_colors)
+
+
 def test_every_and_cloud_range(street):
     seq, traj, out, _, _ = street
     stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
@@ -363,7 +399,21 @@ def test_missing_image_names_the_file(tmp_path):
     seq.stereo.left[1].unlink()
     stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
-    with pytest.raises(DataError, match=str(seq.stereo.left[1].name)):
+    for pipeline in (True, False):
+        with pytest.raises(DataError, match=str(seq.stereo.left[1].name)):
+            texture_pass(seq, traj, TRUTH_GEO, stereo, painter, pipeline=pipeline)
+
+
+def test_a_stage_error_names_the_frame(tmp_path):
+    seq, traj = street_sequence(tmp_path, n_frames=3, extra_outside=False)
+
+    class Failing(SgbmStereo):
+        def stage_finish(self, frame):
+            raise DataError(None, "no usable disparity")
+
+    stereo = Failing(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
+    with pytest.raises(DataError, match=f"{seq.stereo.left[0].name}.*no usable disparity"):
         texture_pass(seq, traj, TRUTH_GEO, stereo, painter)
 
 
