@@ -150,7 +150,11 @@ class LikelihoodFieldObservation(Component):
         g = view.geometry
         res = float(g.resolution)
         reach = float(np.sqrt((scan.points ** 2).sum(axis=1)).max()) + (self._cut(res) + 2.0) * res
+        rows, cols = view.occupied.shape
         need = self._needed_box(poses, reach, view)
+        # clipped to the map: the scans reach beyond a growing map's edge, and a need that is not
+        # clipped is never inside the (clipped) cached crop, which is then recomputed every update
+        need = (max(0, need[0]), min(rows, need[1]), max(0, need[2]), min(cols, need[3]))
         key = (float(g.x0), float(g.y0), res)
         r0, r1, c0, c1 = self._box
         fresh = (self._key == key and self._age < self.params.refresh_every
@@ -159,7 +163,6 @@ class LikelihoodFieldObservation(Component):
         if fresh:
             return
         m = int(math.ceil(self.params.margin / res))
-        rows, cols = view.occupied.shape
         r0, r1 = max(0, need[0] - m), min(rows, need[1] + m)
         c0, c1 = max(0, need[2] - m), min(cols, need[3] + m)
         if r1 - r0 < 2 or c1 - c0 < 2:

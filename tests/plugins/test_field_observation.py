@@ -271,3 +271,19 @@ def test_filter_run_on_the_box_room(tmp_path):
     res = run(cfg, source=src, plugins=load_plugins(autoload=False, extra=[box_plugin()]),
               write=False)
     assert res.metrics["accuracy"]["ate"]["rmse"] < 0.1
+
+
+def test_the_field_is_recomputed_every_refresh_every_updates_at_the_map_edge(monkeypatch):
+    """The scans reach beyond the map (as they do at a growing map's edge): the cached field,
+    clipped to the map, still serves ``refresh_every`` updates."""
+    from pfslam.plugins.observation import field as field_mod
+
+    view, true, sc = _room()
+    assert np.hypot(*sc.points.T).max() > true[0]  # the scan reaches past the map's left edge
+    calls = []
+    real = field_mod.cv2.distanceTransform
+    monkeypatch.setattr(field_mod.cv2, "distanceTransform", lambda *a: calls.append(1) or real(*a))
+    obs = make(refresh_every=10)
+    for _ in range(25):
+        obs.update(true[None].copy(), np.zeros(1), sc, view)
+    assert len(calls) == 3
