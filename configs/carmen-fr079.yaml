@@ -17,16 +17,24 @@ dataset:
     odometry: raw
 motion:
   name: odometry
-  params: {alpha1: 0.05, alpha2: 0.01, alpha3: 0.01, alpha4: 0.01}
+  # alpha2 is the yaw variance per squared metre: 0.001 is 1.8 deg (1 sigma) of yaw noise over a
+  # 0.7 m step, above what the raw odometry of these logs loses per scan. Ten times that (6 deg)
+  # spreads the particles over tens of degrees between scans, and some of them then match a wrong
+  # wall (aces: jumps of the best pose by 20-40 deg).
+  params: {alpha1: 0.05, alpha2: 0.001, alpha3: 0.01, alpha4: 0.01}
 # Sub-cell scan matching: a whole-cell correlation search (+-0.2 m, +-4 deg) moves each particle,
-# then Gauss-Newton on the likelihood field refines it; each particle scores the endpoints known
-# under its own pose (after this odometry the particles are metres apart: few are common). With the corrupted odometry, N = 30,
-# seeds 0-5: fr079 0.08 m on every seed (correlation alone: 0.35-1.15), aces 0.58-3.07 m (1.6-12),
-# intel 0.16-0.85 m and one failed run of 8.4 m (0.40-2.32); tools/eval_carmen.py, README.
+# then Gauss-Newton on the likelihood field refines it (10 steps, a weak damping: every particle
+# converges to the scan's best fit, so the best particle is no longer just the one whose sampled
+# yaw happened to be closest). The field is recomputed at every scan (refresh_every 1): these
+# logs keep ~0.5-0.7 m between scans, so a field even a few scans old lacks the walls just
+# mapped. Each particle scores the endpoints known under its own pose; temperature 10 keeps more
+# of them alive than 5. With the corrupted odometry, N = 30, seeds 0-5 (tools/eval_carmen.py,
+# README): intel 0.18-0.48 m, aces 0.29-0.55 m, fr079 0.09-0.10 m, no failed run.
 observation:
   name: likelihood-field
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 4.0, coarse_yaw_steps: 9, sigma: 0.1,
-           prior_xy: 0.01, prior_yaw_deg: 0.1, temperature: 5.0, endpoints: own}
+           prior_xy: 0.1, prior_yaw_deg: 1.0, iterations: 10, temperature: 10.0, endpoints: own,
+           refresh_every: 1}
 resampler: {name: systematic, params: {neff_threshold: 0.5}}
 mapper: {name: logodds, params: {resolution: 0.05}}
 # A 2D SICK scanner: no ground to filter (z_min/z_max null); max-range readings are no returns.
