@@ -10,7 +10,9 @@ motion:
   params: {sigma_v: 0.005, sigma_w: 0.0005, scale_sigma: 0.01, scale_walk: 0.0005,
            gyro_bias_sigma: 0.00015}
 # Sub-cell matching: the scale is only seen through along-track offsets far below a cell.
-observation: {name: likelihood-field, params: {prior_xy: 0.002, prior_yaw_deg: 0.003}}
+# The field recomputed at every scan: refreshed every 10 (the default), the ATE over seeds 0-7
+# averaged 2.27 m, every 3: 2.08 m, every scan: 1.72 m (at 2.5x the time of a run).
+observation: {name: likelihood-field, params: {prior_xy: 0.002, prior_yaw_deg: 0.003, refresh_every: 1}}
 # The map from the weighted mean pose: with particles spread along track by their scales, the
 # best one changes from scan to scan, and the map would take each one's offset.
 map_pose: mean
