@@ -37,6 +37,7 @@ scores a texture against a simulator's true ground texture.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -487,6 +488,7 @@ def texture_pass(
     max_cloud_voxels: int | None = 4_000_000,
     progress: Callable[[int, int], None] | None = None,
     pipeline: bool = True,
+    match_threads: int | None = None,
 ) -> TextureOutputs:
     """Texture map + coloured cloud of ``sequence``'s stereo frames along ``trajectory``.
 
@@ -500,7 +502,10 @@ def texture_pass(
     transforms, paints and voxelizes frame ``k-1`` while the calling thread runs the stereo
     component (``stage_match``) on frame ``k`` (OpenCV and the numba kernels release the GIL). Each
     component is still called from one thread only, in frame order, so the result is the same as
-    with ``pipeline=False``.
+    with ``pipeline=False``. The exception: a staged component that declares ``concurrent_match``
+    (``sgbm``) matches ``match_threads`` frames at once (default 2) on a pool of threads. On two
+    cores that is ~10 % more SGBM throughput than one frame at a time on OpenCV's two threads,
+    whose stripes wait for each other; then the frames' ``sgbm_s`` overlap in time.
     """
     st = sequence.stereo
     rig = sequence.calibration.stereo
@@ -510,6 +515,8 @@ def texture_pass(
         raise DataError(sequence.source, "the data set has no stereo calibration")
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
+    if match_threads is not None and match_threads < 1:
+        raise ValueError(f"match_threads must be >= 1, got {match_threads}")
     if len(trajectory) == 0:
         raise DataError(None, "the trajectory is empty")
     sname = getattr(stereo, "name", type(stereo).__name__)
@@ -616,11 +623,31 @@ def texture_pass(
         from concurrent.futures import ThreadPoolExecutor
 
         staged = isinstance(stereo, StagedStereoMatcher)
+        n_match = 1
+        if staged and getattr(stereo, "concurrent_match", False):
+            n_match = 2 if match_threads is None else int(match_threads)
         reader = ThreadPoolExecutor(1, thread_name_prefix="pfslam-read")
         worker = ThreadPoolExecutor(1, thread_name_prefix="pfslam-paint")
+        matchers = ThreadPoolExecutor(n_match, thread_name_prefix="pfslam-match") if n_match > 1 else None
+
+        def match_job(k: int, pose: np.ndarray, frame: Any, read_s: float, prep_s: float) -> tuple:
+            f1 = time.perf_counter()
+            frame = named(k, stereo.stage_match, frame)
+            match_s = time.perf_counter() - f1
+            return (finish_staged, k, pose, frame, read_s, prep_s + match_s,
+                    float(getattr(frame, "match_s", match_s)))
+
+        matching: deque = deque()  # (i, future of the finish job) of the frames being matched
+        pending = None  # (i, future) of the frame being painted
+
+        def to_worker(i: int, job: tuple) -> None:
+            nonlocal pending
+            if pending is not None:
+                done(pending[0], pending[1].result())
+            pending = (i, worker.submit(*job))
+
         try:
             next_load = reader.submit(load_prepare if staged else load, int(idx[0]))
-            pending = None  # (i, future) of the frame being painted
             for i, (k, pose) in enumerate(zip(idx, poses)):
                 if staged:
                     frame, read_s, prep_s = next_load.result()
@@ -628,26 +655,32 @@ def texture_pass(
                     left_raw, right_raw, read_s = next_load.result()
                 if i + 1 < n:
                     next_load = reader.submit(load_prepare if staged else load, int(idx[i + 1]))
+                if matchers is not None:  # up to n_match frames are matched at once
+                    matching.append((i, matchers.submit(match_job, k, pose, frame, read_s, prep_s)))
+                    del frame
+                    if len(matching) >= n_match:
+                        j, fut = matching.popleft()
+                        to_worker(j, fut.result())
+                    continue
                 if staged:
-                    f1 = time.perf_counter()
-                    frame = named(k, stereo.stage_match, frame)
-                    match_s = time.perf_counter() - f1
-                    job = (finish_staged, k, pose, frame, read_s, prep_s + match_s,
-                           float(getattr(frame, "match_s", match_s)))
+                    job = match_job(k, pose, frame, read_s, prep_s)
                     del frame
                 else:
                     res, stereo_s, sgbm_s = match(k, left_raw, right_raw)
                     del left_raw, right_raw
                     job = (finish, k, pose, res, read_s, stereo_s, sgbm_s)
                     del res
-                if pending is not None:
-                    done(pending[0], pending[1].result())
-                pending = (i, worker.submit(*job))
+                to_worker(i, job)
                 del job
+            while matching:
+                j, fut = matching.popleft()
+                to_worker(j, fut.result())
             if pending is not None:
                 done(pending[0], pending[1].result())
         finally:
             reader.shutdown(wait=True, cancel_futures=True)
+            if matchers is not None:
+                matchers.shutdown(wait=True, cancel_futures=True)
             worker.shutdown(wait=True, cancel_futures=True)
 
     texture, count, tex_geo = painter.result()

@@ -133,6 +133,8 @@ def main() -> int:
     ap.add_argument("--mode", default="3way", help="SGBM mode")
     ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
     ap.add_argument("--no-pipeline", action="store_true", help="run the pass's stages one after another")
+    ap.add_argument("--match-threads", type=int, default=None,
+                    help="frames matched at once by a staged stereo component (default: the pass's, 2)")
     ap.add_argument("--no-stages", action="store_true",
                     help="hide the stereo component's stages: the pass calls compute() (prepare, match "
                          "and reprojection on one thread)")
@@ -173,7 +175,7 @@ def main() -> int:
             best_match_cpu = min(best_match_cpu, mc)
             c0, t0 = time.process_time(), time.perf_counter()
             out = texture_pass(seq, traj, geo, _ComputeOnly(stereo) if args.no_stages else stereo, painter, max_frames=len(frames), voxel_size=args.voxel,
-                               pipeline=not args.no_pipeline)
+                               pipeline=not args.no_pipeline, match_threads=args.match_threads)
             best_pass = min(best_pass, time.perf_counter() - t0)
             best_pass_cpu = min(best_pass_cpu, time.process_time() - c0)
         n = len(frames)

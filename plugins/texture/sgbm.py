@@ -36,6 +36,7 @@ Points are returned in the rectified left camera frame (OpenCV: x right, y down,
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 from typing import ClassVar, Literal, Union
@@ -246,6 +247,9 @@ class SgbmStereo(Component):
                 raise ValueError("p2 must exceed p1")
             return self
 
+    #: stage_match may be called for different frames on several threads at once
+    concurrent_match: ClassVar[bool] = True
+
     def __init__(self, params: "SgbmStereo.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
         p = self.params
@@ -255,12 +259,10 @@ class SgbmStereo(Component):
         self.p2 = p.p2 if p.p2 is not None else 32 * cn * bs * bs
         if self.p2 <= self.p1:
             raise ConfigError(f"stereo.params.p2: must exceed p1 ({self.p1}), got {self.p2}")
-        self.matcher = cv2.StereoSGBM_create(
-            minDisparity=p.min_disparity, numDisparities=p.num_disparities, blockSize=bs,
-            P1=self.p1, P2=self.p2, disp12MaxDiff=p.disp12_max_diff, preFilterCap=p.pre_filter_cap,
-            uniquenessRatio=p.uniqueness_ratio, speckleWindowSize=p.speckle_window_size,
-            speckleRange=p.speckle_range, mode=SGBM_MODES[p.mode],
-        )
+        self.matcher = self._new_matcher()
+        # stage_match may run on several threads at once (concurrent_match): a StereoSGBM keeps
+        # its work buffers in the object, so every thread matches with its own
+        self._thread = threading.local()
         self._interp = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR,
                         "cubic": cv2.INTER_CUBIC}[p.interpolation]
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
@@ -273,6 +275,21 @@ class SgbmStereo(Component):
         self.last_timings: dict[str, float] = {}
 
     # ------------------------------------------------------------------ stages
+
+    def _new_matcher(self) -> cv2.StereoSGBM:
+        p = self.params
+        return cv2.StereoSGBM_create(
+            minDisparity=p.min_disparity, numDisparities=p.num_disparities, blockSize=p.block_size,
+            P1=self.p1, P2=self.p2, disp12MaxDiff=p.disp12_max_diff, preFilterCap=p.pre_filter_cap,
+            uniquenessRatio=p.uniqueness_ratio, speckleWindowSize=p.speckle_window_size,
+            speckleRange=p.speckle_range, mode=SGBM_MODES[p.mode],
+        )
+
+    def _thread_matcher(self) -> cv2.StereoSGBM:
+        m = getattr(self._thread, "matcher", None)
+        if m is None:
+            m = self._thread.matcher = self._new_matcher()
+        return m
 
     def _bayer(self, rig: StereoRig) -> str | None:
         code = self.params.bayer_code
@@ -367,21 +384,24 @@ class SgbmStereo(Component):
             return left, right, True
         return left, right, bool(rig.rectified)
 
-    def match(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """Fixed-point (x16) int16 disparities of the left view, and of the right view if lr_check."""
+    def match(self, left: np.ndarray, right: np.ndarray,
+              matcher: cv2.StereoSGBM | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """Fixed-point (x16) int16 disparities of the left view, and of the right view if lr_check
+        (with ``matcher``, default :attr:`matcher`)."""
         p = self.params
+        matcher = self.matcher if matcher is None else matcher
         if p.color:
             a = left if left.ndim == 3 else self._cv("left-match", cv2.cvtColor, left, cv2.COLOR_GRAY2BGR)
             b = right if right.ndim == 3 else self._cv("right-match", cv2.cvtColor, right, cv2.COLOR_GRAY2BGR)
         else:
             a = left if left.ndim == 2 else self._cv("left-match", cv2.cvtColor, left, cv2.COLOR_BGR2GRAY)
             b = right if right.ndim == 2 else self._cv("right-match", cv2.cvtColor, right, cv2.COLOR_BGR2GRAY)
-        disp = self.matcher.compute(a, b)
+        disp = matcher.compute(a, b)
         right_disp = None
         if p.lr_check:
             # The right view's disparities: mirror both images and swap them; x_r = x_l - d becomes
             # x'_l = x'_r - d, so the same matcher (same range) applies, then mirror the result back.
-            rd = self.matcher.compute(np.ascontiguousarray(b[:, ::-1]), np.ascontiguousarray(a[:, ::-1]))
+            rd = matcher.compute(np.ascontiguousarray(b[:, ::-1]), np.ascontiguousarray(a[:, ::-1]))
             right_disp = np.ascontiguousarray(rd[:, ::-1])
         return disp, right_disp
 
@@ -413,9 +433,10 @@ class SgbmStereo(Component):
         return _Frame(rig=rig, left=left, right=right, rectified=rectified)
 
     def stage_match(self, frame: "_Frame") -> "_Frame":
-        """The matcher (:meth:`match`); its wall time is ``frame.match_s``."""
+        """The matcher (:meth:`match`, with the calling thread's own StereoSGBM, so that frames
+        can be matched on several threads at once); its wall time is ``frame.match_s``."""
         t0 = time.perf_counter()
-        frame.disp16, frame.right16 = self.match(frame.left, frame.right)
+        frame.disp16, frame.right16 = self.match(frame.left, frame.right, self._thread_matcher())
         frame.match_s = time.perf_counter() - t0
         return frame
 

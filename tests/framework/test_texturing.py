@@ -286,6 +286,14 @@ def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
     np.testing.assert_array_equal(seq_out.cloud_points, out.cloud_points)
     np.testing.assert_array_equal(seq_out.cloud_colors, out.cloud_colors)
     assert out.metrics["pipeline"] and not seq_out.metrics["pipeline"]
+    # sgbm matches two frames at once by default (its own StereoSGBM per thread); one or three
+    # at once give the same result
+    for m in (1, 3):
+        o = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2, match_threads=m)
+        np.testing.assert_array_equal(o.texture, out.texture)
+        np.testing.assert_array_equal(o.cloud_points, out.cloud_points)
+    with pytest.raises(ValueError, match="match_threads"):
+        texture_pass(seq, traj, TRUTH_GEO, stereo, painter, match_threads=0)
     for o in (out, seq_out):  # frame wall times add up to the loop; stage times are positive
         tm = o.timings
         assert 0 < tm["wall_s"] <= tm["total_s"] and tm["cpu_s"] > 0
