@@ -314,11 +314,12 @@ def cmd_texture(
     from rich.table import Table
 
     t = Table(title="pfslam texture", show_header=False)
+    labels = {"sgbm_s": "sgbm_s (frames summed)", "total_s": "total_s (wall)"}
     for k in ("frames", "points", "voxel_size", "painted_cells", "color_mae", "painted_fraction",
-              "sgbm_s", "total_s"):
+              "match_threads", "sgbm_s", "total_s"):
         if k in tex_metrics and tex_metrics[k] is not None:
             v = tex_metrics[k]
-            t.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
+            t.add_row(labels.get(k, k), f"{v:.3f}" if isinstance(v, float) else str(v))
     t.add_row("outputs", str(run_dir))
     Console().print(t)
 

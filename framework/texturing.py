@@ -614,6 +614,7 @@ def texture_pass(
         if progress is not None:
             progress(i, n)
 
+    n_match = 1  # frames matched at once
     if not pipeline or n <= 1:
         for i, (k, pose) in enumerate(zip(idx, poses)):
             left_raw, right_raw, read_s = load(k)
@@ -623,7 +624,6 @@ def texture_pass(
         from concurrent.futures import ThreadPoolExecutor
 
         staged = isinstance(stereo, StagedStereoMatcher)
-        n_match = 1
         if staged and getattr(stereo, "concurrent_match", False):
             n_match = 2 if match_threads is None else int(match_threads)
         reader = ThreadPoolExecutor(1, thread_name_prefix="pfslam-read")
@@ -708,7 +708,8 @@ def texture_pass(
         "cloud_dropped": int(cloud.dropped),
         "painted_cells": int(np.count_nonzero(count)),
         "valid_fraction_mean": float(np.mean([f.valid_fraction for f in frames])) if frames else None,
-        "sgbm_s": timings["sgbm_s"],
+        "sgbm_s": timings["sgbm_s"],  # the frames' matcher times summed (they overlap when
+        "match_threads": n_match,     # more than one frame is matched at once)
         "total_s": total,
         "pipeline": bool(pipeline and n > 1),
         "texture_geometry": tex_geo.to_dict(),
