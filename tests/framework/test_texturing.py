@@ -261,7 +261,9 @@ def test_pass_metrics_against_the_true_texture(street):
     assert m["points"] == out.cloud_points.shape[0] > 1000
     assert m["points_total"] == sum(f.points for f in out.frames)
     assert all(f.ground_points > 0 for f in out.frames)
-    assert out.timings["sgbm_s"] > 0 and out.timings["total_s"] >= out.timings["sgbm_s"]
+    # the frames' matcher times overlap when frames are matched at once (sgbm: two)
+    assert m["match_threads"] == 2
+    assert out.timings["sgbm_s"] > 0 and m["match_threads"] * out.timings["total_s"] >= out.timings["sgbm_s"]
     # the cloud: voxels over the road (between the facades) and within ~10 m of the cameras lie on
     # the ground (farther, the depth error grows with the square of the distance), high ones on a
     # facade
