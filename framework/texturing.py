@@ -694,7 +694,6 @@ def texture_pass(
                ("read_s", "stereo_s", "sgbm_s", "transform_s", "paint_s", "cloud_s", "work_s", "wall_s")}
     timings["total_s"] = total
     timings["cpu_s"] = time.process_time() - cpu_start  # every thread's, OpenCV's included
-    timings["total_over_sgbm"] = total / timings["sgbm_s"] if timings["sgbm_s"] > 0 else None
     metrics: dict[str, Any] = {
         "frames": n,
         "frames_skipped_outside_trajectory": skipped_outside,
