@@ -18,9 +18,11 @@ dataset:
 motion:
   name: odometry
   # alpha2 is the yaw variance per squared metre: 0.001 is 1.8 deg (1 sigma) of yaw noise over a
-  # 0.7 m step, above what the raw odometry of these logs loses per scan. Ten times that (6 deg)
-  # spreads the particles over tens of degrees between scans, and some of them then match a wrong
-  # wall (aces: jumps of the best pose by 20-40 deg).
+  # 0.7 m step. The raw odometry's yaw error per scan (median / 90th percentile, against the
+  # corrected poses: intel 2.6 / 5.6 deg, aces 0.7 / 4.0, fr079 0.7 / 2.7) is larger on intel; the
+  # correlation search below takes it up. Ten times that alpha2 (6 deg) spreads the particles over
+  # tens of degrees between scans, and some of them then match a wrong wall (aces: jumps of the
+  # best pose by 20-40 deg).
   params: {alpha1: 0.05, alpha2: 0.001, alpha3: 0.01, alpha4: 0.01}
 # Sub-cell scan matching: a whole-cell correlation search (+-0.2 m, +-4 deg) moves each particle,
 # then Gauss-Newton on the likelihood field refines it (10 steps, a weak damping: every particle

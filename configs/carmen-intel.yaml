@@ -18,22 +18,27 @@ dataset:
 motion:
   name: odometry
   # alpha2 is the yaw variance per squared metre: 0.001 is 1.8 deg (1 sigma) of yaw noise over a
-  # 0.7 m step, above what the raw odometry of these logs loses per scan. Ten times that (6 deg)
-  # spreads the particles over tens of degrees between scans, and some of them then match a wrong
-  # wall (aces: jumps of the best pose by 20-40 deg).
+  # 0.7 m step. The raw odometry's yaw error per scan (median / 90th percentile, against the
+  # corrected poses: intel 2.6 / 5.6 deg, aces 0.7 / 4.0, fr079 0.7 / 2.7) is larger on intel; the
+  # correlation search below takes it up. Ten times that alpha2 (6 deg) spreads the particles over
+  # tens of degrees between scans, and some of them then match a wrong wall (aces: jumps of the
+  # best pose by 20-40 deg).
   params: {alpha1: 0.05, alpha2: 0.001, alpha3: 0.01, alpha4: 0.01}
-# Sub-cell scan matching: a whole-cell correlation search (+-0.2 m, +-4 deg) moves each particle,
+# Sub-cell scan matching: a whole-cell correlation search (+-0.2 m, +-6 deg: this robot's odometry
+# loses more than 4 deg on one scan in five, 6 deg on one in 14; with +-4 deg, as on aces and
+# fr079, the median ATE was 0.29 m at N = 30, with +-8 deg 0.18 m but 0.61 m at worst; on aces,
+# one scan in ten beyond 4 deg, +-6 deg was worse: median 0.35 m) moves each particle,
 # then Gauss-Newton on the likelihood field refines it (10 steps, a weak damping: every particle
 # converges to the scan's best fit, so the best particle is no longer just the one whose sampled
 # yaw happened to be closest). The field is recomputed at every scan (refresh_every 1): these
 # logs keep ~0.5-0.7 m between scans, so a field even a few scans old lacks the walls just
 # mapped. Each particle scores the endpoints known under its own pose; temperature 10 keeps more
 # of them alive than 5. Corrupted odometry, ATE (m), N = 30 seeds 0-5 / N = 100 seeds 0-2
-# (tools/eval_carmen.py, README): intel 0.28-0.61 / 0.16-0.29, aces 0.10-0.58 / 0.14-1.00,
-# fr079 0.09-0.32 / 0.09-0.10.
+# (tools/eval_carmen.py, README): 0.12-0.40 / 0.18-0.32 (aces 0.10-0.58 / 0.14-1.00, fr079
+# 0.09-0.32 / 0.09-0.10).
 observation:
   name: likelihood-field
-  params: {coarse_search_xy: 4, coarse_search_yaw_deg: 4.0, coarse_yaw_steps: 9, sigma: 0.1,
+  params: {coarse_search_xy: 4, coarse_search_yaw_deg: 6.0, coarse_yaw_steps: 13, sigma: 0.1,
            prior_xy: 0.1, prior_yaw_deg: 1.0, iterations: 10, temperature: 10.0, endpoints: own,
            refresh_every: 1}
 # The map (and the trajectory) from the weighted mean pose: the most likely particle changes
