@@ -30,14 +30,15 @@ motion:
 # yaw happened to be closest). The field is recomputed at every scan (refresh_every 1): these
 # logs keep ~0.5-0.7 m between scans, so a field even a few scans old lacks the walls just
 # mapped. Each particle scores the endpoints known under its own pose; temperature 10 keeps more
-# of them alive than 5. Corrupted odometry, ATE (m), N = 30 seeds 0-5 / N = 100 seeds 0-2
-# (tools/eval_carmen.py, README): intel 0.28-0.61 / 0.16-0.29, aces 0.10-0.58 / 0.14-1.00,
-# fr079 0.09-0.32 / 0.09-0.10.
+# of them alive than 5. Corrupted odometry, ATE (m): tools/eval_carmen.py and the README.
+# The search moves a particle only for a gain of 3 hits or more over its own pose: along a
+# corridor every offset scores about the same, and a gain of 1 or 2 is noise that slid the
+# particles by up to the window's 0.2 m per scan (aces seed 0: 2.3 m off for 30 scans).
 observation:
   name: likelihood-field
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 4.0, coarse_yaw_steps: 9, sigma: 0.1,
            prior_xy: 0.1, prior_yaw_deg: 1.0, iterations: 10, temperature: 10.0, endpoints: own,
-           refresh_every: 1}
+           refresh_every: 1, coarse_min_gain: 3}
 # The map (and the trajectory) from the weighted mean pose: the most likely particle changes
 # from scan to scan, and with more particles it is more often one whose score is high by
 # chance (aces, N = 100, seeds 0-2: 0.63, 0.72, 2.94 m with the best particle).
