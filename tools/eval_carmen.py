@@ -2,6 +2,8 @@
 
     python tools/eval_carmen.py [--data ../shared/data] [--out runs/eval_carmen]
                                 [--logs intel,aces,freiburg-079] [--seeds 0,1,2] [--particles 30,100]
+    python tools/eval_carmen.py --logs csail,belgioioso,infinite-corridor,freiburg-campus \
+                                --conditions raw+noise --no-breezy    # logs no config was tuned on
                                 [--conditions raw,raw+noise,logged+noise] [--no-breezy]
 
 For each CARMEN log (config ``configs/carmen-<key>.yaml``):
@@ -66,6 +68,10 @@ LOGS = {  # key -> (config, data file)
     "aces": ("carmen-aces.yaml", "carmen_radish_corrected/aces-corrected.log.gz"),
     "freiburg-079": ("carmen-fr079.yaml", "carmen_radish_corrected/freiburg-079-corrected.log.gz"),
 }
+#: logs no config was tuned on, run with carmen-intel.yaml (what ``pfslam run --data`` starts a
+#: CARMEN log from); their timestamps are broken, so odometry is associated by line order
+OTHER_LOGS = {key: ("carmen-intel.yaml", f"carmen_radish_corrected/{key}-corrected.log.gz")
+              for key in ("csail", "belgioioso", "infinite-corridor", "freiburg-campus", "orebro")}
 BREEZY = ("breezy-mines.yaml", "breezyslam_mines/exp1.dat")
 CONDITIONS = {
     "raw": ["dataset.params.odometry=raw"],
@@ -190,7 +196,7 @@ def summary(values: list[float]) -> dict[str, float]:
 
 def eval_carmen_log(plugins, key: str, data: Path, out: Path, seeds: list[int], particles: list[int],
                     conditions: list[str]) -> dict[str, Any]:
-    cfg_name, rel = LOGS[key]
+    cfg_name, rel = {**LOGS, **OTHER_LOGS}[key]
     path_ov = [f"dataset.params.path={data / rel}"]
     cfg, _ = load_cfg(cfg_name, path_ov)
     seq = plugins.registry.build("dataset", cfg.dataset).load()
@@ -295,7 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "eval_carmen")
-    ap.add_argument("--logs", default=",".join(LOGS))
+    ap.add_argument("--logs", default=",".join(LOGS),
+                    help=f"comma-separated; also {', '.join(OTHER_LOGS)} (no config tuned on them)")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--particles", default="30,100")
     ap.add_argument("--conditions", default=",".join(CONDITIONS))
@@ -309,8 +316,8 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown condition {c!r}; choose from {', '.join(CONDITIONS)}")
     logs = [k for k in a.logs.split(",") if k]
     for k in logs:
-        if k not in LOGS:
-            ap.error(f"unknown log {k!r}; choose from {', '.join(LOGS)}")
+        if k not in LOGS and k not in OTHER_LOGS:
+            ap.error(f"unknown log {k!r}; choose from {', '.join([*LOGS, *OTHER_LOGS])}")
     a.out.mkdir(parents=True, exist_ok=True)
     plugins = load_plugins()
     results: dict[str, Any] = {"seeds": seeds, "particles": particles, "carmen": {}}
