@@ -140,11 +140,17 @@ class LikelihoodFieldObservation(Component):
         return 3.0 * self._sigma_cells(res)
 
     def _needed_box(self, poses: np.ndarray, reach: float, view: MapView) -> tuple[int, int, int, int]:
+        """Bitmap rows r0..r1, cols c0..c1 (half-open) within ``reach`` of every pose, clipped to
+        the map: the scans reach beyond a growing map's edge, and a box that is not clipped is
+        never inside the (clipped) cached crop, which would then be recomputed every update."""
         g = view.geometry
+        rows, cols = view.occupied.shape
         xmin, ymin = poses[:, 0].min() - reach, poses[:, 1].min() - reach
         xmax, ymax = poses[:, 0].max() + reach, poses[:, 1].max() + reach
-        return (math.floor((ymin - g.y0) / g.resolution), math.ceil((ymax - g.y0) / g.resolution),
-                math.floor((xmin - g.x0) / g.resolution), math.ceil((xmax - g.x0) / g.resolution))
+        return (max(0, math.floor((ymin - g.y0) / g.resolution)),
+                min(rows, math.ceil((ymax - g.y0) / g.resolution)),
+                max(0, math.floor((xmin - g.x0) / g.resolution)),
+                min(cols, math.ceil((xmax - g.x0) / g.resolution)))
 
     def _update_field(self, poses: np.ndarray, scan: Scan, view: MapView) -> None:
         g = view.geometry
@@ -152,9 +158,6 @@ class LikelihoodFieldObservation(Component):
         reach = float(np.sqrt((scan.points ** 2).sum(axis=1)).max()) + (self._cut(res) + 2.0) * res
         rows, cols = view.occupied.shape
         need = self._needed_box(poses, reach, view)
-        # clipped to the map: the scans reach beyond a growing map's edge, and a need that is not
-        # clipped is never inside the (clipped) cached crop, which is then recomputed every update
-        need = (max(0, need[0]), min(rows, need[1]), max(0, need[2]), min(cols, need[3]))
         key = (float(g.x0), float(g.y0), res)
         r0, r1, c0, c1 = self._box
         fresh = (self._key == key and self._age < self.params.refresh_every
