@@ -261,8 +261,10 @@ class SgbmStereo(Component):
             raise ConfigError(f"stereo.params.p2: must exceed p1 ({self.p1}), got {self.p2}")
         self.matcher = self._new_matcher()
         # stage_match may run on several threads at once (concurrent_match): a StereoSGBM keeps
-        # its work buffers in the object, so every thread matches with its own
+        # its work buffers in the object, so every thread matches with its own (this one with
+        # self.matcher)
         self._thread = threading.local()
+        self._thread.matcher = self.matcher
         self._interp = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR,
                         "cubic": cv2.INTER_CUBIC}[p.interpolation]
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
