@@ -24,10 +24,9 @@ Reading, matching and painting overlap in three threads (``pipeline=True``); eve
 still called from a single thread in frame order, so the result does not depend on it. A stereo
 component that splits its work in stages (:class:`pfslam.components.StagedStereoMatcher`, as
 ``sgbm`` does) has its preparation run on the reader thread and its reprojection on the painting
-thread, so the calling thread only matches. On two cores this gains nothing measurable (SGBM's
-3WAY mode already keeps both busy: the pass is CPU-bound); the matcher's thread is then free of
-the other work where there are more cores. Each
-frame's :class:`FrameStats` gives the CPU time of every stage (of the thread that ran it) and the
+thread, so the calling thread only matches (on two cores this alone gains nothing measurable:
+the pass is CPU-bound), and one that declares ``concurrent_match`` (``sgbm``) has two frames
+matched at once (:func:`texture_pass`). Each frame's :class:`FrameStats` gives the CPU time of every stage (of the thread that ran it) and the
 frame's share of the wall time, so the stage times stay meaningful when stages overlap.
 
 :func:`write_texture_outputs` writes the run directory's texture files and :func:`texture_metrics`
@@ -707,8 +706,9 @@ def texture_pass(
         "cloud_dropped": int(cloud.dropped),
         "painted_cells": int(np.count_nonzero(count)),
         "valid_fraction_mean": float(np.mean([f.valid_fraction for f in frames])) if frames else None,
-        "sgbm_s": timings["sgbm_s"],  # the frames' matcher times summed (they overlap when
-        "match_threads": n_match,     # more than one frame is matched at once)
+        # the frames' matcher times summed: they overlap when match_threads > 1
+        "sgbm_s": timings["sgbm_s"],
+        "match_threads": n_match,
         "total_s": total,
         "pipeline": bool(pipeline and n > 1),
         "texture_geometry": tex_geo.to_dict(),

@@ -14,8 +14,9 @@ the number of points that painted a cell.
 
 Two numba kernels do the work: one selects the painting points and their cells, the other sums
 each cell's colours over the frame (in float64, over the frame's bounding window of cells, or its
-distinct cells when that window would be large) and adds them to the map once per cell. The grid is the geometry given to :meth:`GroundPainter.begin`, or a finer/coarser grid
-over the same extent when ``resolution`` is set.
+distinct cells when that window would be large) and adds them to the map once per cell. The grid
+is the geometry given to :meth:`GroundPainter.begin`, or a finer/coarser grid over the same extent
+when ``resolution`` is set.
 """
 
 from __future__ import annotations
@@ -114,7 +115,6 @@ def _paint_bins(sel, row, col, inv, r0, c0, ww, w, cols, wt, bin_sum, bin_w, bin
             bin_sum[b, j] = 0.0
         bin_w[b] = 0.0
         bin_cnt[b] = 0
-
 
 
 @njit(cache=True, nogil=True)
