@@ -17,7 +17,7 @@ bounded by the number of occupied voxels, not the number of frames (and by ``max
 beyond which the voxels double in size); the result equals ``voxel_down_sample`` of all points at
 once (with voxels anchored at the world origin). A frame's points are first summed per run of
 neighbouring points in one voxel and per distinct voxel in a small cache-resident table, so the
-large table is probed once per voxel of the frame (KAIST sample: 49 k of 347 k points; cloud
+cloud's index is probed once per voxel of the frame (KAIST sample: 49 k of 347 k points; cloud
 9.2 -> 8.2 ms CPU per frame). It is written as an Open3D point cloud.
 
 Reading, matching and painting overlap in three threads (``pipeline=True``); every component is
@@ -80,8 +80,8 @@ def _to_world(pts, M, t, max_range2, world, keep):
 
 _MULT = np.uint64(0x9E3779B97F4A7C15)  # 2^64 / golden ratio: Fibonacci hashing
 
-#: one hash-table slot (48 bytes, so a probe touches one or two cache lines): the voxel's packed
-#: key (-1 = empty), the sums of its points' coordinates and colours, and their number
+#: one voxel of the cloud's pool (48 bytes, so a visit touches one or two cache lines): its packed
+#: key, the sums of its points' coordinates and colours, and their number
 SLOT = np.dtype([("key", np.int64), ("x", np.float64), ("y", np.float64), ("z", np.float64),
                  ("r", np.uint32), ("g", np.uint32), ("b", np.uint32), ("n", np.uint32)])
 
@@ -130,11 +130,11 @@ def _local_add(local_hash, local, n_local, mask, mult, local_shift, key, x, y, z
 def _voxel_accumulate(pts, cols, keep, inv_voxel, start, local_hash, local, mult, local_shift):
     """Sum points ``start..`` (where ``keep``) per voxel into ``local``, the voxels of this call.
 
-    The cloud's table is large (tens of MB), so probing it is a cache miss; neighbouring pixels
+    The cloud is large (tens of MB), so finding a voxel in it is a cache miss; neighbouring pixels
     share voxels, so the points are summed first per run of consecutive points in one voxel (in
     registers), the runs per voxel in the small ``local`` (its distinct voxels in order of
     appearance; ``local_hash`` maps a key's Fibonacci hash to its row, -1 = empty, linear
-    probing), and :func:`_voxel_merge` adds each voxel to the table once. A voxel's key packs its
+    probing), and :func:`_voxel_merge` adds each voxel to the cloud once. A voxel's key packs its
     integer coordinates, offset by 2^20, in 21 bits each. Stops when ``local`` is full; returns
     ``(next_index, n_local, n_dropped)`` (points beyond the key range are dropped and counted).
     """
@@ -189,35 +189,39 @@ def _voxel_accumulate(pts, cols, keep, inv_voxel, start, local_hash, local, mult
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _slot_of(table, key, mult, shift):
-    """``(slot, 1 if it was claimed now else 0)`` of ``key`` in the hash ``table`` (Fibonacci
-    hash, linear probing; the table must have a free slot)."""
-    mask = table.shape[0] - 1
+def _find_or_add(index, pool, n_used, key, mult, shift):
+    """``(row, 1 if it was appended now else 0)`` of voxel ``key`` in ``pool``: the hash ``index``
+    (Fibonacci hash, linear probing, -1 = empty) holds pool rows; a new voxel takes row ``n_used``
+    with zero sums (the index must have a free entry and the pool a free row)."""
+    mask = index.shape[0] - 1
     h = np.int64((np.uint64(key) * mult) >> shift)
     while True:
-        kk = table[h]["key"]
-        if kk == key:
-            return h, 0
-        if kk == -1:
-            table[h]["key"] = key
-            return h, 1
+        j = index[h]
+        if j == -1:
+            index[h] = n_used
+            a = pool[n_used]
+            a["key"] = key
+            a["x"] = a["y"] = a["z"] = 0.0
+            a["r"] = a["g"] = a["b"] = a["n"] = 0
+            return n_used, 1
+        if pool[j]["key"] == key:
+            return j, 0
         h = (h + 1) & mask
 
 
 @njit(cache=True, nogil=True)
-def _voxel_merge(table, n_used, mult, shift, local, n_local, local_hash):
-    """Add the ``n_local`` voxel sums of ``local`` to the hash ``table`` (which has room for them:
-    the caller grows it first) and empty ``local_hash``; returns the table's new ``n_used``.
+def _voxel_merge(index, pool, n_used, mult, shift, local, n_local, local_hash):
+    """Add the ``n_local`` voxel sums of ``local`` to the cloud (whose index and pool have room
+    for them: the caller grows them first) and empty ``local_hash``; returns the new ``n_used``.
 
     A voxel that reaches :data:`SETTLED` points takes a share of the sums (their mean over the
     points it still takes) and no more afterwards.
     """
     for j in range(n_local):
         a = local[j]
-        key = a["key"]
-        h, new = _slot_of(table, key, mult, shift)
+        row, new = _find_or_add(index, pool, n_used, a["key"], mult, shift)
         n_used += new
-        slot = table[h]
+        slot = pool[row]
         n_old = np.int64(slot["n"])
         if n_old >= SETTLED:
             continue
@@ -245,36 +249,32 @@ def _voxel_merge(table, n_used, mult, shift, local, n_local, local_hash):
 
 
 @njit(cache=True, nogil=True)
-def _voxel_rehash(table, new_table, mult, shift):
-    mask = new_table.shape[0] - 1
-    for s in range(table.shape[0]):
-        key = table[s]["key"]
-        if key == -1:
-            continue
-        h = np.int64((np.uint64(key) * mult) >> shift)
-        while new_table[h]["key"] != -1:
+def _voxel_reindex(pool, n_used, index, mult, shift):
+    """Fill the empty hash ``index`` with the pool's rows ``0..n_used`` (distinct keys)."""
+    mask = index.shape[0] - 1
+    for j in range(n_used):
+        h = np.int64((np.uint64(pool[j]["key"]) * mult) >> shift)
+        while index[h] != -1:
             h = (h + 1) & mask
-        new_table[h] = table[s]
+        index[h] = j
 
 
 @njit(cache=True, nogil=True)
-def _voxel_coarsen(table, new_table, mult, shift):
+def _voxel_coarsen(pool, n_used, new_index, new_pool, mult, shift):
     """Merge each 2x2x2 block of voxels into one voxel of twice the size; returns the count."""
     off = 1 << 20
     m21 = (1 << 21) - 1
-    n_used = 0
-    for s in range(table.shape[0]):
-        key = table[s]["key"]
-        if key == -1:
-            continue
+    n_new = 0
+    for s in range(n_used):
+        b = pool[s]
+        key = b["key"]
         ix = ((key >> 42) & m21) - off
         iy = ((key >> 21) & m21) - off
         iz = (key & m21) - off
         nkey = (((ix >> 1) + off) << 42) | (((iy >> 1) + off) << 21) | ((iz >> 1) + off)  # floor(i/2)
-        h, new = _slot_of(new_table, nkey, mult, shift)
-        n_used += new
-        a = new_table[h]
-        b = table[s]
+        row, new = _find_or_add(new_index, new_pool, n_new, nkey, mult, shift)
+        n_new += new
+        a = new_pool[row]
         a["x"] += b["x"]
         a["y"] += b["y"]
         a["z"] += b["z"]
@@ -282,17 +282,14 @@ def _voxel_coarsen(table, new_table, mult, shift):
         a["g"] += b["g"]
         a["b"] += b["b"]
         a["n"] += b["n"]
-    return n_used
+    return n_new
 
 
 @njit(cache=True, nogil=True)
-def _voxel_means(table, pts, cols):
-    """The occupied slots' mean position and (rounded) mean colour, in slot order."""
-    k = 0
-    for s in range(table.shape[0]):
-        slot = table[s]
-        if slot["key"] == -1:
-            continue
+def _voxel_means(pool, pts, cols):
+    """The mean position and (rounded) mean colour of the voxels ``pool[:len(pts)]``."""
+    for k in range(pts.shape[0]):
+        slot = pool[k]
         n = np.float64(slot["n"])
         pts[k, 0] = slot["x"] / n
         pts[k, 1] = slot["y"] / n
@@ -300,27 +297,30 @@ def _voxel_means(table, pts, cols):
         cols[k, 0] = np.uint8(min(np.rint(slot["r"] / n), 255.0))
         cols[k, 1] = np.uint8(min(np.rint(slot["g"] / n), 255.0))
         cols[k, 2] = np.uint8(min(np.rint(slot["b"] / n), 255.0))
-        k += 1
 
 
-#: distinct voxels summed before they are added to the table (a KAIST frame has ~21 k)
+#: distinct voxels summed before they are added to the cloud (a KAIST frame has ~50 k)
 LOCAL_VOXELS = 1 << 15
 
 
-def _empty_table(cap: int) -> np.ndarray:
-    table = np.zeros(cap, dtype=SLOT)
-    table["key"] = -1
-    return table
+def _pow2(n: int) -> int:
+    return max(1 << 10, 1 << int(np.ceil(np.log2(max(n, 1)))))
 
 
 class VoxelCloud:
     """A coloured point cloud kept voxel-downsampled as points arrive (running mean per voxel).
 
-    Memory is ``O(occupied voxels)`` (a 48-byte slot each, load factor <= 1/2). Voxels are anchored
-    at the world origin; coordinates beyond ``+-2^20 * voxel_size`` are dropped (and counted).
-    When more than ``max_voxels`` are occupied after an :meth:`add`, the voxel size doubles and the
-    cloud is merged into the coarser voxels (exactly what downsampling every point at the larger
-    size gives, as the grids nest), so memory stays bounded on any drive; ``coarsened`` counts it.
+    The voxels are rows of a pool in the order they were first seen, appended and never moved
+    (48 bytes each: the key, the sums of their points' coordinates and colours, their number); a
+    hash index of ``int32`` rows (load factor <= 1/2) finds a voxel's row. Growing the index
+    rewrites 4-byte entries only, and the pool is reserved for ``max_voxels`` at once (address
+    space: its pages are touched only as voxels are added), so a long drive neither copies nor
+    rehashes the voxels themselves (the slots of one big hash table, doubled as it filled, cost
+    up to 0.6 s per doubling on a 1 M-voxel cloud). Voxels are anchored at the world origin;
+    coordinates beyond ``+-2^20 * voxel_size`` are dropped (and counted). When more than
+    ``max_voxels`` are occupied after an :meth:`add`, the voxel size doubles and the cloud is
+    merged into the coarser voxels (exactly what downsampling every point at the larger size
+    gives, as the grids nest), so memory stays bounded on any drive; ``coarsened`` counts it.
     """
 
     def __init__(self, voxel_size: float, capacity: int = 1 << 18, max_voxels: int | None = 4_000_000):
@@ -335,23 +335,33 @@ class VoxelCloud:
         self.n_used = 0
         self.points_added = 0
         self.dropped = 0
-        self.table = _empty_table(max(1 << 10, 1 << int(np.ceil(np.log2(capacity)))))
+        self.index = np.full(_pow2(capacity), -1, np.int32)
+        # one add() appends at most LOCAL_VOXELS voxels before the cloud is coarsened
+        rows = capacity // 2 if max_voxels is None else max_voxels + LOCAL_VOXELS
+        self.pool = np.empty(max(rows, LOCAL_VOXELS), SLOT)
         # the voxels of the points being added (see _voxel_accumulate): 2 MB, cache-resident
         self._local = np.empty(LOCAL_VOXELS, LOCAL_SLOT)
         self._local_hash = np.full(2 * LOCAL_VOXELS, -1, np.int32)
 
     @property
     def capacity(self) -> int:
-        return int(self.table.shape[0])
+        """Entries of the hash index (at least twice the voxels)."""
+        return int(self.index.shape[0])
 
     @staticmethod
     def _shift(cap: int) -> np.uint64:
         return np.uint64(64 - int(np.log2(cap)))
 
-    def _grow(self) -> None:
-        new = _empty_table(self.capacity * 2)
-        _voxel_rehash(self.table, new, _MULT, self._shift(new.shape[0]))
-        self.table = new
+    def _reserve(self, n: int) -> None:
+        """Room for ``n`` voxels: an index at most half full, a pool of ``n`` rows."""
+        if n > self.capacity // 2:
+            index = np.full(_pow2(2 * n), -1, np.int32)
+            _voxel_reindex(self.pool, self.n_used, index, _MULT, self._shift(index.shape[0]))
+            self.index = index
+        if n > self.pool.shape[0]:  # only without max_voxels: the pool doubles
+            pool = np.empty(max(n, 2 * self.pool.shape[0]), SLOT)
+            pool[:self.n_used] = self.pool[:self.n_used]
+            self.pool = pool
 
     def add(self, points: np.ndarray, colors: np.ndarray, keep: np.ndarray | None = None) -> None:
         """Add ``(P, 3)`` float64 points with ``(P, 3)`` uint8 RGB colours (where ``keep``)."""
@@ -360,26 +370,31 @@ class VoxelCloud:
         keep = np.ones(pts.shape[0], dtype=np.bool_) if keep is None else np.ascontiguousarray(keep, np.bool_)
         n = pts.shape[0]
         i = 0
-        while i < n:  # sum a chunk's points per voxel (as many as `_local` holds), add them to the table
+        while i < n:  # sum a chunk's points per voxel (as many as `_local` holds), add them to the cloud
             i, n_local, dropped = _voxel_accumulate(
                 pts, cols, keep, 1.0 / self.voxel_size, i, self._local_hash, self._local, _MULT,
                 self._shift(self._local_hash.shape[0]))
             self.dropped += int(dropped)
-            while self.n_used + n_local > self.capacity // 2:
-                self._grow()
-            self.n_used = int(_voxel_merge(self.table, self.n_used, _MULT, self._shift(self.capacity),
-                                           self._local, n_local, self._local_hash))
+            self._reserve(self.n_used + n_local)
+            self.n_used = int(_voxel_merge(self.index, self.pool, self.n_used, _MULT,
+                                           self._shift(self.capacity), self._local, n_local,
+                                           self._local_hash))
+            if self.max_voxels is not None and self.n_used > self.max_voxels:
+                self._coarsen()  # before the next chunk: the pool has room for one chunk only
         self.points_added += int(np.count_nonzero(keep))
-        while self.max_voxels is not None and self.n_used > self.max_voxels:
-            self._coarsen()
 
     def _coarsen(self) -> None:
-        cap = max(1 << 10, 1 << int(np.ceil(np.log2(2 * self.n_used + 1))))
-        new = _empty_table(cap)
-        self.n_used = int(_voxel_coarsen(self.table, new, _MULT, self._shift(cap)))
-        self.table = new
-        self.voxel_size *= 2.0
-        self.coarsened += 1
+        while self.max_voxels is not None and self.n_used > self.max_voxels:
+            index = np.full(_pow2(2 * self.n_used + 1), -1, np.int32)
+            pool = np.empty(self.pool.shape[0], SLOT)
+            self.n_used = int(_voxel_coarsen(self.pool, self.n_used, index, pool, _MULT,
+                                             self._shift(index.shape[0])))
+            self.index, self.pool = index, pool
+            if _pow2(2 * self.n_used) < self.capacity:  # the index shrinks with the cloud
+                self.index = np.full(_pow2(2 * self.n_used), -1, np.int32)
+                _voxel_reindex(self.pool, self.n_used, self.index, _MULT, self._shift(self.capacity))
+            self.voxel_size *= 2.0
+            self.coarsened += 1
 
     def __len__(self) -> int:
         return self.n_used
@@ -388,11 +403,13 @@ class VoxelCloud:
         """``(points (M, 3) float64, colors (M, 3) uint8 RGB)``: the mean of each voxel."""
         pts = np.empty((self.n_used, 3), np.float64)
         cols = np.empty((self.n_used, 3), np.uint8)
-        _voxel_means(self.table, pts, cols)
+        _voxel_means(self.pool, pts, cols)
         return pts, cols
 
     def nbytes(self) -> int:
-        return int(self.table.nbytes)
+        """Bytes reserved: the index and the pool's rows (those past ``len(self)`` are address
+        space that no voxel has touched yet)."""
+        return int(self.index.nbytes + self.pool.nbytes)
 
 
 # --------------------------------------------------------------------------- outputs
@@ -467,9 +484,9 @@ def _check_result(res: Any, name: str) -> StereoResult:
     return res
 
 
-#: initial hash-table slots of the pass's cloud (48 MB): a drive's cloud passes 500 k voxels of
-#: 0.2 m within a few dozen frames (KAIST: 20 frames), so the table starts there rather than
-#: growing (rehashing) twice on the way
+#: initial index entries of the pass's cloud (4 MB): a drive's cloud passes 500 k voxels of 0.2 m
+#: within a few dozen frames (KAIST: 20 frames), so the index starts there rather than being
+#: rebuilt twice on the way
 CLOUD_CAPACITY = 1 << 20
 
 

@@ -441,17 +441,21 @@ def _voxel_means(pts: np.ndarray, cols: np.ndarray, v: float):
     return u[order], mp[order], np.rint(mc[order])
 
 
-def test_voxel_cloud_equals_downsampling_everything_at_once():
+@pytest.mark.parametrize("max_voxels", [4_000_000, None])
+def test_voxel_cloud_equals_downsampling_everything_at_once(max_voxels):
     rng = np.random.default_rng(0)
     pts = rng.normal(0, 8, (60000, 3))
     pts[:20000] = np.round(pts[:20000], 1) + 0.05  # many points per voxel
     cols = rng.integers(0, 256, (60000, 3)).astype(np.uint8)
-    vc = VoxelCloud(0.25, capacity=1024)  # forces several rehashes
+    vc = VoxelCloud(0.25, capacity=1024, max_voxels=max_voxels)  # the index is rebuilt several times
+    rows = vc.pool.shape[0]
     for part in np.array_split(np.arange(60000), 9):
         vc.add(pts[part], cols[part])
     p, c = vc.arrays()
     u, mp, mc = _voxel_means(pts, cols, 0.25)
     assert len(vc) == p.shape[0] == u.shape[0] and vc.capacity >= 2 * len(vc)
+    # reserved for max_voxels at once; without a bound the pool doubles (its rows are copied)
+    assert (vc.pool.shape[0] == rows) if max_voxels else (vc.pool.shape[0] > rows >= 1024)
     order = np.lexsort(np.floor(p / 0.25).astype(np.int64).T[::-1])
     np.testing.assert_allclose(p[order], mp, atol=1e-9)
     np.testing.assert_array_equal(c[order], mc)
