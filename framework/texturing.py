@@ -7,7 +7,8 @@ every used stereo frame it
 2. runs the ``stereo`` component (points in the rectified left camera frame),
 3. maps them rectified-left -> raw-left (``camera_from_rectified``) -> vehicle
    (``rig.vehicle_from_left``) -> world with the planar pose interpolated at the image time,
-   ``p_world = Rz(yaw) p_vehicle + (x, y, 0)``,
+   ``p_world = Rz(yaw) p_vehicle + (x, y, 0)`` (a staged component with ``finish_in_world``, as
+   ``sgbm``, is given the camera's world pose and writes the points in the world frame at once),
 4. hands them to the ``texture`` component (which keeps the near-ground ones), and
 5. adds every valid point (or those within ``cloud_max_range`` of the camera) to a voxel grid.
 
@@ -474,6 +475,16 @@ def _world_from_rectified(pose: np.ndarray, rig: StereoRig, cam_from_rect: np.nd
     return R_wv @ R_vc @ R_cr, R_wv @ T_vc + t_wv
 
 
+def _parameters(fn: Any) -> tuple[str, ...]:
+    """The parameter names of ``fn`` (none when it has no inspectable signature)."""
+    import inspect
+
+    try:
+        return tuple(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):
+        return ()
+
+
 def _check_result(res: Any, name: str) -> StereoResult:
     if not isinstance(res, StereoResult):
         raise PluginError(f"stereo {name!r}: compute() returned {type(res).__name__}, not a StereoResult")
@@ -583,10 +594,20 @@ def texture_pass(
         frame = named(k, stereo.stage_prepare, left_raw, right_raw, rig)
         return frame, read_s, time.perf_counter() - f0
 
+    # a component that reprojects straight to the world saves the pass a transform of every point
+    # (not with cloud_max_range, which needs the points' range from the camera)
+    finish_in_world = (bool(getattr(stereo, "finish_in_world", False)) and cloud_max_range is None
+                       and "world_from_camera" in _parameters(getattr(stereo, "stage_finish", None)))
+
     def finish_staged(k: int, pose: np.ndarray, frame: Any, read_s: float, stereo_s: float,
                       sgbm_s: float) -> FrameStats:
         f0 = time.perf_counter()
-        res = _check_result(named(k, stereo.stage_finish, frame), sname)
+        if finish_in_world:
+            to_world = _world_from_rectified(pose, rig, None)
+            res = _check_result(named(k, lambda f: stereo.stage_finish(f, world_from_camera=to_world),
+                                      frame), sname)
+        else:
+            res = _check_result(named(k, stereo.stage_finish, frame), sname)
         return finish(k, pose, res, read_s, stereo_s + time.perf_counter() - f0, sgbm_s)
 
     world_buf = np.empty((0, 3), np.float64)  # reused by every frame: finish() runs one at a time
@@ -598,12 +619,19 @@ def texture_pass(
         c2 = time.thread_time()
         pts = np.ascontiguousarray(res.points, dtype=np.float64)
         cols = np.ascontiguousarray(res.colors, dtype=np.uint8)
-        M, t = _world_from_rectified(pose, rig, res.camera_from_rectified)
-        if world_buf.shape[0] < pts.shape[0]:
-            world_buf = np.empty((max(pts.shape[0], 2 * world_buf.shape[0]), 3), np.float64)
-            keep_buf = np.empty(world_buf.shape[0], np.bool_)
-        world, keep = world_buf[:pts.shape[0]], keep_buf[:pts.shape[0]]
-        n_cloud = _to_world(pts, M, t, max_r2, world, keep)
+        if keep_buf.shape[0] < pts.shape[0]:
+            keep_buf = np.empty(max(pts.shape[0], 2 * keep_buf.shape[0]), np.bool_)
+        keep = keep_buf[:pts.shape[0]]
+        if res.in_world:  # the component transformed them (finish_in_world)
+            world = pts
+            keep[:] = True
+            n_cloud = pts.shape[0]
+        else:
+            M, t = _world_from_rectified(pose, rig, res.camera_from_rectified)
+            if world_buf.shape[0] < pts.shape[0]:
+                world_buf = np.empty((max(pts.shape[0], 2 * world_buf.shape[0]), 3), np.float64)
+            world = world_buf[:pts.shape[0]]
+            n_cloud = _to_world(pts, M, t, max_r2, world, keep)
         c3 = time.thread_time()
         before = getattr(painter, "points_painted", None)
         painter.add_frame(world, cols, pose)

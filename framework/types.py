@@ -349,8 +349,9 @@ class MapView:
 
 @dataclass
 class StereoResult:
-    points: np.ndarray  # (P, 3) float64, left (rectified) camera frame
+    points: np.ndarray  # (P, 3) float64, left (rectified) camera frame, or world (in_world)
     colors: np.ndarray  # (P, 3) uint8 RGB
     disparity: np.ndarray | None = None  # (H, W) float32 px, NaN where invalid
     valid_fraction: float = 0.0
     camera_from_rectified: np.ndarray | None = None  # (3,3): raw-left <- rectified-left rotation
+    in_world: bool = False  # points already in the world frame (stage_finish's world_from_camera)

@@ -120,10 +120,12 @@ def q_matrix(fx: float, cx: float, cy: float, doffs: float, baseline: float, fy:
 
 @njit(cache=True, nogil=True)
 def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, doffs, baseline,
-               min_depth, max_depth, stride, disparity_out):
+               min_depth, max_depth, stride, disparity_out, M, t):
     """Fixed-point disparities -> float disparity map (NaN invalid), points and RGB colours.
 
     ``right16`` is the right view's disparity for a left-right check, or a (0, 0) array for none.
+    ``M`` (3x3) and ``t`` (3,) map the rectified-camera points, ``p = M q + t``; an empty ``M``
+    keeps them in the rectified camera frame.
     One pass over the image; the points and colours are the first rows of arrays sized for every
     strided pixel (``np.empty``: the pages of the unused rows are never touched).
     """
@@ -131,6 +133,7 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
     lr = right16.shape[0] == h and right16.shape[1] == w
     fb = fx * baseline
     gray = image.shape[2] == 1
+    move = M.shape[0] == 3
     n_max = ((h + stride - 1) // stride) * ((w + stride - 1) // stride)
     pts = np.empty((n_max, 3), dtype=np.float64)
     cols = np.empty((n_max, 3), dtype=np.uint8)
@@ -160,9 +163,16 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
                     if dd > 0.0:
                         z = fb / dd
                         if z >= min_depth and z <= max_depth:
-                            pts[k, 0] = (u - cx) * z / fx
-                            pts[k, 1] = (v - cy) * z / fy
-                            pts[k, 2] = z
+                            x = (u - cx) * z / fx
+                            y = (v - cy) * z / fy
+                            if move:
+                                pts[k, 0] = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + t[0]
+                                pts[k, 1] = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + t[1]
+                                pts[k, 2] = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + t[2]
+                            else:
+                                pts[k, 0] = x
+                                pts[k, 1] = y
+                                pts[k, 2] = z
                             if gray:
                                 g = image[v, u, 0]
                                 cols[k, 0] = g
@@ -249,6 +259,8 @@ class SgbmStereo(Component):
 
     #: stage_match may be called for different frames on several threads at once
     concurrent_match: ClassVar[bool] = True
+    #: stage_finish takes world_from_camera (points transformed to the world as they are computed)
+    finish_in_world: ClassVar[bool] = True
 
     def __init__(self, params: "SgbmStereo.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
@@ -269,6 +281,8 @@ class SgbmStereo(Component):
                         "cubic": cv2.INTER_CUBIC}[p.interpolation]
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self._empty = np.zeros((0, 0), dtype=np.int16)
+        self._no_move = np.zeros((0, 0), dtype=np.float64)  # _reproject: keep the camera frame
+        self._no_shift = np.zeros(3, dtype=np.float64)
         # compute()'s intermediate images by name, reused between calls (prepare() and match()
         # called directly return new images: self._work is None then)
         self._work_images: dict[str, np.ndarray] = {}
@@ -442,8 +456,11 @@ class SgbmStereo(Component):
         frame.match_s = time.perf_counter() - t0
         return frame
 
-    def stage_finish(self, frame: "_Frame") -> StereoResult:
-        """Reprojection of the valid disparities to coloured points."""
+    def stage_finish(self, frame: "_Frame",
+                     world_from_camera: tuple[np.ndarray, np.ndarray] | None = None) -> StereoResult:
+        """Reprojection of the valid disparities to coloured points: in the rectified left camera
+        frame, or with ``world_from_camera = (R, t)`` (the raw left camera in the world) in the
+        world frame, transformed as they are computed."""
         p = self.params
         rig, left, rectified = frame.rig, frame.left, frame.rectified
         fx, fy, cx, cy, doffs, baseline = rectified_intrinsics(rig, rectified)
@@ -452,17 +469,23 @@ class SgbmStereo(Component):
         img = left if left.ndim == 3 else left[:, :, None]
         disp16 = frame.disp16
         disparity = np.empty(disp16.shape, dtype=np.float32)
-        pts, cols, n_valid = _reproject(
-            disp16, self._empty if frame.right16 is None else frame.right16, float(p.lr_max_diff),
-            np.ascontiguousarray(img), float(p.min_disparity), fx, fy, cx, cy, doffs, baseline,
-            float(p.min_depth), float(p.max_depth), int(p.stride), disparity)
         if rectified and not _is_zero(rig.left.R):
             cam_from_rect = np.asarray(rig.left.R, dtype=np.float64).reshape(3, 3).T.copy()
         else:
             cam_from_rect = np.eye(3)
+        if world_from_camera is None:
+            M, t = self._no_move, self._no_shift
+        else:
+            R, t = world_from_camera
+            M = np.ascontiguousarray(np.asarray(R, dtype=np.float64).reshape(3, 3) @ cam_from_rect)
+            t = np.ascontiguousarray(np.asarray(t, dtype=np.float64).reshape(3))
+        pts, cols, n_valid = _reproject(
+            disp16, self._empty if frame.right16 is None else frame.right16, float(p.lr_max_diff),
+            np.ascontiguousarray(img), float(p.min_disparity), fx, fy, cx, cy, doffs, baseline,
+            float(p.min_depth), float(p.max_depth), int(p.stride), disparity, M, t)
         return StereoResult(points=pts, colors=cols, disparity=disparity,
                             valid_fraction=float(n_valid) / float(disparity.size),
-                            camera_from_rectified=cam_from_rect)
+                            camera_from_rectified=cam_from_rect, in_world=world_from_camera is not None)
 
 
 @dataclass

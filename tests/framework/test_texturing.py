@@ -331,6 +331,16 @@ def test_staged_and_compute_only_stereo_give_the_same_result(street):
     np.testing.assert_array_equal(a.points, b.points)
     np.testing.assert_array_equal(a.colors, b.colors)
     np.testing.assert_array_equal(a.disparity, b.disparity)
+    # given the camera's world pose, the points come out in the world frame (what the pass asks
+    # of sgbm), equal to the camera-frame points transformed
+    from pfslam.texturing import _world_from_rectified
+
+    pose = np.array([3.0, -1.0, 0.4])
+    R, t = _world_from_rectified(pose, rig, None)
+    w = stereo.stage_finish(stereo.stage_match(stereo.stage_prepare(left, right, rig)), world_from_camera=(R, t))
+    assert w.in_world and not b.in_world
+    np.testing.assert_allclose(w.points, b.points @ (R @ b.camera_from_rectified).T + t, atol=1e-9)
+    np.testing.assert_array_equal(w.colors, b.colors)
     painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
     plain = texture_pass(seq, traj, TRUTH_GEO, _ComputeOnly(stereo), painter, voxel_size=0.2)
     np.testing.assert_array_equal(plain.texture, out.texture)
