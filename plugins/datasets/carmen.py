@@ -569,6 +569,13 @@ class CarmenDataset(Component):
 
         # ---------------------------------------------------------------- odometry
         raw = clog.raw_odometry
+        if len(raw) < len(scans) / 2:
+            echoes = clog.skipped.get("ODOM echo of the corrected pose", 0)
+            log.warning(
+                "%s: only %d odometry readings for %d scans (%d ODOM lines echo a corrected pose): "
+                "a scan with no new reading since the previous one is predicted as no motion, so "
+                "this log cannot show how odometry drift is corrected", path, len(raw), len(scans),
+                echoes)
         odometry_index = np.array([m.n_raw_odom_before - 1 for m in scans], dtype=np.int64)
         if p.odometry == "raw":
             odo_poses = deanchor_odometry(clog.odometry)

@@ -119,6 +119,20 @@ def test_corrected_log_streams_and_echo_skipping(tmp_path):
     np.testing.assert_array_equal(seq.odometry.t[seq.lidar.odometry_index], seq.lidar.t)
 
 
+def test_a_log_without_raw_odometry_says_so(tmp_path, caplog):
+    """Like the Örebro log: every ODOM line echoes a corrected pose."""
+    lines, _, _ = corrected_log(n_scans=6, per_scan=0)
+    with caplog.at_level("WARNING", logger="pfslam"):
+        _, seq = load(write(tmp_path, lines))
+    assert seq.odometry is None and seq.lidar.ranges.shape[0] == 6
+    assert "only 0 odometry readings for 6 scans (6 ODOM lines echo a corrected pose)" in caplog.text
+    caplog.clear()
+    lines, _, _ = corrected_log()
+    with caplog.at_level("WARNING", logger="pfslam"):
+        load(write(tmp_path, lines, "ok.log"))
+    assert "odometry readings" not in caplog.text
+
+
 def test_raw_odometry_undoes_the_reanchoring(tmp_path):
     lines, raw, corrected = corrected_log()
     _, seq = load(write(tmp_path, lines))
