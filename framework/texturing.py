@@ -516,6 +516,7 @@ def texture_pass(
     progress: Callable[[int, int], None] | None = None,
     pipeline: bool = True,
     match_threads: int | None = None,
+    opencv_threads: int | None = None,
 ) -> TextureOutputs:
     """Texture map + coloured cloud of ``sequence``'s stereo frames along ``trajectory``.
 
@@ -533,6 +534,12 @@ def texture_pass(
     (``sgbm``) matches ``match_threads`` frames at once (default 2) on a pool of threads. On two
     cores that is ~10 % more SGBM throughput than one frame at a time on OpenCV's two threads,
     whose stripes wait for each other; then the frames' ``sgbm_s`` overlap in time.
+
+    ``opencv_threads`` is OpenCV's thread count during the pipelined pass (``cv2.setNumThreads``,
+    which is process-wide; the previous value is restored when the pass ends). Default: 1 while
+    several frames are matched at once -- they keep the cores busy already, and OpenCV's own
+    threads on top of them oversubscribe the cores (KAIST bench: pass / bare SGBM 1.16-1.23 with
+    1 thread, 1.23-1.30 with OpenCV's 2) --, else unchanged.
     """
     st = sequence.stereo
     rig = sequence.calibration.stereo
@@ -544,6 +551,8 @@ def texture_pass(
         raise ValueError(f"every must be >= 1, got {every}")
     if match_threads is not None and match_threads < 1:
         raise ValueError(f"match_threads must be >= 1, got {match_threads}")
+    if opencv_threads is not None and opencv_threads < 1:
+        raise ValueError(f"opencv_threads must be >= 1, got {opencv_threads}")
     if len(trajectory) == 0:
         raise DataError(None, "the trajectory is empty")
     sname = getattr(stereo, "name", type(stereo).__name__)
@@ -659,6 +668,7 @@ def texture_pass(
             progress(i, n)
 
     n_match = 1  # frames matched at once
+    cv_threads = None  # OpenCV's threads during the pipelined pass (None: not pipelined)
     if not pipeline or n <= 1:
         for i, (k, pose) in enumerate(zip(idx, poses)):
             left_raw, right_raw, read_s = load(k)
@@ -690,6 +700,17 @@ def texture_pass(
                 done(pending[0], pending[1].result())
             pending = (i, worker.submit(*job))
 
+        import cv2
+
+        cv_threads_before = cv2.getNumThreads()
+        if opencv_threads is not None:
+            cv_threads = int(opencv_threads)
+        elif n_match > 1:
+            cv_threads = 1  # the concurrent matches use the cores; OpenCV's stripes would wait
+        else:
+            cv_threads = cv_threads_before
+        if cv_threads != cv_threads_before:
+            cv2.setNumThreads(cv_threads)
         try:
             next_load = reader.submit(load_prepare if staged else load, int(idx[0]))
             for i, (k, pose) in enumerate(zip(idx, poses)):
@@ -726,6 +747,8 @@ def texture_pass(
             if matchers is not None:
                 matchers.shutdown(wait=True, cancel_futures=True)
             worker.shutdown(wait=True, cancel_futures=True)
+            if cv_threads != cv_threads_before:
+                cv2.setNumThreads(cv_threads_before)
 
     texture, count, tex_geo = painter.result()
     cpts, ccols = cloud.arrays()
@@ -754,6 +777,7 @@ def texture_pass(
         # the frames' matcher times summed: they overlap when match_threads > 1
         "sgbm_s": timings["sgbm_s"],
         "match_threads": n_match,
+        "opencv_threads": cv_threads,
         "total_s": total,
         "pipeline": bool(pipeline and n > 1),
         "texture_geometry": tex_geo.to_dict(),

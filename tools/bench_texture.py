@@ -135,6 +135,9 @@ def main() -> int:
     ap.add_argument("--no-pipeline", action="store_true", help="run the pass's stages one after another")
     ap.add_argument("--match-threads", type=int, default=None,
                     help="frames matched at once by a staged stereo component (default: the pass's, 2)")
+    ap.add_argument("--opencv-threads", type=int, default=None,
+                    help="OpenCV threads during the pass (default: the pass's, 1 while frames are "
+                         "matched concurrently)")
     ap.add_argument("--no-stages", action="store_true",
                     help="hide the stereo component's stages: the pass calls compute() (prepare, match "
                          "and reprojection on one thread)")
@@ -175,7 +178,8 @@ def main() -> int:
             best_match_cpu = min(best_match_cpu, mc)
             c0, t0 = time.process_time(), time.perf_counter()
             out = texture_pass(seq, traj, geo, _ComputeOnly(stereo) if args.no_stages else stereo, painter, max_frames=len(frames), voxel_size=args.voxel,
-                               pipeline=not args.no_pipeline, match_threads=args.match_threads)
+                               pipeline=not args.no_pipeline, match_threads=args.match_threads,
+                               opencv_threads=args.opencv_threads)
             best_pass = min(best_pass, time.perf_counter() - t0)
             best_pass_cpu = min(best_pass_cpu, time.process_time() - c0)
         n = len(frames)
@@ -194,7 +198,9 @@ def main() -> int:
               f"{1e3 * best_pass_cpu / n:.1f} ms/frame, ratio {best_pass_cpu / best_match_cpu:.3f}")
         mode = ("pipelined: a reader thread and a paint/cloud thread overlap the SGBM of the calling thread"
                 if out.metrics["pipeline"] else "sequential: one stage after another")
-        print(f"texture pass stages ({mode}; OpenCV threads: {cv2.getNumThreads()})")
+        print(f"texture pass stages ({mode}; frames matched at once: {out.metrics['match_threads']}, "
+              f"OpenCV threads during the pass: {out.metrics['opencv_threads'] or cv2.getNumThreads()}; "
+              f"bare SGBM: {cv2.getNumThreads()})")
         print(f"  last pass: wall {1e3 * tm['wall_s'] / n:.1f} ms/frame, CPU {1e3 * tm['cpu_s'] / n:.1f} ms/frame "
               f"(all threads); stage CPU (ms/frame): " + ", ".join(
                   f"{k[:-2]} {1e3 * tm[k] / n:.1f}" for k in ("read_s", "transform_s", "paint_s", "cloud_s"))

@@ -296,6 +296,16 @@ def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
         np.testing.assert_array_equal(o.cloud_points, out.cloud_points)
     with pytest.raises(ValueError, match="match_threads"):
         texture_pass(seq, traj, TRUTH_GEO, stereo, painter, match_threads=0)
+    # OpenCV runs single-threaded while two frames are matched at once, and is given back its
+    # thread count afterwards; an explicit count is used as given, with the same result
+    before = cv2.getNumThreads()
+    assert out.metrics["match_threads"] == 2 and out.metrics["opencv_threads"] == 1
+    assert seq_out.metrics["opencv_threads"] is None and cv2.getNumThreads() == before
+    o = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2, opencv_threads=2)
+    assert o.metrics["opencv_threads"] == 2 and cv2.getNumThreads() == before
+    np.testing.assert_array_equal(o.texture, out.texture)
+    with pytest.raises(ValueError, match="opencv_threads"):
+        texture_pass(seq, traj, TRUTH_GEO, stereo, painter, opencv_threads=0)
     for o in (out, seq_out):  # frame wall times add up to the loop; stage times are positive
         tm = o.timings
         assert 0 < tm["wall_s"] <= tm["total_s"] and tm["cpu_s"] > 0
