@@ -475,6 +475,16 @@ def _world_from_rectified(pose: np.ndarray, rig: StereoRig, cam_from_rect: np.nd
     return R_wv @ R_vc @ R_cr, R_wv @ T_vc + t_wv
 
 
+def _cores() -> int:
+    """CPU cores this process may run on."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
 def _parameters(fn: Any) -> tuple[str, ...]:
     """The parameter names of ``fn`` (none when it has no inspectable signature)."""
     import inspect
@@ -536,10 +546,11 @@ def texture_pass(
     whose stripes wait for each other; then the frames' ``sgbm_s`` overlap in time.
 
     ``opencv_threads`` is OpenCV's thread count during the pipelined pass (``cv2.setNumThreads``,
-    which is process-wide; the previous value is restored when the pass ends). Default: 1 while
-    several frames are matched at once -- they keep the cores busy already, and OpenCV's own
-    threads on top of them oversubscribe the cores (KAIST bench: pass / bare SGBM 1.16-1.23 with
-    1 thread, 1.23-1.30 with OpenCV's 2) --, else unchanged.
+    which is process-wide; the previous value is restored when the pass ends). Default: 1 when
+    the frames matched at once are as many as the cores -- they keep every core busy already,
+    and OpenCV's own threads on top of them oversubscribe the cores (2 cores, KAIST bench: pass /
+    bare SGBM 1.16-1.27 with 1 thread, 1.23-1.30 with OpenCV's 2) --, else unchanged (on more
+    cores each match still spreads over OpenCV's threads).
     """
     st = sequence.stereo
     rig = sequence.calibration.stereo
@@ -705,8 +716,8 @@ def texture_pass(
         cv_threads_before = cv2.getNumThreads()
         if opencv_threads is not None:
             cv_threads = int(opencv_threads)
-        elif n_match > 1:
-            cv_threads = 1  # the concurrent matches use the cores; OpenCV's stripes would wait
+        elif n_match > 1 and _cores() <= n_match:
+            cv_threads = 1  # the concurrent matches use every core; OpenCV's stripes would wait
         else:
             cv_threads = cv_threads_before
         if cv_threads != cv_threads_before:

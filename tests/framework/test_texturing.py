@@ -298,8 +298,11 @@ def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
         texture_pass(seq, traj, TRUTH_GEO, stereo, painter, match_threads=0)
     # OpenCV runs single-threaded while two frames are matched at once, and is given back its
     # thread count afterwards; an explicit count is used as given, with the same result
+    from pfslam.texturing import _cores
+
     before = cv2.getNumThreads()
-    assert out.metrics["match_threads"] == 2 and out.metrics["opencv_threads"] == 1
+    assert out.metrics["match_threads"] == 2
+    assert out.metrics["opencv_threads"] == (1 if _cores() <= 2 else before)
     assert seq_out.metrics["opencv_threads"] is None and cv2.getNumThreads() == before
     o = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2, opencv_threads=2)
     assert o.metrics["opencv_threads"] == 2 and cv2.getNumThreads() == before
