@@ -207,7 +207,7 @@ class StagedStereoMatcher(StereoMatcher, Protocol):
     def stage_finish(self, frame: Any) -> StereoResult:
         """Work after matching (reprojection): the frame's result.
 
-        A component whose class sets ``finish_in_world = True`` also takes
+        A component whose ``stage_finish`` has a ``world_from_camera`` parameter is called as
         ``stage_finish(frame, world_from_camera=(R, t))``, the raw left camera's pose in the world
         (``p_world = R p_camera + t``), and returns the points in the world frame
         (``StereoResult.in_world``), so that they are written once, not reprojected and then

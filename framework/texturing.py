@@ -7,8 +7,9 @@ every used stereo frame it
 2. runs the ``stereo`` component (points in the rectified left camera frame),
 3. maps them rectified-left -> raw-left (``camera_from_rectified``) -> vehicle
    (``rig.vehicle_from_left``) -> world with the planar pose interpolated at the image time,
-   ``p_world = Rz(yaw) p_vehicle + (x, y, 0)`` (a staged component with ``finish_in_world``, as
-   ``sgbm``, is given the camera's world pose and writes the points in the world frame at once),
+   ``p_world = Rz(yaw) p_vehicle + (x, y, 0)`` (a staged component whose ``stage_finish`` takes
+   ``world_from_camera``, as ``sgbm``'s does, is given the camera's world pose and writes the
+   points in the world frame at once),
 4. hands them to the ``texture`` component (which keeps the near-ground ones), and
 5. adds every valid point (or those within ``cloud_max_range`` of the camera) to a voxel grid.
 
@@ -27,8 +28,9 @@ component that splits its work in stages (:class:`pfslam.components.StagedStereo
 ``sgbm`` does) has its preparation run on the reader thread and its reprojection on the painting
 thread, so the calling thread only matches (on two cores this alone gains nothing measurable:
 the pass is CPU-bound), and one that declares ``concurrent_match`` (``sgbm``) has two frames
-matched at once (:func:`texture_pass`). Each frame's :class:`FrameStats` gives the CPU time of every stage (of the thread that ran it) and the
-frame's share of the wall time, so the stage times stay meaningful when stages overlap.
+matched at once (:func:`texture_pass`). Each frame's :class:`FrameStats` gives the CPU time of
+every stage (of the thread that ran it) and the frame's share of the wall time, so the stage
+times stay meaningful when stages overlap.
 
 :func:`write_texture_outputs` writes the run directory's texture files and :func:`texture_metrics`
 scores a texture against a simulator's true ground texture.
@@ -319,7 +321,8 @@ class VoxelCloud:
     rehashes the voxels themselves (the slots of one big hash table, doubled as it filled, cost
     up to 0.6 s per doubling on a 1 M-voxel cloud). Voxels are anchored at the world origin;
     coordinates beyond ``+-2^20 * voxel_size`` are dropped (and counted). When more than
-    ``max_voxels`` are occupied after an :meth:`add`, the voxel size doubles and the cloud is
+    ``max_voxels`` are occupied after a chunk of an :meth:`add` (``LOCAL_VOXELS`` distinct
+    voxels), the voxel size doubles and the cloud is
     merged into the coarser voxels (exactly what downsampling every point at the larger size
     gives, as the grids nest), so memory stays bounded on any drive; ``coarsened`` counts it.
     """
@@ -536,7 +539,7 @@ def texture_pass(
     size doubles (reported as ``metrics["voxel_size"]`` and ``"cloud_coarsened"``).
 
     With ``pipeline`` (the default) three stages overlap: a reader thread loads frame ``k+1`` (and
-    runs a staged stereo component's ``stage_prepare``) and a worker thread (``stage_finish``,)
+    runs a staged stereo component's ``stage_prepare``) and a worker thread (``stage_finish``)
     transforms, paints and voxelizes frame ``k-1`` while the calling thread runs the stereo
     component (``stage_match``) on frame ``k`` (OpenCV and the numba kernels release the GIL). Each
     component is still called from one thread only, in frame order, so the result is the same as
@@ -616,7 +619,7 @@ def texture_pass(
 
     # a component that reprojects straight to the world saves the pass a transform of every point
     # (not with cloud_max_range, which needs the points' range from the camera)
-    finish_in_world = (bool(getattr(stereo, "finish_in_world", False)) and cloud_max_range is None
+    finish_in_world = (cloud_max_range is None
                        and "world_from_camera" in _parameters(getattr(stereo, "stage_finish", None)))
 
     def finish_staged(k: int, pose: np.ndarray, frame: Any, read_s: float, stereo_s: float,
@@ -642,7 +645,7 @@ def texture_pass(
         if keep_buf.shape[0] < pts.shape[0]:
             keep_buf = np.empty(max(pts.shape[0], 2 * keep_buf.shape[0]), np.bool_)
         keep = keep_buf[:pts.shape[0]]
-        if res.in_world:  # the component transformed them (finish_in_world)
+        if res.in_world:  # the component transformed them (stage_finish's world_from_camera)
             world = pts
             keep[:] = True
             n_cloud = pts.shape[0]

@@ -177,7 +177,8 @@ def main() -> int:
             best_match, best_full, best_comp = min(best_match, m), min(best_full, f), min(best_comp, c)
             best_match_cpu = min(best_match_cpu, mc)
             c0, t0 = time.process_time(), time.perf_counter()
-            out = texture_pass(seq, traj, geo, _ComputeOnly(stereo) if args.no_stages else stereo, painter, max_frames=len(frames), voxel_size=args.voxel,
+            out = texture_pass(seq, traj, geo, _ComputeOnly(stereo) if args.no_stages else stereo, painter,
+                               max_frames=len(frames), voxel_size=args.voxel,
                                pipeline=not args.no_pipeline, match_threads=args.match_threads,
                                opencv_threads=args.opencv_threads)
             best_pass = min(best_pass, time.perf_counter() - t0)

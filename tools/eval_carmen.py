@@ -2,9 +2,9 @@
 
     python tools/eval_carmen.py [--data ../shared/data] [--out runs/eval_carmen]
                                 [--logs intel,aces,freiburg-079] [--seeds 0,1,2] [--particles 30,100]
+                                [--conditions raw,raw+noise,logged+noise] [--no-breezy]
     python tools/eval_carmen.py --logs csail,belgioioso,infinite-corridor,freiburg-campus \
                                 --conditions raw+noise --no-breezy    # logs no config was tuned on
-                                [--conditions raw,raw+noise,logged+noise] [--no-breezy]
 
 For each CARMEN log (config ``configs/carmen-<key>.yaml``):
 

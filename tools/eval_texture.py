@@ -29,7 +29,7 @@ import numpy as np
 from pfslam import config as cfgmod
 from pfslam.manager import load_plugins
 from pfslam.runner import build_components, run
-from pfslam.texturing import texture_pass
+from pfslam.texturing import _resample_nearest, texture_pass
 
 
 def in_view(seq, traj, geometry, every: int, view_range: float) -> np.ndarray:
@@ -95,8 +95,6 @@ def main() -> int:
                                             "painted_cells", "drivable_cells", "points", "voxel_size")}
         rows[name]["texture_s"] = time.perf_counter() - t1
         # the truth's uncovered ground, sampled at the texture's cells, within view of a camera
-        from pfslam.texturing import _resample_nearest
-
         ground, inside = _resample_nearest(np.asarray(seq.truth.drivable, dtype=bool),
                                            seq.truth.texture_geometry, out.geometry, fill=False)
         view = ground & inside & in_view(seq, traj, out.geometry, a.every, a.view_range)

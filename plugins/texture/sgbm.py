@@ -259,8 +259,6 @@ class SgbmStereo(Component):
 
     #: stage_match may be called for different frames on several threads at once
     concurrent_match: ClassVar[bool] = True
-    #: stage_finish takes world_from_camera (points transformed to the world as they are computed)
-    finish_in_world: ClassVar[bool] = True
 
     def __init__(self, params: "SgbmStereo.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
@@ -385,6 +383,7 @@ class SgbmStereo(Component):
         left = self._to_color(left_raw, bayer, "left")
         # the rectified right view only feeds the matcher: gray unless it matches colours
         right = self._to_color(right_raw, bayer, "right", gray=rectify and not self.params.color)
+
         def is_bayer(a: np.ndarray) -> bool:
             return bayer is not None and (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 1))
 
