@@ -12,7 +12,7 @@ dataset:     {name: sim, params: {preset: city-loop, noise: kaist}}
 # resolution (yaw below ~0.5 deg, position below a cell), and the map, built from the best
 # particle, follows them: with 0.005 / 0.0005 the ATE on seed 3 was 2.7 m against 0.17 m of dead
 # reckoning, the yaw error 0.46 deg (tools/eval_slam.py). For other sensors, see the motion
-# model's documentation (`pfslam plugins show diffdrive-fog`) and configs/sim-degraded.yaml.
+# model's documentation (`pfslam config defaults motion diffdrive-fog`) and configs/sim-degraded.yaml.
 motion:      {name: diffdrive-fog, params: {sigma_v: 0.001, sigma_w: 0.00001}}
 observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine_min_gain: 20}}
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}

@@ -18,13 +18,32 @@ from pfslam.errors import ConfigError, PfslamError
 from pfslam.hookspecs import hookimpl
 
 
+def _passthrough() -> tuple[type[BaseException], ...]:
+    """Exceptions that click / typer turn into usage messages and exit codes themselves. Recent
+    typer releases carry their own copy of click (``typer._click``) whose exceptions are not the
+    ``click`` package's: both kinds must pass (else ``pfslam run --bogus`` reports a bug)."""
+    kinds: list[type[BaseException]] = [click.exceptions.Exit, typer.Exit, click.ClickException,
+                                        click.Abort]
+    if hasattr(typer, "Abort"):
+        kinds.append(typer.Abort)
+    try:
+        from typer._click import exceptions as vendored  # typer >= 0.2x
+    except ImportError:
+        return tuple(kinds)
+    kinds += [getattr(vendored, n) for n in ("ClickException", "Exit", "Abort") if hasattr(vendored, n)]
+    return tuple(kinds)
+
+
+_PASSTHROUGH = _passthrough()
+
+
 class _Boundary(TyperGroup):
     """Turns PfslamError into one clear line (exit 2) and bugs into a traceback (exit 1)."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
-        except (click.exceptions.Exit, typer.Exit, click.ClickException, click.Abort):
+        except _PASSTHROUGH:
             raise
         except PfslamError as e:
             for line in str(e).splitlines() or [type(e).__name__]:

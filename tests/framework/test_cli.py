@@ -55,6 +55,13 @@ def test_plugins_lists_builtins_by_role(app):
     assert res.exit_code == 2 and "expected one of dataset" in res.output
 
 
+def test_usage_errors_are_usage_errors_not_bugs(app):
+    for args in (("run", "--bogus"), ("plugins", "show", "x")):
+        res = invoke(app, *args)
+        assert res.exit_code == 2, res.output
+        assert "unexpected error" not in res.output and "Traceback" not in res.output
+
+
 def test_config_defaults_is_yaml_with_descriptions(app):
     res = invoke(app, "config", "defaults", "resampler", "systematic")
     assert res.exit_code == 0
