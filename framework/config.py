@@ -48,6 +48,15 @@ class ScanSpec(_Strict):
         description="no-return beams mark free space up to this distance (m); 0 disables",
     )
     beam_stride: int = Field(1, ge=1, description="use every k-th beam")
+    edge_jump: float = Field(
+        0.0, ge=0.0,
+        description="the observation model does not score an endpoint whose neighbouring beam "
+                    "returned nothing or a range that differs by more than this fraction of its "
+                    "own (0 disables): such points lie on an object's silhouette or on the edge of "
+                    "its shadow, where they depend on where the sensor stands (a tilted lidar's "
+                    "beam leaving a car's roof slides along the car as the vehicle drives), not on "
+                    "fixed structure; the mapper still uses them",
+    )
     observe_margin: float = Field(
         0.0, ge=0.0,
         description="the observation model scores only endpoints at least this far (m) inside the "

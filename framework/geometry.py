@@ -12,11 +12,26 @@ import numpy as np
 from pfslam.types import Calibration, Scan
 
 
+def range_edges(r: np.ndarray, valid: np.ndarray, jump: float) -> np.ndarray:
+    """Beams next to a range discontinuity: a neighbouring beam (in beam order) returned nothing
+    usable or a range differing by more than ``jump`` times the beam's own range. The first and
+    last beams have one neighbour."""
+    rr = np.where(valid, r, np.inf)
+    edge = np.zeros(r.shape[0], dtype=bool)
+    if r.shape[0] < 2:
+        return edge
+    with np.errstate(invalid="ignore"):
+        gap = ~(np.abs(rr[1:] - rr[:-1]) <= jump * np.minimum(rr[1:], rr[:-1]))
+    edge[:-1] |= gap
+    edge[1:] |= gap
+    return edge
+
+
 class ScanProjector:
     def __init__(self, calibration: Calibration, *, min_range: float = 0.0,
                  max_range: float | None = None, z_min: float | None = None,
                  z_max: float | None = None, free_range: float = 0.0, beam_stride: int = 1,
-                 observe_margin: float = 0.0):
+                 observe_margin: float = 0.0, edge_jump: float = 0.0):
         lidar = calibration.lidar
         ext = calibration.vehicle_from_lidar
         self.beams = np.arange(0, lidar.n_beams, beam_stride)
@@ -32,6 +47,7 @@ class ScanProjector:
         self.z_max = z_max
         self.free_range = float(free_range)
         self.observe_margin = float(observe_margin)
+        self.edge_jump = float(edge_jump)
 
     def __call__(self, t: int, ranges: np.ndarray) -> Scan:
         r = np.asarray(ranges, dtype=np.float64)[self.beams]
@@ -51,6 +67,9 @@ class ScanProjector:
             if self.z_max is not None:
                 inner &= pts[:, 2] <= self.z_max - m
             observe = inner
+        if self.edge_jump > 0.0:
+            steady = ~range_edges(r, valid, self.edge_jump)[valid][keep]
+            observe = steady if observe is None else observe & steady
         if self.free_range > 0.0:
             nr = finite & ((r == self.no_return) | (r > self.max_range))
             free = self.origin3 + self.free_range * self.dirs_v[nr]

@@ -130,7 +130,8 @@ class Filter:
         s = cfg.scan
         self.project = ScanProjector(seq.calibration, min_range=s.min_range, max_range=s.max_range,
                                      z_min=s.z_min, z_max=s.z_max, free_range=s.free_range,
-                                     beam_stride=s.beam_stride, observe_margin=s.observe_margin)
+                                     beam_stride=s.beam_stride, observe_margin=s.observe_margin,
+                                     edge_jump=s.edge_jump)
         comps.motion.bind(seq, self.times)
         self.particles = ParticleSet.at(_initial_pose(seq, int(self.times[0])), cfg.particles)
         self.traj = np.zeros((n, 3))

@@ -175,6 +175,35 @@ def test_observe_margin_keeps_inner_points_for_the_observation():
     assert ScanProjector(seq.calibration, max_range=20.0)(0, r).for_observation().points.shape[0] == scan.points.shape[0]
 
 
+def test_range_edges_mark_both_sides_of_a_jump_and_lost_returns():
+    from pfslam.geometry import range_edges
+
+    r = np.array([10.0, 10.1, 10.2, 30.0, 30.5, np.nan, 31.0, 31.0, 31.0, 0.0, 31.0])
+    valid = np.isfinite(r) & (r > 0)
+    # 2 | 3: the silhouette and its shadow; 5 and 9: no return, so their neighbours are edges too
+    want = [0, 0, 1, 1, 1, 1, 1, 0, 1, 1, 1]
+    np.testing.assert_array_equal(range_edges(r, valid, 0.1), np.array(want, dtype=bool))
+    assert not range_edges(np.array([5.0]), np.array([True]), 0.1).any()
+
+
+def test_edge_jump_drops_edge_points_from_the_observation_only():
+    from pfslam.geometry import ScanProjector, range_edges
+    from pfslam.testing import box_sequence
+
+    seq = box_sequence(2)
+    r = seq.lidar.ranges[0].astype(float)
+    r[40] = 0.0  # a lost return
+    r[80] += 5.0  # something in front of / behind the wall
+    scan = ScanProjector(seq.calibration, max_range=20.0, edge_jump=0.1)(0, r)
+    valid = (r > 0) & (r <= 20.0)
+    edges = range_edges(r, valid, 0.1)
+    assert edges[39] and edges[41] and edges[79] and edges[81]
+    assert scan.points.shape[0] == int(valid.sum())
+    np.testing.assert_array_equal(scan.observe, ~edges[valid])
+    obs = scan.for_observation()
+    assert obs.points.shape[0] == int((valid & ~edges).sum()) < scan.points.shape[0]
+
+
 def test_resampler_returning_bad_indices_names_the_plugin(tmp_path):
     import types
 
