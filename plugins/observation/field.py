@@ -13,6 +13,11 @@ adds up: the map ahead is built from the current pose and the next poses are mat
 With the field, a pose moves by a fraction of a cell when the scan's points sit off the walls'
 centre lines; yaw is seen through the lever arm of every long beam.
 
+Surface residual (``residual: surface``). An endpoint with a surface normal measures its distance
+to the nearest occupied cell along that normal only (point-to-plane): the newest, not yet mapped
+part of a wall then does not pull the pose back toward the wall's mapped end, at every scan (see
+:mod:`.field_kernels`).
+
 Field cache. The field is computed on a crop of the bitmap that covers every particle's scan with
 a margin, and recomputed every ``refresh_every`` updates (the map changes little in a few scans)
 or when a particle's scan would leave the crop.
@@ -32,7 +37,8 @@ from pfslam.components import Component, Params as _Params
 from pfslam.types import MapView, Scan
 
 from pfslam.plugins.observation.correlation import CorrelationObservation, check_yaw_steps
-from pfslam.plugins.observation.field_kernels import common_known, refine, refine_serial
+from pfslam.plugins.observation.field_kernels import (common_known, map_normals, refine,
+                                                      refine_serial, scan_normals)
 
 
 class LikelihoodFieldObservation(Component):
@@ -81,6 +87,34 @@ class LikelihoodFieldObservation(Component):
                         "cells under each particle's pose (particles spread over metres, e.g. "
                         "sparse scans with poor odometry, where few endpoints are common)",
         )
+        residual: Literal["point", "surface"] = Field(
+            "point",
+            description="what an endpoint's residual measures: 'point', its distance to the "
+                        "nearest occupied cell; 'surface', that distance along the endpoint's "
+                        "surface normal (see normal_source; 'point' where there is none): points "
+                        "on the not yet mapped continuation of a wall then pull across the wall, "
+                        "not back along it to its mapped end",
+        )
+        normal_source: Literal["scan", "map", "both"] = Field(
+            "both",
+            description="'surface': where an endpoint's normal comes from: its neighbours in the "
+                        "scan, the occupied cells around its nearest occupied cell in the map, "
+                        "or the scan where it gives one and else the map",
+        )
+        normal_radius: float = Field(
+            1.0, gt=0.0,
+            description="'surface': neighbours within this many metres give the normal (in the "
+                        "scan: consecutive endpoints; in the map: occupied cells)",
+        )
+        normal_min_points: int = Field(
+            3, ge=2, description="'surface': fewest neighbours (the endpoint or cell included) for "
+                                 "a normal",
+        )
+        normal_max_flatness: float = Field(
+            0.3, gt=0.0, le=1.0,
+            description="'surface': largest spread across the surface over the spread along it "
+                        "(standard deviations) for a normal; corners and clutter get none",
+        )
         refresh_every: int = Field(
             10, ge=1, description="recompute the field after this many updates",
         )
@@ -118,11 +152,13 @@ class LikelihoodFieldObservation(Component):
         super().__init__(params, rng=rng)
         self._field = np.zeros((0, 0), dtype=np.float32)
         self._known = np.zeros((0, 0), dtype=np.uint8)
+        self._occupied = np.zeros((0, 0), dtype=np.uint8)
         self._box = (0, 0, 0, 0)  # field rows r0..r1, cols c0..c1 (bitmap cells, half-open)
         self._key: tuple | None = None  # (x0, y0, resolution) of the bitmap the field came from
         self._age = 0
         self._scores = np.zeros(0, dtype=np.float64)
         self._use = np.zeros(0, dtype=np.uint8)
+        self._normals = np.zeros((0, 2), dtype=np.float64)
         self._coarse = None
         p = self.params
         if p.coarse_search_xy > 0 or p.coarse_search_yaw_deg > 0:
@@ -172,8 +208,10 @@ class LikelihoodFieldObservation(Component):
             r0, r1, c0, c1 = 0, 0, 0, 0
             field = np.zeros((0, 0), dtype=np.float32)
             known = np.zeros((0, 0), dtype=np.uint8)
+            occupied = known
         else:
-            free = (view.occupied[r0:r1, c0:c1] == 0).astype(np.uint8)
+            occupied = np.ascontiguousarray(view.occupied[r0:r1, c0:c1])
+            free = (occupied == 0).astype(np.uint8)
             field = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
             np.minimum(field, self._cut(res), out=field)
             if view.known is not None:
@@ -181,6 +219,7 @@ class LikelihoodFieldObservation(Component):
             else:
                 known = np.ones(field.shape, dtype=np.uint8)
         self._field, self._known = field, known
+        self._occupied = occupied
         self._box, self._key, self._age = (r0, r1, c0, c1), key, 1
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
@@ -211,10 +250,24 @@ class LikelihoodFieldObservation(Component):
         if self._use.shape[0] < points.shape[0]:
             self._use = np.zeros(points.shape[0], dtype=np.uint8)
         use = self._use[: points.shape[0]]
+        if self._normals.shape[0] < points.shape[0]:
+            self._normals = np.zeros((points.shape[0], 2), dtype=np.float64)
+        normals = self._normals[: points.shape[0]]
+        normals[:] = 0.0
+        if p.residual == "surface":
+            if p.normal_source != "map":
+                scan_normals(points, p.normal_radius, p.normal_min_points, p.normal_max_flatness,
+                             normals)
+            if p.normal_source != "scan":
+                # the map around the most likely pose (the particles are cells apart at most)
+                ref = poses[int(np.argmax(log_weights))]
+                map_normals(points, ref, self._occupied, float(ox), float(oy), 1.0 / res,
+                            self._cut(res), p.normal_radius / res, p.normal_min_points,
+                            p.normal_max_flatness, normals)
         own = p.endpoints == "own"
         if not own:
             common_known(poses, points, self._known, float(ox), float(oy), 1.0 / res, use)
-        kernel(work, points, use, self._known, own, self._field,
+        kernel(work, points, normals, use, self._known, own, self._field,
                float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
                1.0 / math.radians(p.prior_yaw_deg) ** 2, iterations, p.max_step * res,
                math.radians(p.max_step_yaw_deg), scores)

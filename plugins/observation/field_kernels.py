@@ -21,8 +21,19 @@ shifted inward gain them, a bias toward the mapped part that the filter would ot
 at every scan. (With ``own``, each pose uses the endpoints on known cells under itself: for
 particles spread over metres, after poor odometry, few endpoints are known under all of them.)
 The score of a pose is
-``sum_k exp(-d_k^2 / (2 sigma^2))`` over ``d_k < cut``: its endpoints on occupied cells, counted
+``sum_k exp(-r_k^2 / (2 sigma^2))`` over ``d_k < cut``: its endpoints on occupied cells, counted
 smoothly.
+
+Residual. With no normal, ``r_k = d_k``. With a surface normal ``n_k`` for the endpoint (from
+its neighbours in the scan, :func:`scan_normals`, or else from the occupied cells around its
+nearest occupied cell, :func:`map_normals`), ``r_k = d_k (R n_k . g_k)``, ``g_k`` the field's unit
+gradient: the distance from the endpoint to the line through its nearest occupied cell along the
+surface (point-to-plane rather than point-to-point, as in ICP). The difference matters at the
+newest, not yet mapped part of a wall beside the road: its endpoints' nearest occupied cell is the
+wall's mapped end, behind them, and with ``r_k = d_k`` they pull the pose back along the wall at
+every scan; the map is then extended from the pulled-back pose, and the next scan's newest
+endpoints pull again (on the simulator, one particle with the map built as it goes drifted 5 m
+back in 30 s on perfect sensors, against 0.1 m with the map from the true poses).
 """
 
 from __future__ import annotations
@@ -66,6 +77,34 @@ def _known(known, u, v):
     return known[i, j] != 0
 
 
+@njit(cache=True, inline="always")
+def _residual(field, u, v, cut, rx, ry, c, s, nx, ny, inv_res):
+    """Residual (cells) of one endpoint and its derivatives by (x, y, yaw) of the pose.
+
+    With no normal (``nx = ny = 0``): the field distance ``d`` (point to nearest occupied cell).
+    With the endpoint's surface normal ``n`` (vehicle frame, from the scan): ``d`` projected on
+    the rotated normal, ``r = d * (R n . g)`` with ``g`` the field's unit gradient, i.e. the
+    distance from the endpoint to the line through its nearest occupied cell along the scan's own
+    surface. An endpoint on the unmapped continuation of a mapped wall then pulls across the wall
+    only, not back along it toward the wall's mapped end. Returns ``(d, r, jx, jy, jt)``.
+    """
+    d, du, dv = _sample(field, u, v, cut)
+    if nx != 0.0 or ny != 0.0:
+        gn = math.sqrt(du * du + dv * dv)
+        if gn > 1e-9:
+            gx = du / gn
+            gy = dv / gn
+            wx = c * nx - s * ny
+            wy = s * nx + c * ny
+            jx = wx * inv_res
+            jy = wy * inv_res
+            jt = jx * (-ry) + jy * rx + d * (wx * gy - wy * gx)
+            return d, d * (wx * gx + wy * gy), jx, jy, jt
+    jx = du * inv_res
+    jy = dv * inv_res
+    return d, d, jx, jy, jx * (-ry) + jy * rx
+
+
 @njit(cache=True)
 def common_known(poses, points, known, ox, oy, inv_res, use):
     """``use[k] = 1`` where endpoint ``k`` falls on a known cell under every pose, else 0;
@@ -91,7 +130,7 @@ def common_known(poses, points, known, ox, oy, inv_res, use):
 
 
 @njit(cache=True)
-def field_score(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut):
+def field_score(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut):
     """``sum_k exp(-d_k^2 / (2 sigma^2))`` over the endpoints nearer than ``cut`` cells to an
     occupied cell: the number of endpoints on occupied cells, counted smoothly (0..K). The
     endpoints are those with ``use[k]``, or with ``own``, those on known cells under ``pose``."""
@@ -103,18 +142,21 @@ def field_score(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_s
             continue
         px = points[k, 0]
         py = points[k, 1]
-        u = (c * px - s * py + pose[0] - ox) * inv_res
-        v = (s * px + c * py + pose[1] - oy) * inv_res
+        rx = c * px - s * py
+        ry = s * px + c * py
+        u = (rx + pose[0] - ox) * inv_res
+        v = (ry + pose[1] - oy) * inv_res
         if own and not _known(known, u, v):
             continue
-        d, du, dv = _sample(field, u, v, cut)
+        d, r, jx, jy, jt = _residual(field, u, v, cut, rx, ry, c, s, normals[k, 0], normals[k, 1],
+                                     inv_res)
         if d < cut:
-            total += math.exp(-d * d * inv_two_sigma2)
+            total += math.exp(-r * r * inv_two_sigma2)
     return total
 
 
 @njit(cache=True)
-def _refine_one(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def _refine_one(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
                 iterations, max_step_xy, max_step_yaw):
     """Gauss-Newton on one pose (in place); returns the field score at the final pose."""
     x0 = pose[0]
@@ -143,15 +185,13 @@ def _refine_one(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_s
             v = (ry + pose[1] - oy) * inv_res
             if own and not _known(known, u, v):
                 continue
-            d, du, dv = _sample(field, u, v, cut)
+            # the residual (cells) as a function of (x, y, yaw) in metres and radians
+            d, r, jx, jy, jt = _residual(field, u, v, cut, rx, ry, c, s, normals[k, 0],
+                                         normals[k, 1], inv_res)
             if d >= cut:
                 continue
-            w = math.exp(-d * d * inv_two_sigma2)
-            # d (cells) as a function of (x, y, yaw) in metres and radians
-            jx = du * inv_res
-            jy = dv * inv_res
-            jt = jx * (-ry) + jy * rx
-            wd = w * d
+            w = math.exp(-r * r * inv_two_sigma2)
+            wd = w * r
             g0 -= jx * wd
             g1 -= jy * wd
             g2 -= jt * wd
@@ -195,22 +235,180 @@ def _refine_one(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_s
             break
     a = pose[2] + math.pi
     pose[2] = a - 2.0 * math.pi * math.floor(a / (2.0 * math.pi)) - math.pi
-    return field_score(pose, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut)
+    return field_score(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut)
 
 
 @njit(cache=True, parallel=True)
-def refine(poses, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def refine(poses, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
            iterations, max_step_xy, max_step_yaw, scores):
     """:func:`_refine_one` for every particle (in parallel); ``scores[p]`` = field score."""
     for p in prange(poses.shape[0]):
-        scores[p] = _refine_one(poses[p], points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
+        scores[p] = _refine_one(poses[p], points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
                                 lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)
 
 
 @njit(cache=True)
-def refine_serial(poses, points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+def refine_serial(poses, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
                   iterations, max_step_xy, max_step_yaw, scores):
     """:func:`refine` on the calling thread (the same result)."""
     for p in range(poses.shape[0]):
-        scores[p] = _refine_one(poses[p], points, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
+        scores[p] = _refine_one(poses[p], points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
                                 lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)
+
+
+@njit(cache=True, inline="always")
+def _minor_axis(sxx, sxy, syy, max_flatness):
+    """Unit minor axis of the 2-D scatter ``[[sxx, sxy], [sxy, syy]]``, or ``(0, 0)`` when the
+    spread along it exceeds ``max_flatness`` times the spread along the major axis (standard
+    deviations) or the scatter is empty."""
+    half_tr = 0.5 * (sxx + syy)
+    det_root = math.sqrt(max(0.0, 0.25 * (sxx - syy) ** 2 + sxy * sxy))
+    big = half_tr + det_root
+    small = half_tr - det_root
+    if big <= 0.0 or small > max_flatness * max_flatness * big:
+        return 0.0, 0.0
+    # eigenvector of the small eigenvalue: (sxy, small - sxx) or (small - syy, sxy)
+    ex = sxy
+    ey = small - sxx
+    if abs(sxx - small) < abs(syy - small):
+        ex = small - syy
+        ey = sxy
+    norm = math.sqrt(ex * ex + ey * ey)
+    if norm <= 0.0:
+        return 0.0, 0.0
+    return ex / norm, ey / norm
+
+
+@njit(cache=True)
+def scan_normals(points, radius, min_points, max_flatness, normals):
+    """Unit surface normals of a scan's endpoints (vehicle frame), from its neighbours in beam
+    order.
+
+    The neighbours of endpoint ``k`` are the run of consecutive endpoints on either side of it
+    that lie within ``radius`` of it (the run stops at the first one farther away: a depth jump
+    ends the surface). Their principal axes give the surface direction; the normal is the minor
+    one. ``normals[k] = (0, 0)`` (none) with fewer than ``min_points`` neighbours (``k``
+    included) or when the spread across the surface exceeds ``max_flatness`` times the spread
+    along it (standard deviations: a corner, a bush). Returns the number of normals found.
+    """
+    n = points.shape[0]
+    r2 = radius * radius
+    found = 0
+    for k in range(n):
+        normals[k, 0] = 0.0
+        normals[k, 1] = 0.0
+        lo = k
+        while lo > 0:
+            dx = points[lo - 1, 0] - points[k, 0]
+            dy = points[lo - 1, 1] - points[k, 1]
+            if dx * dx + dy * dy > r2:
+                break
+            lo -= 1
+        hi = k
+        while hi < n - 1:
+            dx = points[hi + 1, 0] - points[k, 0]
+            dy = points[hi + 1, 1] - points[k, 1]
+            if dx * dx + dy * dy > r2:
+                break
+            hi += 1
+        m = hi - lo + 1
+        if m < min_points:
+            continue
+        mx = 0.0
+        my = 0.0
+        for j in range(lo, hi + 1):
+            mx += points[j, 0]
+            my += points[j, 1]
+        mx /= m
+        my /= m
+        sxx = 0.0
+        sxy = 0.0
+        syy = 0.0
+        for j in range(lo, hi + 1):
+            ax = points[j, 0] - mx
+            ay = points[j, 1] - my
+            sxx += ax * ax
+            sxy += ax * ay
+            syy += ay * ay
+        ex, ey = _minor_axis(sxx, sxy, syy, max_flatness)
+        if ex == 0.0 and ey == 0.0:
+            continue
+        normals[k, 0] = ex
+        normals[k, 1] = ey
+        found += 1
+    return found
+
+
+@njit(cache=True)
+def map_normals(points, pose, occupied, ox, oy, inv_res, reach, radius, min_cells, max_flatness,
+                normals):
+    """Fill in the normals the scan could not give (rows of ``normals`` that are ``(0, 0)``) from
+    the map: the principal axes of the occupied cells within ``radius`` cells of the occupied cell
+    nearest to the endpoint (within ``reach`` cells) under ``pose``, rotated into the vehicle
+    frame. ``occupied`` is the field's crop of the bitmap; cell ``(i, j)`` has its centre at
+    ``(ox + j / inv_res, oy + i / inv_res)``. A wall's mapped end then gives the endpoints on its
+    unmapped continuation the wall's normal; an isolated cell (a pole) or a corner gives none.
+    Returns the number of normals filled in."""
+    n_rows = occupied.shape[0]
+    n_cols = occupied.shape[1]
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    rr = int(math.ceil(reach))
+    rad = int(math.ceil(radius))
+    r2 = radius * radius
+    filled = 0
+    for k in range(points.shape[0]):
+        if normals[k, 0] != 0.0 or normals[k, 1] != 0.0:
+            continue
+        px = points[k, 0]
+        py = points[k, 1]
+        u = (c * px - s * py + pose[0] - ox) * inv_res
+        v = (s * px + c * py + pose[1] - oy) * inv_res
+        ci = int(math.floor(v + 0.5))
+        cj = int(math.floor(u + 0.5))
+        best = reach * reach
+        bi = -1
+        bj = -1
+        for i in range(max(0, ci - rr), min(n_rows, ci + rr + 1)):
+            for j in range(max(0, cj - rr), min(n_cols, cj + rr + 1)):
+                if occupied[i, j] == 0:
+                    continue
+                dd = (i - v) * (i - v) + (j - u) * (j - u)
+                if dd < best:
+                    best = dd
+                    bi = i
+                    bj = j
+        if bi < 0:
+            continue
+        m = 0
+        mi = 0.0
+        mj = 0.0
+        for i in range(max(0, bi - rad), min(n_rows, bi + rad + 1)):
+            for j in range(max(0, bj - rad), min(n_cols, bj + rad + 1)):
+                if occupied[i, j] != 0 and (i - bi) * (i - bi) + (j - bj) * (j - bj) <= r2:
+                    m += 1
+                    mi += i
+                    mj += j
+        if m < min_cells:
+            continue
+        mi /= m
+        mj /= m
+        sxx = 0.0
+        sxy = 0.0
+        syy = 0.0
+        for i in range(max(0, bi - rad), min(n_rows, bi + rad + 1)):
+            for j in range(max(0, bj - rad), min(n_cols, bj + rad + 1)):
+                if occupied[i, j] != 0 and (i - bi) * (i - bi) + (j - bj) * (j - bj) <= r2:
+                    ax = j - mj
+                    ay = i - mi
+                    sxx += ax * ax
+                    sxy += ax * ay
+                    syy += ay * ay
+        ex, ey = _minor_axis(sxx, sxy, syy, max_flatness)
+        if ex == 0.0 and ey == 0.0:
+            continue
+        # world -> vehicle frame
+        normals[k, 0] = c * ex + s * ey
+        normals[k, 1] = -s * ex + c * ey
+        filled += 1
+    return filled

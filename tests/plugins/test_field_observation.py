@@ -13,7 +13,8 @@ from pfslam import config as cfgmod
 from pfslam.manager import load_plugins
 from pfslam.plugins.mapping.logodds import LogOddsMapper
 from pfslam.plugins.observation.field import LikelihoodFieldObservation
-from pfslam.plugins.observation.field_kernels import common_known, field_score
+from pfslam.plugins.observation.field_kernels import (common_known, field_score, map_normals,
+                                                      scan_normals)
 from pfslam.runner import run
 from pfslam.types import GridGeometry, MapView, Scan
 
@@ -74,11 +75,11 @@ def test_kernels_equal_numpy_references(seed):
     np.testing.assert_array_equal(use, want_use)
     assert n == want_use.sum() and 0 < n < len(points)
     for pose in poses:
-        got = field_score(pose, points, use, known, False, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
+        got = field_score(pose, points, np.zeros_like(points), use, known, False, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
         want = reference_score(pose, points, use, field, 0.1, -0.2, RES, 1.0, 3.0)
         assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
         # endpoints: own -- the known cells under this pose alone
-        got = field_score(pose, points, use, known, True, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
+        got = field_score(pose, points, np.zeros_like(points), use, known, True, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
         own = reference_common_known(pose[None], points, known, 0.1, -0.2, RES)
         want = reference_score(pose, points, own, field, 0.1, -0.2, RES, 1.0, 3.0)
         assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
@@ -287,3 +288,107 @@ def test_the_field_is_recomputed_every_refresh_every_updates_at_the_map_edge(mon
     for _ in range(25):
         obs.update(true[None].copy(), np.zeros(1), sc, view)
     assert len(calls) == 3
+
+
+def _wall_beyond_its_mapped_end():
+    """A wall along y = 5.125 m mapped up to x = 20 m, the cells of its continuation known (free:
+    a tilted lidar's beams passed over them), and a scan from (10, 0, 0) that sees it to 25 m."""
+    occ = np.zeros((80, 160), np.uint8)
+    row = int(5.125 / RES)
+    occ[row, : int(20 / RES)] = 1
+    known = np.zeros_like(occ)
+    known[: row + 2, : int(25 / RES)] = 1
+    view = MapView(GridGeometry(0.0, 0.0, RES, occ.shape), occ, known=known)
+    xs = np.arange(0.5, 25.0, 0.1)
+    pts = np.stack([xs - 10.0, np.full_like(xs, 5.125)], 1)
+    return view, Scan(t=0, points=pts, origin=np.zeros(2), free=np.zeros((0, 2)))
+
+
+def test_surface_residual_does_not_pull_back_along_a_wall():
+    view, sc = _wall_beyond_its_mapped_end()
+    start = np.array([[10.0, 0.0, 0.0]])
+    point, surface = start.copy(), start.copy()
+    make(prior_xy=0.05, iterations=10).update(point, np.zeros(1), sc, view)
+    make(prior_xy=0.05, iterations=10, residual="surface").update(surface, np.zeros(1), sc, view)
+    # the endpoints just beyond the mapped end pull the point-to-cell fit back along the wall
+    assert point[0, 0] < 10.0 - 0.05 * RES  # 2.3 cm in one update
+    # along the wall's normal they are where the wall is: no pull along it (what is left across it
+    # comes from the one-sided gradient of the bilinear field on a row of cell centres)
+    assert abs(surface[0, 0] - 10.0) < 1e-4
+    assert abs(surface[0, 1]) < 0.01 and abs(math.degrees(surface[0, 2])) < 0.1
+    # a lateral offset is still corrected to a fraction of a cell
+    off = start + [0.0, 0.1, 0.0]
+    make(prior_xy=0.05, iterations=10, residual="surface").update(off, np.zeros(1), sc, view)
+    assert abs(off[0, 1]) < 0.02 and abs(off[0, 0] - 10.0) < 1e-3
+
+
+def test_surface_residual_recovers_the_room_pose():
+    """Where the scan's surfaces face every direction (the room), the surface residual finds the
+    pose as the point residual does; the corners (no normal) fall back to the point residual."""
+    view, true, sc = _room()
+    rng = np.random.default_rng(1)
+    start = true + np.c_[rng.normal(0, 0.15, (20, 2)), rng.normal(0, math.radians(0.5), 20)]
+    poses, lw = start.copy(), np.zeros(20)
+    make(prior_xy=0.05, prior_yaw_deg=0.5, iterations=8, residual="surface").update(poses, lw, sc, view)
+    err = np.abs(poses - true)
+    assert err[:, :2].max() < 0.2 * RES and err[:, :2].mean() < 0.015
+    assert np.degrees(err[:, 2]).max() < 0.02
+
+
+def test_scan_normals():
+    rng = np.random.default_rng(3)
+    # a wall at 30 deg, a gap, then a 2 x 2 cm post (too few points), then a right-angle corner
+    t = np.arange(0.0, 4.0, 0.05)
+    d = np.array([math.cos(math.radians(30)), math.sin(math.radians(30))])
+    wall = np.array([5.0, 0.0]) + t[:, None] * d + rng.normal(0, 0.005, (len(t), 2))
+    post = np.array([[2.0, 9.0], [2.01, 9.0]])
+    leg = np.arange(0.0, 1.0, 0.05)
+    corner = np.r_[np.c_[np.full_like(leg, -3.0), 5.0 + leg[::-1]], np.c_[-3.0 - leg[1:], np.full(len(leg) - 1, 5.0)]]
+    pts = np.ascontiguousarray(np.r_[wall, post, corner])
+    normals = np.full((len(pts), 2), 7.0)
+    n = scan_normals(pts, 0.5, 5, 0.3, normals)
+    nw = normals[: len(wall)]
+    assert np.all(np.abs(np.hypot(*nw.T) - 1.0) < 1e-9)
+    assert np.degrees(np.arccos(np.abs(nw @ np.array([-d[1], d[0]])))).max() < 3.0
+    assert np.all(normals[len(wall): len(wall) + 2] == 0.0)  # the post: no normal
+    k = len(wall) + 2 + len(leg) - 1  # the corner point itself: its neighbours are not flat
+    assert np.all(normals[k] == 0.0)
+    far = normals[len(wall) + 2]  # the far end of the first leg: normal along x
+    assert abs(abs(far[0]) - 1.0) < 1e-6
+    assert n == int(np.count_nonzero(np.hypot(*normals.T)))
+
+
+def test_map_normals_fill_in_what_the_scan_left_open():
+    occ = np.zeros((60, 120), np.uint8)
+    occ[20, :80] = 1  # a wall along x, mapped up to col 79
+    occ[45, 100] = 1  # a pole
+    occ[50, 10:30] = 1  # an L-shaped corner at (col 10, row 50)
+    occ[30:50, 10] = 1
+    ox = oy = 0.5 * RES  # cell (i, j) has its centre at ((j + 0.5) * RES, (i + 0.5) * RES)
+    yaw = 0.4
+    pose = np.array([1.0, -2.0, yaw])
+
+    def vehicle(world):  # world points -> vehicle frame under pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        d = np.asarray(world, float) - pose[:2]
+        return np.c_[c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]]
+
+    world = np.array([
+        [(80.3 + 0.5) * RES, 20.5 * RES],  # beyond the wall's mapped end, on its line
+        [(40 + 0.5) * RES, 21.2 * RES],  # beside the wall
+        [100.5 * RES, 45.9 * RES],  # next to the pole
+        [10.7 * RES, 50.2 * RES],  # at the corner
+        [60.5 * RES, 5.5 * RES],  # far from everything
+        [40.5 * RES, 20.5 * RES],  # has a normal from the scan already
+    ])
+    pts = np.ascontiguousarray(vehicle(world))
+    normals = np.zeros_like(pts)
+    normals[5] = [0.6, 0.8]
+    n = map_normals(pts, pose, occ, ox, oy, 1.0 / RES, 3.0, 4.0, 3, 0.3, normals)
+    assert n == 2
+    c, s = math.cos(yaw), math.sin(yaw)
+    for k in (0, 1):  # back in the world frame: across the wall (along y)
+        wn = np.array([c * normals[k, 0] - s * normals[k, 1], s * normals[k, 0] + c * normals[k, 1]])
+        assert abs(abs(wn[1]) - 1.0) < 1e-9
+    assert np.all(normals[2:5] == 0.0)
+    np.testing.assert_array_equal(normals[5], [0.6, 0.8])  # kept
