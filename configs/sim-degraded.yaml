@@ -9,14 +9,24 @@ motion:
   name: diffdrive-fog
   params: {sigma_v: 0.005, sigma_w: 0.0005, scale_sigma: 0.01, scale_walk: 0.0005,
            gyro_bias_sigma: 0.00015}
-# Sub-cell matching: the scale is only seen through along-track offsets far below a cell.
-# The field recomputed at every scan: refreshed every 10 (the default), the ATE over seeds 0-7
-# averaged 2.27 m, every 3: 2.08 m, every scan: 1.72 m (at 2.5x the time of a run).
-observation: {name: likelihood-field, params: {prior_xy: 0.002, prior_yaw_deg: 0.003, refresh_every: 1}}
+# Sub-cell matching on the likelihood field, recomputed at every scan (with the earlier settings,
+# refreshed every 10 the ATE over seeds 0-7 averaged 2.27 m, every 3: 2.08, every scan: 1.72).
+# residual: surface measures each endpoint's distance along its surface normal, and scan.edge_jump
+# below keeps the points on silhouettes and shadow edges out of the match: both stop a backward
+# pull along the street that the map, built from the pulled pose, kept feeding (on perfect sensors
+# this config drifted -0.8 m in 30 s on seed 0 without them, 0.1 m with them). Without that pull
+# the damping toward the prediction can be weak enough for the scan to correct the pose. ATE mean
+# over seeds 0-7 (tools/eval_slam.py --seeds 0 1 2 3 4 5 6 7 --profiles degraded):
+#   point residual, no edge_jump, prior_xy 0.002 m / prior_yaw_deg 0.003: 1.72 m
+#   surface + edge_jump, the same damping: 2.05;  prior 0.01 / 0.02: 1.02;  0.02 / 0.02: 0.78
+#   0.05 / 0.02: worse on the three seeds run (0, 1, 4: 1.02, 0.99, 1.82)
+observation:
+  name: likelihood-field
+  params: {prior_xy: 0.02, prior_yaw_deg: 0.02, refresh_every: 1, residual: surface}
 # The map from the weighted mean pose: with particles spread along track by their scales, the
 # best one changes from scan to scan, and the map would take each one's offset.
 map_pose: mean
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}
 mapper:      {name: logodds, params: {resolution: 0.25}}
-scan:        {min_range: 1.0, z_min: 0.5, z_max: 30.0}
+scan:        {min_range: 1.0, z_min: 0.5, z_max: 30.0, edge_jump: 0.1}
 output:      {dir: runs}
