@@ -257,10 +257,15 @@ def refine_serial(poses, points, normals, use, known, own, field, ox, oy, inv_re
 
 
 @njit(cache=True, inline="always")
-def _minor_axis(sxx, sxy, syy, max_flatness):
-    """Unit minor axis of the 2-D scatter ``[[sxx, sxy], [sxy, syy]]``, or ``(0, 0)`` when the
-    spread along it exceeds ``max_flatness`` times the spread along the major axis (standard
-    deviations) or the scatter is empty."""
+def _minor_axis(n, sx, sy, sxx, sxy, syy, max_flatness):
+    """Unit minor axis of ``n`` 2-D points given their sums (``sx = sum x``, ``sxy = sum x*y``, ...),
+    or ``(0, 0)`` when their spread along it exceeds ``max_flatness`` times their spread along
+    the major axis (standard deviations) or they do not spread at all."""
+    mx = sx / n
+    my = sy / n
+    sxx = sxx - n * mx * mx
+    sxy = sxy - n * mx * my
+    syy = syy - n * my * my
     half_tr = 0.5 * (sxx + syy)
     det_root = math.sqrt(max(0.0, 0.25 * (sxx - syy) ** 2 + sxy * sxy))
     big = half_tr + det_root
@@ -314,23 +319,20 @@ def scan_normals(points, radius, min_points, max_flatness, normals):
         m = hi - lo + 1
         if m < min_points:
             continue
-        mx = 0.0
-        my = 0.0
-        for j in range(lo, hi + 1):
-            mx += points[j, 0]
-            my += points[j, 1]
-        mx /= m
-        my /= m
+        sx = 0.0
+        sy = 0.0
         sxx = 0.0
         sxy = 0.0
         syy = 0.0
         for j in range(lo, hi + 1):
-            ax = points[j, 0] - mx
-            ay = points[j, 1] - my
+            ax = points[j, 0] - points[k, 0]  # about the endpoint: no cancellation far out
+            ay = points[j, 1] - points[k, 1]
+            sx += ax
+            sy += ay
             sxx += ax * ax
             sxy += ax * ay
             syy += ay * ay
-        ex, ey = _minor_axis(sxx, sxy, syy, max_flatness)
+        ex, ey = _minor_axis(m, sx, sy, sxx, sxy, syy, max_flatness)
         if ex == 0.0 and ey == 0.0:
             continue
         normals[k, 0] = ex
@@ -381,30 +383,25 @@ def map_normals(points, pose, occupied, ox, oy, inv_res, reach, radius, min_cell
         if bi < 0:
             continue
         m = 0
-        mi = 0.0
-        mj = 0.0
-        for i in range(max(0, bi - rad), min(n_rows, bi + rad + 1)):
-            for j in range(max(0, bj - rad), min(n_cols, bj + rad + 1)):
-                if occupied[i, j] != 0 and (i - bi) * (i - bi) + (j - bj) * (j - bj) <= r2:
-                    m += 1
-                    mi += i
-                    mj += j
-        if m < min_cells:
-            continue
-        mi /= m
-        mj /= m
+        sx = 0.0
+        sy = 0.0
         sxx = 0.0
         sxy = 0.0
         syy = 0.0
         for i in range(max(0, bi - rad), min(n_rows, bi + rad + 1)):
             for j in range(max(0, bj - rad), min(n_cols, bj + rad + 1)):
                 if occupied[i, j] != 0 and (i - bi) * (i - bi) + (j - bj) * (j - bj) <= r2:
-                    ax = j - mj
-                    ay = i - mi
+                    ax = float(j - bj)
+                    ay = float(i - bi)
+                    m += 1
+                    sx += ax
+                    sy += ay
                     sxx += ax * ax
                     sxy += ax * ay
                     syy += ay * ay
-        ex, ey = _minor_axis(sxx, sxy, syy, max_flatness)
+        if m < min_cells:
+            continue
+        ex, ey = _minor_axis(m, sx, sy, sxx, sxy, syy, max_flatness)
         if ex == 0.0 and ey == 0.0:
             continue
         # world -> vehicle frame
