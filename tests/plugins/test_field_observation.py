@@ -85,6 +85,50 @@ def test_kernels_equal_numpy_references(seed):
         assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
 
 
+def reference_surface_score(pose, points, normals, use, field, ox, oy, res, sigma, cut):
+    """The score with the surface residual ``r = d * (R n . grad d / |grad d|)``, plainly."""
+    u, v = _cells(pose, points, ox, oy, res)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rows, cols = field.shape
+    total = 0.0
+    for k, (uk, vk, ok) in enumerate(zip(u, v, use)):
+        if not ok or not (0 <= uk < cols - 1 and 0 <= vk < rows - 1):
+            continue
+        j0, i0 = int(uk), int(vk)
+        a, b = uk - j0, vk - i0
+        f00, f01, f10, f11 = field[i0, j0], field[i0, j0 + 1], field[i0 + 1, j0], field[i0 + 1, j0 + 1]
+        d = (1 - b) * ((1 - a) * f00 + a * f01) + b * ((1 - a) * f10 + a * f11)
+        du = (1 - b) * (f01 - f00) + b * (f11 - f10)
+        dv = (1 - a) * (f10 - f00) + a * (f11 - f01)
+        r = d
+        n = normals[k]
+        if (n[0] != 0 or n[1] != 0) and math.hypot(du, dv) > 1e-9:
+            wx, wy = c * n[0] - s * n[1], s * n[0] + c * n[1]
+            r = d * (wx * du + wy * dv) / math.hypot(du, dv)
+        if d < cut:
+            total += math.exp(-r * r / (2 * sigma * sigma))
+    return total
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_surface_score_equals_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    field = rng.uniform(0.0, 3.0, (40, 50)).astype(np.float32)
+    known = np.ones(field.shape, np.uint8)
+    points = rng.uniform(-8.0, 8.0, (300, 2))
+    ang = rng.uniform(-np.pi, np.pi, 300)
+    normals = np.c_[np.cos(ang), np.sin(ang)]
+    normals[::3] = 0.0  # a third without a normal: the point residual
+    use = np.ones(300, np.uint8)
+    for pose in np.c_[rng.uniform(3, 9, 3), rng.uniform(3, 7, 3), rng.uniform(-np.pi, np.pi, 3)]:
+        got = field_score(pose, points, normals, use, known, False, field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0)
+        want = reference_surface_score(pose, points, normals, use, field, 0.1, -0.2, RES, 1.0, 3.0)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+        # differs from the point residual wherever a normal is given
+        assert got != pytest.approx(field_score(pose, points, np.zeros_like(points), use, known, False,
+                                                field, 0.1, -0.2, 1.0 / RES, 0.5, 3.0), rel=1e-3)
+
+
 WALLS = [((10.125, 0.0), (10.125, 100.0)), ((60.125, 0.0), (60.125, 100.0)),
          ((0.0, 15.125), (100.0, 15.125)), ((0.0, 70.125), (100.0, 70.125)),
          ((20.0, 20.0), (50.0, 60.0))]
