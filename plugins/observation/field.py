@@ -152,7 +152,6 @@ class LikelihoodFieldObservation(Component):
         super().__init__(params, rng=rng)
         self._field = np.zeros((0, 0), dtype=np.float32)
         self._known = np.zeros((0, 0), dtype=np.uint8)
-        self._occupied = np.zeros((0, 0), dtype=np.uint8)
         self._box = (0, 0, 0, 0)  # field rows r0..r1, cols c0..c1 (bitmap cells, half-open)
         self._key: tuple | None = None  # (x0, y0, resolution) of the bitmap the field came from
         self._age = 0
@@ -208,10 +207,8 @@ class LikelihoodFieldObservation(Component):
             r0, r1, c0, c1 = 0, 0, 0, 0
             field = np.zeros((0, 0), dtype=np.float32)
             known = np.zeros((0, 0), dtype=np.uint8)
-            occupied = known
         else:
-            occupied = np.ascontiguousarray(view.occupied[r0:r1, c0:c1])
-            free = (occupied == 0).astype(np.uint8)
+            free = (view.occupied[r0:r1, c0:c1] == 0).astype(np.uint8)
             field = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
             np.minimum(field, self._cut(res), out=field)
             if view.known is not None:
@@ -219,7 +216,6 @@ class LikelihoodFieldObservation(Component):
             else:
                 known = np.ones(field.shape, dtype=np.uint8)
         self._field, self._known = field, known
-        self._occupied = occupied
         self._box, self._key, self._age = (r0, r1, c0, c1), key, 1
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
@@ -253,17 +249,16 @@ class LikelihoodFieldObservation(Component):
         if self._normals.shape[0] < points.shape[0]:
             self._normals = np.zeros((points.shape[0], 2), dtype=np.float64)
         normals = self._normals[: points.shape[0]]
-        normals[:] = 0.0
-        if p.residual == "surface":
-            if p.normal_source != "map":
-                scan_normals(points, p.normal_radius, p.normal_min_points, p.normal_max_flatness,
-                             normals)
-            if p.normal_source != "scan":
-                # the map around the most likely pose (the particles are cells apart at most)
-                ref = poses[int(np.argmax(log_weights))]
-                map_normals(points, ref, self._occupied, float(ox), float(oy), 1.0 / res,
-                            self._cut(res), p.normal_radius / res, p.normal_min_points,
-                            p.normal_max_flatness, normals)
+        if p.residual == "surface" and p.normal_source != "map":
+            scan_normals(points, p.normal_radius, p.normal_min_points, p.normal_max_flatness, normals)
+        else:
+            normals[:] = 0.0
+        if p.residual == "surface" and p.normal_source != "scan":
+            # the map around the most likely pose (the particles are cells apart at most)
+            ref = poses[int(np.argmax(log_weights))]
+            map_normals(points, ref, self._field, float(ox), float(oy), 1.0 / res,
+                        self._cut(res), p.normal_radius / res, p.normal_min_points,
+                        p.normal_max_flatness, normals)
         own = p.endpoints == "own"
         if not own:
             common_known(poses, points, self._known, float(ox), float(oy), 1.0 / res, use)

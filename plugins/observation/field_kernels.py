@@ -82,11 +82,11 @@ def _residual(field, u, v, cut, rx, ry, c, s, nx, ny, inv_res):
     """Residual (cells) of one endpoint and its derivatives by (x, y, yaw) of the pose.
 
     With no normal (``nx = ny = 0``): the field distance ``d`` (point to nearest occupied cell).
-    With the endpoint's surface normal ``n`` (vehicle frame, from the scan): ``d`` projected on
-    the rotated normal, ``r = d * (R n . g)`` with ``g`` the field's unit gradient, i.e. the
-    distance from the endpoint to the line through its nearest occupied cell along the scan's own
-    surface. An endpoint on the unmapped continuation of a mapped wall then pulls across the wall
-    only, not back along it toward the wall's mapped end. Returns ``(d, r, jx, jy, jt)``.
+    With the endpoint's surface normal ``n`` (vehicle frame): ``d`` projected on the rotated
+    normal, ``r = d * (R n . g)`` with ``g`` the field's unit gradient, i.e. the distance from the
+    endpoint to the line through its nearest occupied cell along the endpoint's surface. An
+    endpoint on the unmapped continuation of a mapped wall then pulls across the wall only, not
+    back along it toward the wall's mapped end. Returns ``(d, r, jx, jy, jt)``.
     """
     d, du, dv = _sample(field, u, v, cut)
     if nx != 0.0 or ny != 0.0:
@@ -131,9 +131,10 @@ def common_known(poses, points, known, ox, oy, inv_res, use):
 
 @njit(cache=True)
 def field_score(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut):
-    """``sum_k exp(-d_k^2 / (2 sigma^2))`` over the endpoints nearer than ``cut`` cells to an
-    occupied cell: the number of endpoints on occupied cells, counted smoothly (0..K). The
-    endpoints are those with ``use[k]``, or with ``own``, those on known cells under ``pose``."""
+    """``sum_k exp(-r_k^2 / (2 sigma^2))`` over the endpoints nearer than ``cut`` cells to an
+    occupied cell (``r_k``: :func:`_residual` with the endpoint's normal, ``(0, 0)`` for none):
+    the number of endpoints on occupied cells, counted smoothly (0..K). The endpoints are those
+    with ``use[k]``, or with ``own``, those on known cells under ``pose``."""
     c = math.cos(pose[2])
     s = math.sin(pose[2])
     total = 0.0
@@ -342,17 +343,17 @@ def scan_normals(points, radius, min_points, max_flatness, normals):
 
 
 @njit(cache=True)
-def map_normals(points, pose, occupied, ox, oy, inv_res, reach, radius, min_cells, max_flatness,
+def map_normals(points, pose, field, ox, oy, inv_res, reach, radius, min_cells, max_flatness,
                 normals):
     """Fill in the normals the scan could not give (rows of ``normals`` that are ``(0, 0)``) from
     the map: the principal axes of the occupied cells within ``radius`` cells of the occupied cell
     nearest to the endpoint (within ``reach`` cells) under ``pose``, rotated into the vehicle
-    frame. ``occupied`` is the field's crop of the bitmap; cell ``(i, j)`` has its centre at
-    ``(ox + j / inv_res, oy + i / inv_res)``. A wall's mapped end then gives the endpoints on its
+    frame. The occupied cells are those of the distance ``field`` at 0 (its own crop of the bitmap:
+    no second copy); cell ``(i, j)`` has its centre at ``(ox + j / inv_res, oy + i / inv_res)``. A wall's mapped end then gives the endpoints on its
     unmapped continuation the wall's normal; an isolated cell (a pole) or a corner gives none.
     Returns the number of normals filled in."""
-    n_rows = occupied.shape[0]
-    n_cols = occupied.shape[1]
+    n_rows = field.shape[0]
+    n_cols = field.shape[1]
     c = math.cos(pose[2])
     s = math.sin(pose[2])
     rr = int(math.ceil(reach))
@@ -373,7 +374,7 @@ def map_normals(points, pose, occupied, ox, oy, inv_res, reach, radius, min_cell
         bj = -1
         for i in range(max(0, ci - rr), min(n_rows, ci + rr + 1)):
             for j in range(max(0, cj - rr), min(n_cols, cj + rr + 1)):
-                if occupied[i, j] == 0:
+                if field[i, j] != 0.0:
                     continue
                 dd = (i - v) * (i - v) + (j - u) * (j - u)
                 if dd < best:
@@ -390,7 +391,7 @@ def map_normals(points, pose, occupied, ox, oy, inv_res, reach, radius, min_cell
         syy = 0.0
         for i in range(max(0, bi - rad), min(n_rows, bi + rad + 1)):
             for j in range(max(0, bj - rad), min(n_cols, bj + rad + 1)):
-                if occupied[i, j] != 0 and (i - bi) * (i - bi) + (j - bj) * (j - bj) <= r2:
+                if field[i, j] == 0.0 and (i - bi) * (i - bi) + (j - bj) * (j - bj) <= r2:
                     ax = float(j - bj)
                     ay = float(i - bi)
                     m += 1

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -428,7 +429,8 @@ def test_map_normals_fill_in_what_the_scan_left_open():
     pts = np.ascontiguousarray(vehicle(world))
     normals = np.zeros_like(pts)
     normals[5] = [0.6, 0.8]
-    n = map_normals(pts, pose, occ, ox, oy, 1.0 / RES, 3.0, 4.0, 3, 0.3, normals)
+    field = cv2.distanceTransform((occ == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    n = map_normals(pts, pose, field, ox, oy, 1.0 / RES, 3.0, 4.0, 3, 0.3, normals)
     assert n == 2
     c, s = math.cos(yaw), math.sin(yaw)
     for k in (0, 1):  # back in the world frame: across the wall (along y)
