@@ -98,7 +98,10 @@ class MotionModel(Protocol):
 
         A model that keeps state per particle (e.g. each particle's own wheel scale) may define
         ``resampled(indices)``: the runner calls it after every resampling (new particle ``i`` is
-        old particle ``indices[i]``), for the motion and the observation model alike.
+        old particle ``indices[i]``), for the motion and the observation model alike. It may
+        also define ``corrected(before, after)``: after each observation update the runner passes
+        the ``(N, 3)`` poses before and after the observation model refined them (equal where it
+        does not move poses), so the model can learn its calibration from the corrections.
         """
         ...
 

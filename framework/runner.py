@@ -161,9 +161,13 @@ class Filter:
         if self.weighs and k % self.cfg.update_every == 0 and obs_scan.points.shape[0] > 0:
             view = c.mapper.view()
             if not view.empty:
+                follow = getattr(c.motion, "corrected", None)
+                before = p.poses.copy() if follow is not None else None
                 c.observation.update(p.poses, p.log_weights, obs_scan, view)
                 _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
                 _check_finite(p.poses, "poses", c.observation, "observation", k)
+                if follow is not None:
+                    follow(before, p.poses)
                 p.normalize()
                 self.updates += 1
         t3 = time.perf_counter()

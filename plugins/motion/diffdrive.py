@@ -53,6 +53,20 @@ sqrt(m) and ``gyro_bias_walk`` per sqrt(s)); it drives ``s * ds`` and turns ``dy
 Resampling keeps the particles, hence the calibrations, that agree with the map (the runner calls
 :meth:`DiffDriveFog.resampled`). All zero (the default): no extra random numbers are drawn.
 
+Calibration from the matcher's corrections. Selection is a weak way to learn a calibration when
+the map is built from the particles' own (mean) pose: that map agrees with the mean's calibration,
+and in the stretches where the scan cannot see along the road the weights let the scales drift.
+With ``scale_adapt_distance`` / ``bias_adapt_time`` each particle's calibration also integrates
+its own corrections (the runner calls :meth:`DiffDriveFog.corrected` with the poses before and
+after the observation model moved them): a scale too small by ``e`` leaves the predicted pose
+``e * D`` behind after ``D`` metres, the matcher pulls it forward by about that, and the scale
+gains ``e * D / scale_adapt_distance``, so the error decays over ``scale_adapt_distance`` metres
+driven; likewise a bias error decays over ``bias_adapt_time`` seconds. The scan matcher is the
+proportional term of the correction, this the integral one; as in any PI loop, an offset the
+matcher recovers at once (after a stretch it could not correct) also moves the calibration, by
+offset / scale_adapt_distance, so the distance should be longer than such stretches. Either can
+be used with ``scale_sigma = gyro_bias_sigma = 0`` (all particles start at 1 and 0).
+
 Outside the encoder's time span there is no motion and no noise.
 """
 
@@ -166,6 +180,20 @@ class DiffDriveFog(Component):
         gyro_bias_walk: float = Field(
             0.0, ge=0.0, description="random walk of each particle's bias, rad/s per sqrt(s)",
         )
+        scale_adapt_distance: float = Field(
+            0.0, ge=0.0,
+            description="learn each particle's scale from the scan matcher's corrections: a "
+                        "correction of c metres along the heading after driving D metres moves "
+                        "the scale by c/scale_adapt_distance (sign of D), so a scale error decays "
+                        "over about this many metres (0: off; with scale_sigma = 0 every particle starts at 1)",
+        )
+        bias_adapt_time: float = Field(
+            0.0, ge=0.0,
+            description="learn each particle's gyro bias from the matcher's yaw corrections: a "
+                        "correction of c rad moves the bias by -c/bias_adapt_time, so a bias error "
+                        "decays over about this many seconds (0: off; with gyro_bias_sigma = 0 every "
+                        "particle starts at 0)",
+        )
 
     def __init__(self, params: "DiffDriveFog.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
@@ -178,11 +206,13 @@ class DiffDriveFog(Component):
         self._work = np.zeros((4, 0))
         self.scale = np.zeros(0)  # (N,) per-particle distance scale (with scale_sigma/walk)
         self.bias = np.zeros(0)  # (N,) per-particle yaw-rate bias, rad/s (with gyro_bias_*)
+        self._driven = 0.0  # nominal metres driven since the last correction
 
     @property
     def _calibrates(self) -> bool:
         p = self.params
-        return bool(p.scale_sigma or p.scale_walk or p.gyro_bias_sigma or p.gyro_bias_walk)
+        return bool(p.scale_sigma or p.scale_walk or p.gyro_bias_sigma or p.gyro_bias_walk
+                    or p.scale_adapt_distance or p.bias_adapt_time)
 
     def resampled(self, indices: np.ndarray) -> None:
         """Follow the particles through resampling: particle ``i`` is now old ``indices[i]``."""
@@ -190,12 +220,32 @@ class DiffDriveFog(Component):
             self.scale = self.scale[indices].copy()
             self.bias = self.bias[indices].copy()
 
+    def corrected(self, before: np.ndarray, after: np.ndarray) -> None:
+        """The observation model moved the ``(N, 3)`` poses ``before`` to ``after``.
+
+        With ``scale_adapt_distance`` / ``bias_adapt_time``, each particle's calibration takes a
+        share of its own correction (an integral term beside the matcher's proportional one):
+        a scale too small by ``e`` leaves the pose ``e * D`` short after ``D`` metres, which the
+        matcher pulls forward; the scale then moves by ``e * D / scale_adapt_distance``.
+        """
+        p = self.params
+        driven, self._driven = self._driven, 0.0
+        if self.scale.shape[0] != before.shape[0]:
+            return  # no calibration drawn yet (or off)
+        if p.scale_adapt_distance > 0.0 and driven != 0.0:
+            c, s = np.cos(before[:, 2]), np.sin(before[:, 2])
+            along = c * (after[:, 0] - before[:, 0]) + s * (after[:, 1] - before[:, 1])
+            self.scale += np.sign(driven) * along / p.scale_adapt_distance
+        if p.bias_adapt_time > 0.0:
+            self.bias -= wrap_angle(after[:, 2] - before[:, 2]) / p.bias_adapt_time
+
     def state_dict(self) -> dict[str, Any]:
-        return {"scale": self.scale.copy(), "bias": self.bias.copy()}
+        return {"scale": self.scale.copy(), "bias": self.bias.copy(), "driven": self._driven}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.scale = np.array(state.get("scale", np.zeros(0)), dtype=np.float64)
         self.bias = np.array(state.get("bias", np.zeros(0)), dtype=np.float64)
+        self._driven = float(state.get("driven", 0.0))
 
     # ------------------------------------------------------------------ bind
 
@@ -313,9 +363,13 @@ class DiffDriveFog(Component):
         """Each particle's own scale and gyro bias (drawn at the first step, then walking)."""
         p = self.params
         if self.scale.shape[0] != n:
-            self.scale = 1.0 + p.scale_sigma * self.rng.standard_normal(n)
-            self.bias = p.gyro_bias_sigma * self.rng.standard_normal(n)
+            self.scale = np.ones(n)
+            self.bias = np.zeros(n)
+            if p.scale_sigma or p.gyro_bias_sigma:
+                self.scale += p.scale_sigma * self.rng.standard_normal(n)
+                self.bias += p.gyro_bias_sigma * self.rng.standard_normal(n)
         ds_nominal = self.ds[k]
+        self._driven += ds_nominal
         ds_p += ds_nominal * (self.scale - 1.0)
         dyaw_p -= self.bias * self.dt[k]
         if p.scale_walk > 0.0 and ds_nominal != 0.0:

@@ -296,6 +296,90 @@ def test_runner_calls_resampled_on_components_that_keep_particle_state():
     assert all(c.shape == (cfg.particles,) for c in calls)
 
 
+def test_adaptation_takes_a_share_of_each_correction():
+    """corrected(): a correction of c metres along the heading after driving forward moves the
+    scale by c / scale_adapt_distance (backward: by -c / ...), a yaw correction of y rad moves the
+    bias by -y / bias_adapt_time; without driving the scale is left alone."""
+    L, T = 40.0, 80.0
+    times = lidar_times(1.0)
+    for dl, sign in ((50, 1.0), (-50, -1.0)):
+        enc, fog = wheel_streams(1.0, dl, dl, 0.0)
+        model = diffdrive(**NO_NOISE, scale_adapt_distance=L, bias_adapt_time=T)
+        model.bind(make_sequence(times, encoder=enc, fog=fog), times)
+        poses = np.tile([1.0, 2.0, 0.7], (3, 1))
+        model.predict(poses, 1)
+        model.predict(poses, 2)
+        assert model.scale.tolist() == [1.0] * 3 and model.bias.tolist() == [0.0] * 3
+        after = poses.copy()
+        c = np.array([0.03, -0.01, 0.0])
+        after[:, 0] += c * np.cos(0.7) - 0.02 * np.sin(0.7)  # plus 2 cm across: no effect
+        after[:, 1] += c * np.sin(0.7) + 0.02 * np.cos(0.7)
+        after[:, 2] += np.array([0.0, 0.002, -0.004])
+        twin = diffdrive(**NO_NOISE, scale_adapt_distance=L, bias_adapt_time=T)
+        twin.load_state_dict(model.state_dict())  # a checkpoint keeps the distance driven
+        model.corrected(poses, after)
+        twin.corrected(poses, after)
+        np.testing.assert_array_equal(twin.scale, model.scale)
+        np.testing.assert_allclose(model.scale, 1.0 + sign * c / L, atol=1e-12)
+        np.testing.assert_allclose(model.bias, -np.array([0.0, 0.002, -0.004]) / T, atol=1e-12)
+        scale = model.scale.copy()
+        model.corrected(after, after + np.array([0.05, 0.0, 0.0]))  # nothing driven since
+        np.testing.assert_array_equal(model.scale, scale)
+
+
+def test_adaptation_learns_the_true_scale_and_bias_from_a_perfect_matcher():
+    """Closed loop: true wheels 2 % larger and a gyro bias of 2e-4 rad/s; a matcher that puts every
+    pose on the truth at each scan. The calibration converges to both within a few time
+    constants, and the pose error per scan shrinks accordingly."""
+    seconds = 20.0
+    enc, fog = wheel_streams(seconds, 50, 50, 1e-4)  # 2.3 m/s on a gentle left turn
+    times = lidar_times(seconds)
+    seq = make_sequence(times, encoder=enc, fog=fog)
+    exact = diffdrive(**NO_NOISE)
+    exact.bind(seq, times)
+    true_scale, true_bias = 1.02, 2e-4
+    model = diffdrive(**NO_NOISE, scale_adapt_distance=5.0, bias_adapt_time=2.0)
+    model.bind(seq, times)
+    truth = np.zeros(3)
+    est = np.zeros((1, 3))
+    for k in range(1, len(times)):
+        # the true motion: more distance, less yaw than the sensors say
+        ds, dyaw = exact.ds[k] * true_scale, exact.dyaw[k] - true_bias * exact.dt[k]
+        h = truth[2] + 0.5 * dyaw
+        truth = truth + [ds * np.sinc(dyaw / 2 / np.pi) * np.cos(h),
+                         ds * np.sinc(dyaw / 2 / np.pi) * np.sin(h), dyaw]
+        model.predict(est, k)
+        model.corrected(est.copy(), truth[None, :])
+        est[0] = truth
+    assert model.scale[0] == pytest.approx(true_scale, abs=2e-4)
+    assert model.bias[0] == pytest.approx(true_bias, abs=2e-6)
+
+
+def test_runner_reports_the_observation_models_corrections():
+    import yaml
+
+    from pfslam import config as cfgmod
+    from pfslam.manager import load_plugins
+    from pfslam.runner import Filter, _Components, build_components
+
+    from ..framework.helpers import BOX_CONFIG, box_plugin
+
+    cfg = cfgmod.RunConfig.model_validate(yaml.safe_load(BOX_CONFIG))
+    plugins = load_plugins(autoload=False, extra=[box_plugin()])
+    comps = _Components(**build_components(cfg, plugins, "<test>"))
+    seq = comps.dataset.load()
+    calls = []
+    comps.motion.corrected = lambda before, after: calls.append((before.copy(), after.copy()))
+    filt = Filter(cfg, comps, seq)
+    while filt.k < filt.n:
+        filt.step()
+    assert len(calls) == filt.updates > 0
+    moved = [not np.array_equal(b, a) for b, a in calls]
+    assert any(moved)  # the correlation model refines the poses it weighs
+    for before, after in calls:
+        assert before.shape == after.shape == (cfg.particles, 3)
+
+
 # --------------------------------------------------------------------------- diffdrive: errors
 
 
