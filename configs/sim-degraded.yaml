@@ -3,12 +3,17 @@
 seed: 0
 particles: 100
 dataset:     {name: sim, params: {preset: city-loop, noise: degraded}}
-# The motion noise describes these sensors: white noise plus, per particle, a wheel scale (1 %)
-# and a gyro bias (1.5e-4 rad/s = 30 deg/h) that resampling calibrates against the map.
+# The motion noise describes these sensors' white noise. Their constant errors, a wheel scale
+# (1 %) and a gyro bias (30 deg/h), are learned from the scan matcher's corrections: a share of
+# each correction goes into the scale (over ~50 m) and the bias (over ~60 s). Before, each particle
+# drew its own scale (sigma 0.01, walk 0.0005) and bias (1.5e-4 rad/s) and resampling kept those
+# that agreed with the map; but the map is built from the particles' own mean, so it agrees with
+# the mean's calibration, and selection let the scale wander (seed 3: 0.995 against the true 1.01).
+# ATE over seeds 0-7, selection: 0.70 0.42 1.37 0.47 0.66 0.57 1.46 0.58 (mean 0.78);
+# learned:                       0.84 0.66 1.37 0.53 0.49 0.52 0.53 0.70 (mean 0.70).
 motion:
   name: diffdrive-fog
-  params: {sigma_v: 0.005, sigma_w: 0.0005, scale_sigma: 0.01, scale_walk: 0.0005,
-           gyro_bias_sigma: 0.00015}
+  params: {sigma_v: 0.005, sigma_w: 0.0005, scale_adapt_distance: 50.0, bias_adapt_time: 60.0}
 # Sub-cell matching on the likelihood field, recomputed at every scan (with the earlier settings,
 # refreshed every 10 the ATE over seeds 0-7 averaged 2.27 m, every 3: 2.08, every scan: 1.72).
 # residual: surface measures each endpoint's distance along its surface normal, and scan.edge_jump
