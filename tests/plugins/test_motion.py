@@ -274,7 +274,8 @@ def test_calibration_follows_resampling_and_checkpoints():
     assert not np.array_equal(model.scale, scale[idx])  # the walk moved them
 
 
-def test_runner_calls_resampled_on_components_that_keep_particle_state():
+def box_run(hook: str, record) -> tuple:
+    """The test box data set through the filter loop with ``comps.motion.<hook> = record``."""
     import yaml
 
     from pfslam import config as cfgmod
@@ -286,12 +287,16 @@ def test_runner_calls_resampled_on_components_that_keep_particle_state():
     cfg = cfgmod.RunConfig.model_validate(yaml.safe_load(BOX_CONFIG))
     plugins = load_plugins(autoload=False, extra=[box_plugin()])
     comps = _Components(**build_components(cfg, plugins, "<test>"))
-    seq = comps.dataset.load()
-    calls = []
-    comps.motion.resampled = lambda idx: calls.append(np.array(idx))
-    filt = Filter(cfg, comps, seq)
+    setattr(comps.motion, hook, record)
+    filt = Filter(cfg, comps, comps.dataset.load())
     while filt.k < filt.n:
         filt.step()
+    return cfg, filt
+
+
+def test_runner_calls_resampled_on_components_that_keep_particle_state():
+    calls = []
+    cfg, filt = box_run("resampled", lambda idx: calls.append(np.array(idx)))
     assert filt.resamples > 0 and len(calls) == filt.resamples
     assert all(c.shape == (cfg.particles,) for c in calls)
 
@@ -356,23 +361,8 @@ def test_adaptation_learns_the_true_scale_and_bias_from_a_perfect_matcher():
 
 
 def test_runner_reports_the_observation_models_corrections():
-    import yaml
-
-    from pfslam import config as cfgmod
-    from pfslam.manager import load_plugins
-    from pfslam.runner import Filter, _Components, build_components
-
-    from ..framework.helpers import BOX_CONFIG, box_plugin
-
-    cfg = cfgmod.RunConfig.model_validate(yaml.safe_load(BOX_CONFIG))
-    plugins = load_plugins(autoload=False, extra=[box_plugin()])
-    comps = _Components(**build_components(cfg, plugins, "<test>"))
-    seq = comps.dataset.load()
     calls = []
-    comps.motion.corrected = lambda before, after: calls.append((before.copy(), after.copy()))
-    filt = Filter(cfg, comps, seq)
-    while filt.k < filt.n:
-        filt.step()
+    cfg, filt = box_run("corrected", lambda before, after: calls.append((before.copy(), after.copy())))
     assert len(calls) == filt.updates > 0
     moved = [not np.array_equal(b, a) for b, a in calls]
     assert any(moved)  # the correlation model refines the poses it weighs
