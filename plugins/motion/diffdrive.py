@@ -185,7 +185,8 @@ class DiffDriveFog(Component):
             description="learn each particle's scale from the scan matcher's corrections: a "
                         "correction of c metres along the heading after driving D metres moves "
                         "the scale by c/scale_adapt_distance (sign of D), so a scale error decays "
-                        "over about this many metres (0: off; with scale_sigma = 0 every particle starts at 1)",
+                        "over about this many metres (0: off; with scale_sigma = 0 every particle "
+                        "starts at 1)",
         )
         bias_adapt_time: float = Field(
             0.0, ge=0.0,

@@ -349,8 +349,9 @@ def map_normals(points, pose, field, ox, oy, inv_res, reach, radius, min_cells, 
     the map: the principal axes of the occupied cells within ``radius`` cells of the occupied cell
     nearest to the endpoint (within ``reach`` cells) under ``pose``, rotated into the vehicle
     frame. The occupied cells are those of the distance ``field`` at 0 (its own crop of the bitmap:
-    no second copy); cell ``(i, j)`` has its centre at ``(ox + j / inv_res, oy + i / inv_res)``. A wall's mapped end then gives the endpoints on its
-    unmapped continuation the wall's normal; an isolated cell (a pole) or a corner gives none.
+    no second copy); cell ``(i, j)`` has its centre at ``(ox + j / inv_res, oy + i / inv_res)``.
+    A wall's mapped end then gives the endpoints on its unmapped continuation the wall's normal;
+    an isolated cell (a pole) or a corner gives none.
     Returns the number of normals filled in."""
     n_rows = field.shape[0]
     n_cols = field.shape[1]

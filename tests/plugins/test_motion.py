@@ -347,6 +347,7 @@ def test_adaptation_learns_the_true_scale_and_bias_from_a_perfect_matcher():
     model.bind(seq, times)
     truth = np.zeros(3)
     est = np.zeros((1, 3))
+    steps = []  # the size of each correction
     for k in range(1, len(times)):
         # the true motion: more distance, less yaw than the sensors say
         ds, dyaw = exact.ds[k] * true_scale, exact.dyaw[k] - true_bias * exact.dt[k]
@@ -355,9 +356,12 @@ def test_adaptation_learns_the_true_scale_and_bias_from_a_perfect_matcher():
                          ds * np.sinc(dyaw / 2 / np.pi) * np.sin(h), dyaw]
         model.predict(est, k)
         model.corrected(est.copy(), truth[None, :])
+        steps.append(np.hypot(*(truth[:2] - est[0, :2])))
         est[0] = truth
     assert model.scale[0] == pytest.approx(true_scale, abs=2e-4)
     assert model.bias[0] == pytest.approx(true_bias, abs=2e-6)
+    per_second = len(times) // int(seconds)
+    assert max(steps[-per_second:]) < 0.01 * max(steps[:per_second])
 
 
 def test_runner_reports_the_observation_models_corrections():
