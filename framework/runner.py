@@ -22,7 +22,7 @@ from pfslam import results
 from pfslam.errors import ConfigError, PfslamError, PluginError, RunInterrupted
 from pfslam.geometry import ScanProjector
 from pfslam.manager import Plugins, load_plugins
-from pfslam.types import NS_PER_S, OccupancyGrid, ParticleSet, Sequence, Trajectory
+from pfslam.types import NS_PER_S, Calibration, OccupancyGrid, ParticleSet, Sequence, Trajectory
 
 STAGES = ("predict", "project", "correlate", "resample", "map", "bookkeeping")
 CHECKPOINT = "checkpoint.pkl"
@@ -86,6 +86,15 @@ def build_components(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
     return out
 
 
+def scan_projector(cfg: cfgmod.RunConfig, calibration: Calibration) -> ScanProjector:
+    """The scan filter of ``cfg.scan`` for a sequence's calibration (what the filter loop uses)."""
+    s = cfg.scan
+    return ScanProjector(calibration, min_range=s.min_range, max_range=s.max_range,
+                         z_min=s.z_min, z_max=s.z_max, free_range=s.free_range,
+                         beam_stride=s.beam_stride, observe_margin=s.observe_margin,
+                         edge_jump=s.edge_jump)
+
+
 def _plugin_of(obj: Any) -> str:
     return getattr(obj, "_pfslam_plugin", type(obj).__module__)
 
@@ -127,11 +136,7 @@ class Filter:
             raise PfslamError(f"{seq.name}: the data set has no lidar scans")
         self.n = n
         self.times = np.ascontiguousarray(lidar.t[:n])
-        s = cfg.scan
-        self.project = ScanProjector(seq.calibration, min_range=s.min_range, max_range=s.max_range,
-                                     z_min=s.z_min, z_max=s.z_max, free_range=s.free_range,
-                                     beam_stride=s.beam_stride, observe_margin=s.observe_margin,
-                                     edge_jump=s.edge_jump)
+        self.project = scan_projector(cfg, seq.calibration)
         comps.motion.bind(seq, self.times)
         self.particles = ParticleSet.at(_initial_pose(seq, int(self.times[0])), cfg.particles)
         self.traj = np.zeros((n, 3))
