@@ -22,6 +22,9 @@ import sys
 import time
 from pathlib import Path
 
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
 from pfslam import config as cfgmod
 from pfslam.diagnostics import AXES, matcher_bias
 from pfslam.errors import PfslamError
@@ -55,7 +58,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, source = cfgmod.load_config(args.config, args.sets)
         t0 = time.perf_counter()
-        result = matcher_bias(cfg, load_plugins(), source)
+        with Progress(TextColumn("[bold]matching at the reference poses"), BarColumn(),
+                      MofNCompleteColumn(), TimeRemainingColumn(), transient=True,
+                      console=Console(stderr=True)) as prog:
+            task = prog.add_task("match", total=None)
+            result = matcher_bias(cfg, load_plugins(), source,
+                                  progress=lambda k, n: prog.update(task, completed=k, total=n))
     except PfslamError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
