@@ -26,9 +26,10 @@ import numpy as np
 
 from pfslam import config as cfgmod
 from pfslam.errors import PfslamError
+from pfslam.evaluation import relative_poses
 from pfslam.manager import Plugins
 from pfslam.runner import build_components, scan_projector
-from pfslam.types import wrap_angle
+from pfslam.types import Trajectory
 
 AXES = ("forward_m", "left_m", "yaw_deg")
 
@@ -83,30 +84,26 @@ def matcher_bias(cfg: cfgmod.RunConfig, plugins: Plugins, source: str | None = N
     times = np.ascontiguousarray(seq.lidar.t[:n])
     ref = seq.reference.interpolate(times)
     project = scan_projector(cfg, seq.calibration)
-    rows: list[np.ndarray] = []
-    index: list[int] = []
-    pose = np.zeros((1, 3))
+    refined = np.zeros((n, 3))
+    matched = np.zeros(n, dtype=bool)
     log_weight = np.zeros(1)
     for k in range(n):
         scan = project(int(times[k]), seq.lidar.ranges[k])
         obs = scan.for_observation()
         view = mapper.view()
         if not view.empty and obs.points.shape[0] > 0:
-            pose[0] = ref[k]
+            refined[k] = ref[k]
             log_weight[0] = 0.0
-            observation.update(pose, log_weight, obs, view)
-            d = pose[0] - ref[k]
-            c, s = np.cos(ref[k, 2]), np.sin(ref[k, 2])
-            rows.append(np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1],
-                                  np.degrees(wrap_angle(d[2]))]))
-            index.append(k)
+            observation.update(refined[k: k + 1], log_weight, obs, view)
+            matched[k] = True
         mapper.update(ref[k], scan)
         if progress is not None:
             progress(k + 1, n)
-    corrections = np.array(rows, dtype=np.float64).reshape(-1, 3)
-    scan_index = np.array(index, dtype=np.int64)
+    scan_index = np.flatnonzero(matched).astype(np.int64)
+    corrections = relative_poses(ref[scan_index], refined[scan_index])
+    corrections[:, 2] = np.degrees(corrections[:, 2])
     distance = 0.0
     if scan_index.size:
-        xy = ref[scan_index[0] - 1: scan_index[-1] + 1, :2]
-        distance = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if xy.shape[0] > 1 else 0.0
+        span = slice(scan_index[0] - 1, scan_index[-1] + 1)
+        distance = Trajectory(t=times[span], poses=ref[span]).path_length()
     return MatcherBias(scan_index=scan_index, corrections=corrections, distance_m=distance)

@@ -206,12 +206,16 @@ def rpe_pairs(poses: np.ndarray, t: np.ndarray, delta: float, unit: str) -> np.n
     return np.stack([ids[:-1], ids[1:]], axis=1) if ids.shape[0] > 1 else np.zeros((0, 2), np.int64)
 
 
+def relative_poses(frm: np.ndarray, to: np.ndarray) -> np.ndarray:
+    """``(K, 3)`` poses ``to`` in the frames of the ``(K, 3)`` poses ``frm``: ``frm^-1 to``."""
+    c, s = np.cos(frm[:, 2]), np.sin(frm[:, 2])
+    dx, dy = to[:, 0] - frm[:, 0], to[:, 1] - frm[:, 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(to[:, 2] - frm[:, 2])], axis=1)
+
+
 def _relative(poses: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """``(K, 3)`` relative poses ``P_i^-1 P_j``."""
-    pi, pj = poses[pairs[:, 0]], poses[pairs[:, 1]]
-    c, s = np.cos(pi[:, 2]), np.sin(pi[:, 2])
-    dx, dy = pj[:, 0] - pi[:, 0], pj[:, 1] - pi[:, 1]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(pj[:, 2] - pi[:, 2])], axis=1)
+    return relative_poses(poses[pairs[:, 0]], poses[pairs[:, 1]])
 
 
 def rpe(est: Trajectory, ref: Trajectory, delta: float = 1.0, unit: str = "frames",

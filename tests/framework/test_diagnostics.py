@@ -7,7 +7,6 @@ import types
 
 import numpy as np
 import pytest
-from pydantic import Field
 
 from pfslam import config as cfgmod
 from pfslam import hookimpl
@@ -39,11 +38,7 @@ class ShiftObservation(Component):
     class Params(Params):
         forward: float = 0.0
         left: float = 0.0
-        yaw_deg: float = Field(0.0)
-
-    def __init__(self, params, *, rng):
-        super().__init__(params, rng=rng)
-        self.calls = 0
+        yaw_deg: float = 0.0
 
     def update(self, poses, log_weights, scan, view):
         p = self.params
