@@ -6,6 +6,7 @@ import types
 
 from pydantic import Field
 
+from pfslam import config as cfgmod
 from pfslam import hookimpl
 from pfslam.components import Component, Params
 from pfslam.testing import box_sequence
@@ -52,6 +53,14 @@ class Recorder:
     @hookimpl
     def pfslam_run_end(self, info, metrics, error):
         self.calls.append(("end", error))
+
+
+def load_config_text(tmp_path, text, extra=(), name="config.yaml"):
+    """Write the YAML ``text`` to ``tmp_path / name`` and load it with the overrides ``extra``:
+    ``(RunConfig, source)``, as ``pfslam run FILE --set ...`` would."""
+    p = tmp_path / name
+    p.write_text(text)
+    return cfgmod.load_config(p, list(extra))
 
 
 BOX_CONFIG = """

@@ -8,14 +8,13 @@ import types
 import numpy as np
 import pytest
 
-from pfslam import config as cfgmod
 from pfslam import hookimpl
 from pfslam.components import Component, Params
 from pfslam.diagnostics import matcher_bias
 from pfslam.errors import PfslamError
 from pfslam.manager import load_plugins
 
-from .helpers import BoxDataset
+from .helpers import BoxDataset, box_plugin, load_config_text
 
 CONFIG = """
 seed: 0
@@ -60,7 +59,6 @@ def _plugin():
 
     @hookimpl
     def pfslam_register_components(registry):
-        registry.add("dataset", BoxDataset)
         registry.add("dataset", NoReferenceBox)
         registry.add("observation", ShiftObservation)
 
@@ -70,13 +68,11 @@ def _plugin():
 
 @pytest.fixture(scope="module")
 def plugins():
-    return load_plugins(autoload=False, extra=[_plugin()])
+    return load_plugins(autoload=False, extra=[box_plugin(), _plugin()])
 
 
 def _cfg(tmp_path, extra=()):
-    p = tmp_path / "diag.yaml"
-    p.write_text(CONFIG)
-    return cfgmod.load_config(p, list(extra))
+    return load_config_text(tmp_path, CONFIG, extra, name="diag.yaml")
 
 
 def test_a_known_offset_is_reported_in_the_vehicle_frame(plugins, tmp_path):

@@ -14,7 +14,7 @@ from pfslam.manager import load_plugins
 from pfslam.results import read_tum
 from pfslam.runner import load_run, run
 
-from .helpers import BOX_CONFIG, Recorder, box_plugin
+from .helpers import BOX_CONFIG, Recorder, box_plugin, load_config_text
 
 
 @pytest.fixture
@@ -23,9 +23,7 @@ def box_plugins():
 
 
 def box_cfg(tmp_path, extra=()):
-    p = tmp_path / "box.yaml"
-    p.write_text(BOX_CONFIG)
-    return cfgmod.load_config(p, list(extra))
+    return load_config_text(tmp_path, BOX_CONFIG, extra, name="box.yaml")
 
 
 def test_run_writes_every_output(box_plugins, tmp_path):
