@@ -188,6 +188,18 @@ class ProgressBar:
             self.progress.update(self.task, completed=self._done, rate=f"{rate:,.0f}")
 
     @hookimpl
+    def pfslam_stage_progress(self, info, stage, done, total) -> None:
+        if self.progress is None:
+            return
+        if getattr(self, "_stage", None) != stage:
+            self._stage = stage
+            self._stage_task = self.progress.add_task(stage, total=total, rate="-")
+        now = time.perf_counter()
+        if now - self._last > 0.2 or done == total:
+            self._last = now
+            self.progress.update(self._stage_task, completed=done, total=total)
+
+    @hookimpl
     def pfslam_run_end(self, info, metrics, error) -> None:
         if self.progress is not None:
             self.progress.stop()
@@ -209,6 +221,13 @@ def _summary(result, extra: dict[str, Any] | None = None) -> None:
         aligned = acc.get("ate_aligned", {}).get("rmse")
         t.add_row(f"ATE RMSE vs {m.get('reference_kind', 'reference')}",
                   f"{acc['ate']['rmse']:.3f} m" + (f" (SE(2)-aligned {aligned:.3f} m)" if aligned is not None else ""))
+    lc = m.get("loop_closure")
+    if lc:
+        before = m.get("accuracy_filter", {}).get("ate", {}).get("rmse")
+        t.add_row("loop closure", f"{lc.get('loops', 0)} loops of {lc.get('candidates', 0)} candidates, "
+                                  f"largest correction {lc.get('max_correction_m', 0.0):.2f} m, "
+                                  f"{lc['seconds']:.1f} s"
+                                  + (f"; filter's ATE before {before:.3f} m" if before is not None else ""))
     ma = m.get("map_accuracy")
     if ma and ma.get("precision") is not None:
         t.add_row("map vs truth", f"precision {ma['precision']:.3f} (±1 cell {ma['precision_1cell']:.3f}), "

@@ -16,6 +16,7 @@ particles.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -39,6 +40,7 @@ ROLES: tuple[str, ...] = (
     "mapper",
     "stereo",
     "texture",
+    "loop_closure",
 )
 
 
@@ -240,6 +242,32 @@ class TexturePainter(Protocol):
         ...
 
 
+# --------------------------------------------------------------------------- loop closure
+
+
+@runtime_checkable
+class LoopCloser(Protocol):
+    """Corrects the filter's finished trajectory (a back end), e.g. with loop closures.
+
+    ``closes: ClassVar[bool] = False`` marks a component that never changes the trajectory (the
+    runner then skips it and keeps the filter's map).
+    """
+
+    name: ClassVar[str]
+
+    def close(self, poses: np.ndarray, scans: Callable[[int], Scan],
+              new_mapper: Callable[[], Mapper],
+              progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """The corrected ``(N, 3)`` poses of the filter's ``(N, 3)`` trajectory, and a report.
+
+        ``scans(k)`` is scan ``k`` as the filter saw it (vehicle frame); ``new_mapper()`` an
+        empty instance of the run's mapper, to map parts of the run. The report (JSON-able
+        numbers) goes into ``metrics.json`` under ``loop_closure``. The runner rebuilds the map
+        from the corrected poses.
+        """
+        ...
+
+
 PROTOCOLS: dict[str, type] = {
     "dataset": Dataset,
     "motion": MotionModel,
@@ -248,4 +276,5 @@ PROTOCOLS: dict[str, type] = {
     "mapper": Mapper,
     "stereo": StereoMatcher,
     "texture": TexturePainter,
+    "loop_closure": LoopCloser,
 }

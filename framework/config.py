@@ -91,6 +91,7 @@ class RunConfig(_Strict):
     mapper: ComponentSpec = ComponentSpec(name="logodds")
     stereo: ComponentSpec = ComponentSpec(name="sgbm")
     texture: ComponentSpec = ComponentSpec(name="ground-painter")
+    loop_closure: ComponentSpec = ComponentSpec(name="none")
     scan: ScanSpec = ScanSpec()
     output: OutputSpec = OutputSpec()
     checkpoint: CheckpointSpec = CheckpointSpec()

@@ -34,7 +34,7 @@ def pfslam_register_components(registry: "Registry") -> None:
     """Add this plugin's component classes to ``registry``.
 
     Call ``registry.add(role, cls)`` (roles: dataset, motion, observation, resampler, mapper,
-    stereo, texture) for each class. A name already taken in its role raises an error naming both
+    stereo, texture, loop_closure) for each class. A name already taken in its role raises an error naming both
     plugins.
 
     The return value is ignored.
@@ -86,6 +86,15 @@ def pfslam_step_end(step: "StepInfo") -> None:
 
     ``step`` holds the scan index, its time stamp, the best pose, N_eff and whether the filter
     resampled. Called once per scan: keep it cheap (microseconds); throttle expensive work.
+
+    The return value is ignored.
+    """
+
+
+@hookspec
+def pfslam_stage_progress(info: "RunInfo", stage: str, done: int, total: int) -> None:
+    """Work after the last scan advanced: ``done`` of ``total`` items of ``stage`` (e.g. the loop
+    closure's candidate matches). Called at most once per item.
 
     The return value is ignored.
     """

@@ -31,6 +31,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "pfslam.plugins.resampling",
     "pfslam.plugins.mapping",
     "pfslam.plugins.texture",
+    "pfslam.plugins.loopclosure",
 )
 
 

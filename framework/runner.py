@@ -26,6 +26,7 @@ from pfslam.types import NS_PER_S, Calibration, OccupancyGrid, ParticleSet, Sequ
 
 STAGES = ("predict", "project", "correlate", "resample", "map", "bookkeeping")
 CHECKPOINT = "checkpoint.pkl"
+FILTER_TRAJECTORY = "trajectory_filter.tum"  # before loop closure (written only with one)
 
 
 @dataclass
@@ -55,6 +56,8 @@ class RunResult:
     metrics: dict[str, Any]
     sequence: Sequence
     config: cfgmod.RunConfig
+    # the filter's own trajectory when a loop closure corrected ``trajectory`` (else None)
+    filter_trajectory: Trajectory | None = None
 
 
 @dataclass
@@ -64,9 +67,12 @@ class _Components:
     observation: Any
     resampler: Any
     mapper: Any
+    loop_closure: Any
 
 
-_ROLE_ORDER = ("dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture")
+# (a new role goes last: the generators of the others stay what they were)
+_ROLE_ORDER = ("dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture",
+               "loop_closure")
 
 
 def component_rngs(seed: int) -> dict[str, np.random.Generator]:
@@ -76,7 +82,8 @@ def component_rngs(seed: int) -> dict[str, np.random.Generator]:
 
 
 def build_components(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
-                     roles: tuple[str, ...] = ("dataset", "motion", "observation", "resampler", "mapper"),
+                     roles: tuple[str, ...] = ("dataset", "motion", "observation", "resampler", "mapper",
+                                               "loop_closure"),
                      ) -> dict[str, Any]:
     rngs = component_rngs(cfg.seed)
     out = {}
@@ -344,7 +351,9 @@ def _run(cfg, source, plugins, out_dir, write, resume) -> RunResult:
                 # hooks, checkpoints and the loop itself: what the stages did not measure
                 filt.stage_s["bookkeeping"] += time.perf_counter() - tb - filt.last_step_s
         loop_s = time.perf_counter() - t_loop0
-        result = _finish(cfg, filt, seq, run_dir, t_load, loop_s, start_k, time.perf_counter() - t_start)
+        closed = close_loops(cfg, filt, plugins, source, info)
+        result = _finish(cfg, filt, seq, run_dir, t_load, loop_s, start_k, time.perf_counter() - t_start,
+                         closed)
         plugins.hook.pfslam_run_end(info=info, metrics=result.metrics, error=None)
         return result
     except KeyboardInterrupt as e:
@@ -400,10 +409,58 @@ def _write_partial(cfg, filt: Filter, seq: Sequence, run_dir: Path) -> bool:
     return False
 
 
+@dataclass
+class Closed:
+    """What the loop-closure back end made of the filter's run."""
+
+    trajectory: Trajectory  # corrected
+    grid: OccupancyGrid  # rebuilt from the corrected poses
+    filter_trajectory: Trajectory  # as the filter estimated it
+    report: dict[str, Any]
+    seconds: float
+
+
+def close_loops(cfg: cfgmod.RunConfig, filt: Filter, plugins: Plugins, source: str,
+                info: RunInfo | None = None) -> Closed | None:
+    """Run the config's loop closure on the filter's trajectory and rebuild the map from the
+    corrected poses (``None`` when the back end is ``none`` or there is nothing to correct)."""
+    lc = filt.c.loop_closure
+    if not getattr(lc, "closes", True) or filt.k < 3:
+        return None
+    t0 = time.perf_counter()
+    raw = filt.trajectory()
+    ranges = filt.seq.lidar.ranges
+
+    def scan(k: int):
+        return filt.project(int(raw.t[k]), ranges[k])
+
+    rng = component_rngs(cfg.seed)["mapper"]
+
+    def new_mapper():
+        return plugins.registry.build("mapper", cfg.mapper, rng, key="mapper.params", source=source)
+
+    def progress(done: int, total: int) -> None:
+        if info is not None:
+            plugins.hook.pfslam_stage_progress(info=info, stage="loop closure", done=done, total=total)
+
+    poses, report = lc.close(raw.poses.copy(), scan, new_mapper, progress)
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape != raw.poses.shape or not np.all(np.isfinite(poses)):
+        raise PluginError(
+            f"loop_closure {getattr(lc, 'name', '?')!r} (plugin {_plugin_of(lc)!r}) returned poses of "
+            f"shape {poses.shape} (finite: {bool(np.all(np.isfinite(poses)))}); expected finite "
+            f"{raw.poses.shape}")
+    mapper = new_mapper()
+    for k in range(filt.k):
+        mapper.update(poses[k], scan(k))
+    return Closed(trajectory=Trajectory(t=raw.t.copy(), poses=poses), grid=mapper.grid(),
+                  filter_trajectory=raw, report=dict(report), seconds=time.perf_counter() - t0)
+
+
 def _finish(cfg, filt: Filter, seq: Sequence, run_dir: Path | None, t_load: float, loop_s: float,
-            start_k: int, total_s: float) -> RunResult:
-    traj = filt.trajectory()
-    grid = filt.c.mapper.grid()
+            start_k: int, total_s: float, closed: Closed | None = None) -> RunResult:
+    traj = filt.trajectory() if closed is None else closed.trajectory
+    grid = filt.c.mapper.grid() if closed is None else closed.grid
     st = dict(filt.stage_s)
     processed = filt.k - start_k
     metrics: dict[str, Any] = {
@@ -425,13 +482,19 @@ def _finish(cfg, filt: Filter, seq: Sequence, run_dir: Path | None, t_load: floa
         "skipped": dict(seq.skipped),
         "map": {"resolution": grid.geometry.resolution, "shape": list(grid.geometry.shape)},
     }
+    if closed is not None:
+        metrics["loop_closure"] = {"name": cfg.loop_closure.name, "seconds": closed.seconds,
+                                   **closed.report}
+        metrics["timing"]["loop_closure_s"] = closed.seconds
     if seq.reference is not None:
         metrics["reference_kind"] = seq.reference_kind
         metrics["accuracy"] = trajectory_accuracy(traj, seq.reference)
+        if closed is not None:
+            metrics["accuracy_filter"] = trajectory_accuracy(closed.filter_trajectory, seq.reference)
     if seq.truth is not None and seq.truth.occupancy is not None:
         metrics["map_accuracy"] = map_accuracy(grid, seq.truth.occupancy, seq.truth.occupancy_geometry)
     result = RunResult(run_dir=run_dir, trajectory=traj, grid=grid, metrics=metrics, sequence=seq,
-                       config=cfg)
+                       config=cfg, filter_trajectory=None if closed is None else closed.filter_trajectory)
     if run_dir is not None:
         write_outputs(result)
     return result
@@ -506,6 +569,8 @@ def write_outputs(result: RunResult) -> None:
     assert run_dir is not None
     results.write_tum(run_dir / "trajectory.tum", result.trajectory)
     results.write_trajectory_csv(run_dir / "trajectory.csv", result.trajectory)
+    if result.filter_trajectory is not None:
+        results.write_tum(run_dir / FILTER_TRAJECTORY, result.filter_trajectory)
     grid = result.grid
     results.save_npy(run_dir / "map.npy", grid.log_odds)
     results.write_json(run_dir / "map.json", {"geometry": grid.geometry.to_dict(),

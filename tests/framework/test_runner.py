@@ -246,3 +246,47 @@ def test_identical_results_with_one_and_two_threads(box_plugins, tmp_path):
         numba.set_num_threads(before)
     assert np.array_equal(one.trajectory.poses, two.trajectory.poses)
     assert np.array_equal(one.grid.log_odds, two.grid.log_odds)
+
+
+def test_loop_closure_corrects_the_trajectory_and_keeps_the_filters(box_plugins, tmp_path):
+    from pfslam import hookimpl
+
+    lc = ("loop_closure={name: pose-graph, params: {keyframe_distance: 1.0, submap_distance: 4.0, "
+          "query_distance: 0.5, min_loop_path: 20.0, candidate_radius: 3.0, search_xy: 1.0}}")
+    cfg, src = box_cfg(tmp_path, ["dataset.params.scans=320", lc])
+
+    class Stages:
+        calls: list = []
+
+        @hookimpl
+        def pfslam_stage_progress(self, info, stage, done, total):
+            self.calls.append((stage, done, total))
+
+    rec = Stages()
+    res = run(cfg, source=src, plugins=box_plugins, out_dir=tmp_path / "run", observers=(rec,))
+    d = tmp_path / "run"
+    m = json.loads((d / "metrics.json").read_text())
+    lcm = m["loop_closure"]
+    assert lcm["name"] == "pose-graph" and lcm["loops"] > 0 and lcm["seconds"] > 0
+    assert m["timing"]["loop_closure_s"] == lcm["seconds"]
+    assert rec.calls and rec.calls[-1] == ("loop closure", lcm["candidates"], lcm["candidates"])
+    # the filter's own trajectory is kept beside the corrected one, and both are scored
+    filt = read_tum(d / "trajectory_filter.tum")
+    assert np.allclose(filt.poses, res.filter_trajectory.poses, atol=1e-5)
+    assert np.allclose(read_tum(d / "trajectory.tum").poses, res.trajectory.poses, atol=1e-5)
+    assert m["accuracy"]["ate"]["rmse"] < 0.2 and m["accuracy_filter"]["ate"]["rmse"] < 0.2
+    # the map is rebuilt from the corrected poses: the same as mapping them directly
+    from pfslam.runner import scan_projector
+
+    mapper = box_plugins.registry.build("mapper", cfg.mapper)
+    proj = scan_projector(cfg, res.sequence.calibration)
+    for k in range(len(res.trajectory)):
+        mapper.update(res.trajectory.poses[k], proj(int(res.trajectory.t[k]), res.sequence.lidar.ranges[k]))
+    assert np.array_equal(mapper.grid().log_odds, res.grid.log_odds)
+
+
+def test_without_loop_closure_there_is_no_filter_trajectory(box_plugins, tmp_path):
+    cfg, src = box_cfg(tmp_path)
+    res = run(cfg, source=src, plugins=box_plugins, out_dir=tmp_path / "run")
+    assert res.filter_trajectory is None and not (tmp_path / "run" / "trajectory_filter.tum").exists()
+    assert "loop_closure" not in res.metrics and "accuracy_filter" not in res.metrics
