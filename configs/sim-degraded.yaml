@@ -35,3 +35,8 @@ resampler:   {name: systematic, params: {neff_threshold: 0.5}}
 mapper:      {name: logodds, params: {resolution: 0.25}}
 scan:        {min_range: 1.0, z_min: 0.5, z_max: 30.0, edge_jump: 0.1}
 output:      {dir: runs}
+# Loop closure after the run: the filter keeps the error it picks up along streets where the scan
+# cannot fix the position; when the route comes back to its first street, pose-graph matches
+# those scans against submaps of the first pass and spreads the misfit over the loop, and the map
+# is rebuilt from the corrected poses (seed 2: ATE 1.37 -> 0.79 m; seeds 0-11: mean 0.64 -> 0.43; README).
+loop_closure: {name: pose-graph}
