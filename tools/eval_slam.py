@@ -8,8 +8,9 @@ the seed) is run once as dead reckoning (configs/dead-reckoning.yaml) and once w
 configured for that profile's sensors (FILTER_CONFIG: configs/default.yaml for the navigation-grade
 ``kaist`` sensors, configs/sim-degraded.yaml for the ``degraded`` ones: the motion noise describes
 the sensors), and the table reports ATE RMSE (unaligned: both start at the true first
-pose), the ratio, and the occupied-cell precision / recall of both maps against the true grid.
-Targets: degraded -- filter ATE <= DR/4 and <= 1.0 m; kaist -- filter ATE <= DR + half a cell.
+pose), the ratio, and the occupied-cell precision / recall of both maps against the true grid;
+where the config has a loop closure (sim-degraded.yaml), "no LC" is the ATE of the filter's own
+trajectory before it. Targets: degraded -- filter ATE <= DR/4 and <= 1.0 m; kaist -- filter ATE <= DR + half a cell.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ def one(config: str, profile: str, seed: int, preset: str, particles: int | None
     return {
         "ate_rmse": m["accuracy"]["ate"]["rmse"],
         "ate_aligned_rmse": m["accuracy"].get("ate_aligned", {}).get("rmse"),
+        # with a loop closure: the filter's own trajectory, before the correction
+        "filter_ate_rmse": m.get("accuracy_filter", {}).get("ate", {}).get("rmse"),
         "precision": m["map_accuracy"]["precision"],
         "recall": m["map_accuracy"]["recall"],
         "precision_1cell": m["map_accuracy"]["precision_1cell"],
@@ -49,6 +52,10 @@ def one(config: str, profile: str, seed: int, preset: str, particles: int | None
         "wall_s": time.perf_counter() - t0,
         "path_m": res.sequence.reference.path_length() if res.sequence.reference is not None else None,
     }
+
+
+def _num(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
 
 
 def main(argv=None) -> int:
@@ -63,7 +70,7 @@ def main(argv=None) -> int:
 
     rows = []
     print(f"{'profile':9} {'seed':>4} {'path m':>7} {'DR ATE':>8} {'PF ATE':>8} {'PF/DR':>6} "
-          f"{'DR prec':>7} {'PF prec':>7} {'DR rec':>7} {'PF rec':>7}  target")
+          f"{'DR prec':>7} {'PF prec':>7} {'DR rec':>7} {'PF rec':>7} {'no LC':>6}  target")
     ok_all = True
     for profile in args.profiles:
         for seed in args.seeds:
@@ -80,7 +87,8 @@ def main(argv=None) -> int:
                          "ratio": ratio, "ate_target_met": ok, "map_better": ok_map})
             print(f"{profile:9} {seed:>4} {dr['path_m']:>7.0f} {dr['ate_rmse']:>8.3f} {pf['ate_rmse']:>8.3f} "
                   f"{ratio:>6.2f} {dr['precision']:>7.3f} {pf['precision']:>7.3f} {dr['recall']:>7.3f} "
-                  f"{pf['recall']:>7.3f}  {'met' if ok else 'NOT met'}", flush=True)
+                  f"{pf['recall']:>7.3f} {_num(pf['filter_ate_rmse']):>6}  {'met' if ok else 'NOT met'}",
+                  flush=True)
     if args.json:
         from pfslam.results import write_json
 
