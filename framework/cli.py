@@ -168,12 +168,12 @@ class ProgressBar:
 
         self.progress = Progress(
             TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]:>8} scans/s"), TimeElapsedColumn(), TextColumn("ETA"),
+            TextColumn("{task.fields[rate]:>16}"), TimeElapsedColumn(), TextColumn("ETA"),
             TimeRemainingColumn(), transient=False,
         )
         self.progress.start()
         self.task = self.progress.add_task(f"SLAM {info.sequence.name}", total=info.n_scans,
-                                           completed=info.start_scan, rate="-")
+                                           completed=info.start_scan, rate="- scans/s")
         self._t0 = time.perf_counter()
         self._start = info.start_scan
         self._done = info.start_scan
@@ -185,7 +185,7 @@ class ProgressBar:
         if now - self._last > 0.2 or self._done == step.n_scans:
             self._last = now
             rate = (self._done - self._start) / max(now - self._t0, 1e-9)
-            self.progress.update(self.task, completed=self._done, rate=f"{rate:,.0f}")
+            self.progress.update(self.task, completed=self._done, rate=f"{rate:,.0f} scans/s")
 
     @hookimpl
     def pfslam_stage_progress(self, info, stage, done, total) -> None:
@@ -193,7 +193,7 @@ class ProgressBar:
             return
         if getattr(self, "_stage", None) != stage:
             self._stage = stage
-            self._stage_task = self.progress.add_task(stage, total=total, rate="-")
+            self._stage_task = self.progress.add_task(stage, total=total, rate="")
         now = time.perf_counter()
         if now - self._last > 0.2 or done == total:
             self._last = now
