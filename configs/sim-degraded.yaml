@@ -38,5 +38,6 @@ output:      {dir: runs}
 # Loop closure after the run: the filter keeps the error it picks up along streets where the scan
 # cannot fix the position; when the route comes back to its first street, pose-graph matches
 # those scans against submaps of the first pass and spreads the misfit over the loop, and the map
-# is rebuilt from the corrected poses (seed 2: ATE 1.37 -> 0.79 m; seeds 0-11: mean 0.64 -> 0.43; README).
+# is rebuilt from the corrected poses (seed 2: ATE 1.37 -> 0.79 m; seeds 0-11: mean 0.64 -> 0.43;
+# worse on seeds 6, 8 and 14: 0.53 -> 0.59, 0.40 -> 0.54, 0.94 -> 1.26; README).
 loop_closure: {name: pose-graph}
