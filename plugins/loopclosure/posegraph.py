@@ -177,6 +177,7 @@ class PoseGraphLoopClosure(Component):
                         "about its start (0.05 turned the simulator's city loop by ~0.3 deg and "
                         "doubled its unaligned ATE on seed 6, though the shape improved)")
         odom_floor_xy: float = Field(0.01, gt=0.0, description="smallest position std of an edge (m)")
+        odom_floor_yaw_deg: float = Field(0.005, gt=0.0, description="smallest yaw std of an edge (deg)")
         anisotropy_floor: float | None = Field(
             0.05, gt=0.0, le=1.0,
             description="shape the position uncertainty of an edge by what its scans constrain: "
@@ -186,7 +187,6 @@ class PoseGraphLoopClosure(Component):
                         "misfit goes along it (0.05: at most 4.5x odom_sigma_xy); None: round")
         normal_radius: float = Field(
             1.0, gt=0.0, description="neighbours within this many metres in the scan give a normal")
-        odom_floor_yaw_deg: float = Field(0.005, gt=0.0, description="smallest yaw std of an edge (deg)")
         loop_sigma_xy: float = Field(0.1, gt=0.0, description="std of a loop match's position (m)")
         loop_sigma_yaw_deg: float = Field(0.5, gt=0.0, description="std of its yaw (deg)")
         outlier_chi2: float = Field(
@@ -201,9 +201,6 @@ class PoseGraphLoopClosure(Component):
                 raise ValueError("min_loop_path must exceed twice submap_distance, or a submap "
                                  "would hold the scans it is matched against")
             return self
-
-    def __init__(self, params: Params, *, rng: np.random.Generator):
-        super().__init__(params, rng=rng)
 
     def _matcher(self) -> LikelihoodFieldObservation:
         """A likelihood-field matcher without damping: a whole-cell search of ``_HALF`` cells and
