@@ -34,8 +34,8 @@ def pfslam_register_components(registry: "Registry") -> None:
     """Add this plugin's component classes to ``registry``.
 
     Call ``registry.add(role, cls)`` (roles: dataset, motion, observation, resampler, mapper,
-    stereo, texture, loop_closure) for each class. A name already taken in its role raises an error naming both
-    plugins.
+    stereo, texture, loop_closure) for each class. A name already taken in its role raises an
+    error naming both plugins.
 
     The return value is ignored.
     """
