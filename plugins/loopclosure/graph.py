@@ -104,9 +104,17 @@ def optimize(poses: np.ndarray, edges: Edges, *, cauchy: float = 1.0, iterations
     n = x.shape[0]
     if n < 2 or len(edges) == 0:
         return Solution(x, 0, 0.0, 0.0)
-    # block (r, c) of the 3x3 blocks, as the row / column indices of its 9 entries
+    # the sparsity pattern is the edges': the row / column indices of the 9 entries of each
+    # edge's blocks (i, i), (i, j), (j, i), (j, j), and the entries of i and j in the gradient
     rr = np.repeat(np.arange(3), 3)
     cc = np.tile(np.arange(3), 3)
+    bi, bj = 3 * edges.i, 3 * edges.j
+    rows = np.concatenate([bi[:, None] + rr, bi[:, None] + rr, bj[:, None] + rr,
+                           bj[:, None] + rr]).ravel()
+    cols = np.concatenate([bi[:, None] + cc, bj[:, None] + cc, bi[:, None] + cc,
+                           bj[:, None] + cc]).ravel()
+    gi_at = (bi[:, None] + np.arange(3)).ravel()
+    gj_at = (bj[:, None] + np.arange(3)).ravel()
     c2 = cauchy * cauchy
 
     def cost(s: np.ndarray) -> float:
@@ -128,17 +136,12 @@ def optimize(poses: np.ndarray, edges: Edges, *, cauchy: float = 1.0, iterations
         hjj = np.einsum("eab,ebc->eac", bt_om, b)
         gi = np.einsum("eab,eb->ea", at_om, e)
         gj = np.einsum("eab,eb->ea", bt_om, e)
-        bi, bj = 3 * edges.i, 3 * edges.j
-        rows = np.concatenate([(bi[:, None] + rr), (bi[:, None] + rr), (bj[:, None] + rr),
-                               (bj[:, None] + rr)]).ravel()
-        cols = np.concatenate([(bi[:, None] + cc), (bj[:, None] + cc), (bi[:, None] + cc),
-                               (bj[:, None] + cc)]).ravel()
         vals = np.concatenate([hii.reshape(-1, 9), hij.reshape(-1, 9),
                                np.transpose(hij, (0, 2, 1)).reshape(-1, 9), hjj.reshape(-1, 9)]).ravel()
         h = sp.coo_matrix((vals, (rows, cols)), shape=(3 * n, 3 * n)).tocsr()
         g = np.zeros(3 * n)
-        np.add.at(g, (bi[:, None] + np.arange(3)).ravel(), gi.ravel())
-        np.add.at(g, (bj[:, None] + np.arange(3)).ravel(), gj.ravel())
+        np.add.at(g, gi_at, gi.ravel())
+        np.add.at(g, gj_at, gj.ravel())
         # hold node 0: solve for the others only
         dx = np.zeros(3 * n)
         dx[3:] = spla.spsolve(h[3:, 3:].tocsc(), -g[3:])
