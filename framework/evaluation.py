@@ -206,6 +206,15 @@ def rpe_pairs(poses: np.ndarray, t: np.ndarray, delta: float, unit: str) -> np.n
     return np.stack([ids[:-1], ids[1:]], axis=1) if ids.shape[0] > 1 else np.zeros((0, 2), np.int64)
 
 
+def compose_poses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(K, 3)`` poses ``a b``: the ``(K, 3)`` poses ``b``, given in the frames of the ``(K, 3)``
+    poses ``a``, in the frame ``a`` is given in. The inverse of :func:`relative_poses`:
+    ``compose_poses(a, relative_poses(a, b)) == b`` (yaw wrapped)."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    return np.stack([a[:, 0] + c * b[:, 0] - s * b[:, 1], a[:, 1] + s * b[:, 0] + c * b[:, 1],
+                     wrap_angle(a[:, 2] + b[:, 2])], axis=1)
+
+
 def relative_poses(frm: np.ndarray, to: np.ndarray) -> np.ndarray:
     """``(K, 3)`` poses ``to`` in the frames of the ``(K, 3)`` poses ``frm``: ``frm^-1 to``."""
     c, s = np.cos(frm[:, 2]), np.sin(frm[:, 2])

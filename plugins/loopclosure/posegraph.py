@@ -35,15 +35,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import Field, model_validator
 
 from pfslam.components import Component, Mapper, Params as _Params
-from pfslam.evaluation import relative_poses
-from pfslam.types import MapView, Scan, wrap_angle
+from pfslam.evaluation import compose_poses, relative_poses
+from pfslam.types import MapView, Scan
 
 from pfslam.plugins.loopclosure.graph import Edges, chi2, optimize
 from pfslam.plugins.observation.field import LikelihoodFieldObservation
@@ -51,13 +51,6 @@ from pfslam.plugins.observation.field_kernels import scan_normals
 
 _HALF = 3  # whole cells searched around each start of a loop match
 _YAW_HALF_DEG = 1.5  # and degrees (7 yaw steps)
-
-
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(K, 3)`` poses ``a b`` (``b`` given in the frames of ``a``)."""
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    return np.stack([a[:, 0] + c * b[:, 0] - s * b[:, 1], a[:, 1] + s * b[:, 0] + c * b[:, 1],
-                     wrap_angle(a[:, 2] + b[:, 2])], axis=1)
 
 
 def path_distance(poses: np.ndarray) -> np.ndarray:
@@ -93,13 +86,6 @@ class LoopReport:
     chi2_end: float = 0.0
     max_correction_m: float = 0.0
     loops: int = 0
-
-    def as_dict(self) -> dict:
-        return {"keyframes": self.keyframes, "candidates": self.candidates, "matched": self.matched,
-                "rejected_overlap": self.rejected_overlap,
-                "rejected_ambiguous": self.rejected_ambiguous, "outliers": self.outliers,
-                "loops": self.loops, "chi2_start": self.chi2_start, "chi2_end": self.chi2_end,
-                "max_correction_m": self.max_correction_m}
 
 
 def _spread(lo: int, hi: int, most: int) -> np.ndarray:
@@ -231,7 +217,7 @@ class PoseGraphLoopClosure(Component):
         on occupied cells), and whether it is unique (every start that scored within
         ``ambiguity_margin`` of it converged to it)."""
         p = self.params
-        poses = compose(np.repeat(guess[None, :], starts.shape[0], axis=0), starts)
+        poses = compose_poses(np.repeat(guess[None, :], starts.shape[0], axis=0), starts)
         score = np.zeros(poses.shape[0])
         matcher.update(poses, score, query, view)
         b = int(np.argmax(score))
@@ -299,7 +285,7 @@ class PoseGraphLoopClosure(Component):
         poses = np.asarray(poses, dtype=np.float64)
         rep = LoopReport()
         if poses.shape[0] < 3:
-            return poses.copy(), rep.as_dict()
+            return poses.copy(), asdict(rep)
         dist = path_distance(poses)
         kf = select_keyframes(poses, p.keyframe_distance, math.radians(p.keyframe_yaw_deg))
         rep.keyframes = len(kf)
@@ -335,7 +321,7 @@ class PoseGraphLoopClosure(Component):
                 progress(done + 1, len(pairs))
         rep.matched = len(loop_i)
         if not loop_i:
-            return poses.copy(), rep.as_dict()
+            return poses.copy(), asdict(rep)
         n = len(loop_i)
         loops = Edges(np.asarray(loop_i), np.asarray(loop_j), np.asarray(loop_z),
                       _diag_info(np.full(n, p.loop_sigma_xy), np.full(n, math.radians(p.loop_sigma_yaw_deg))),
@@ -351,7 +337,7 @@ class PoseGraphLoopClosure(Component):
         rep.loops = len(loops)
         out = correct(poses, dist, kf, kpose, sol.poses)
         rep.max_correction_m = float(np.max(np.hypot(out[:, 0] - poses[:, 0], out[:, 1] - poses[:, 1])))
-        return out, rep.as_dict()
+        return out, asdict(rep)
 
 
 def constraint_shape(points: np.ndarray, radius: float, min_normals: int = 10) -> np.ndarray:
@@ -383,8 +369,8 @@ def correct(poses: np.ndarray, dist: np.ndarray, kf: np.ndarray, before: np.ndar
     n = poses.shape[0]
     seg = np.clip(np.searchsorted(kf, np.arange(n), side="right") - 1, 0, len(kf) - 1)
     nxt = np.minimum(seg + 1, len(kf) - 1)
-    from_a = compose(after[seg], relative_poses(before[seg], poses))
-    from_b = compose(after[nxt], relative_poses(before[nxt], poses))
+    from_a = compose_poses(after[seg], relative_poses(before[seg], poses))
+    from_b = compose_poses(after[nxt], relative_poses(before[nxt], poses))
     span = dist[kf[nxt]] - dist[kf[seg]]
     w = np.where(span > 0, (dist - dist[kf[seg]]) / np.where(span > 0, span, 1.0), 0.0)
     w = np.clip(w, 0.0, 1.0)

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from pfslam.evaluation import compose_poses as compose
 from pfslam.evaluation import relative_poses
 from pfslam.geometry import ScanProjector
 from pfslam.manager import load_plugins
 from pfslam.plugins.loopclosure import graph
-from pfslam.plugins.loopclosure.posegraph import (compose, constraint_shape, correct, path_distance,
+from pfslam.plugins.loopclosure.posegraph import (constraint_shape, correct, path_distance,
                                                   select_keyframes)
 from pfslam.testing import box_sequence
 from pfslam.types import wrap_angle
