@@ -160,6 +160,8 @@ class ProgressBar:
         self.task = None
         self._last = 0.0
         self._done = 0
+        self._stage: str | None = None  # the post-loop stage shown in its own row
+        self._stage_task = None
 
     @hookimpl
     def pfslam_run_start(self, info) -> None:
@@ -191,7 +193,7 @@ class ProgressBar:
     def pfslam_stage_progress(self, info, stage, done, total) -> None:
         if self.progress is None:
             return
-        if getattr(self, "_stage", None) != stage:
+        if self._stage != stage:
             self._stage = stage
             self._stage_task = self.progress.add_task(stage, total=total, rate="")
         now = time.perf_counter()
