@@ -530,12 +530,14 @@ def map_accuracy(grid: OccupancyGrid, truth: np.ndarray, truth_geo, threshold: f
     """
     geo = grid.geometry
     rows, cols = geo.shape
-    rr, cc = np.mgrid[0:rows, 0:cols]
-    centers = geo.center_of(np.stack([rr, cc], -1))
-    trc = truth_geo.cell_of(centers)
-    inside = (trc[..., 0] >= 0) & (trc[..., 0] < truth_geo.shape[0]) & (trc[..., 1] >= 0) & (trc[..., 1] < truth_geo.shape[1])
+    # both grids are axis-aligned: a cell centre's truth row depends on its row only, its truth
+    # column on its column only (no full-grid index arrays: 0.1 m grids have ~10^7 cells)
+    tr = truth_geo.cell_of(geo.center_of(np.stack([np.arange(rows), np.zeros(rows, np.int64)], -1)))[:, 0]
+    tc = truth_geo.cell_of(geo.center_of(np.stack([np.zeros(cols, np.int64), np.arange(cols)], -1)))[:, 1]
+    r_in = np.flatnonzero((tr >= 0) & (tr < truth_geo.shape[0]))
+    c_in = np.flatnonzero((tc >= 0) & (tc < truth_geo.shape[1]))
     t_occ = np.zeros((rows, cols), dtype=bool)
-    t_occ[inside] = truth[trc[..., 0][inside], trc[..., 1][inside]]
+    t_occ[np.ix_(r_in, c_in)] = np.asarray(truth, dtype=bool)[np.ix_(tr[r_in], tc[c_in])]
     est = grid.log_odds > threshold
     seen = grid.log_odds != 0
 

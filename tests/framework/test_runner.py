@@ -290,3 +290,40 @@ def test_without_loop_closure_there_is_no_filter_trajectory(box_plugins, tmp_pat
     res = run(cfg, source=src, plugins=box_plugins, out_dir=tmp_path / "run")
     assert res.filter_trajectory is None and not (tmp_path / "run" / "trajectory_filter.tum").exists()
     assert "loop_closure" not in res.metrics and "accuracy_filter" not in res.metrics
+
+
+def test_map_accuracy_samples_the_truth_at_each_cell_centre():
+    """Precision / recall against a per-cell brute force: the estimate's grid is finer than the
+    truth's, offset from it and partly outside it."""
+    from pfslam.runner import map_accuracy
+    from pfslam.types import GridGeometry, OccupancyGrid
+
+    rng = np.random.default_rng(3)
+    truth_geo = GridGeometry(x0=-5.0, y0=-3.0, resolution=0.25, shape=(40, 48))
+    truth = rng.random(truth_geo.shape) < 0.3
+    geo = GridGeometry(x0=-6.03, y0=-2.51, resolution=0.1, shape=(90, 110))
+    log_odds = rng.choice([-1.0, 0.0, 0.0, 1.0], size=geo.shape).astype(np.float32)
+    got = map_accuracy(OccupancyGrid(geo, log_odds), truth, truth_geo)
+
+    t_occ = np.zeros(geo.shape, dtype=bool)
+    for r in range(geo.shape[0]):
+        for c in range(geo.shape[1]):
+            x, y = geo.x0 + (c + 0.5) * geo.resolution, geo.y0 + (r + 0.5) * geo.resolution
+            tc = int(np.floor((x - truth_geo.x0) / truth_geo.resolution))
+            tr = int(np.floor((y - truth_geo.y0) / truth_geo.resolution))
+            if 0 <= tr < truth_geo.shape[0] and 0 <= tc < truth_geo.shape[1]:
+                t_occ[r, c] = truth[tr, tc]
+    assert 0 < t_occ.sum() < t_occ.size and not t_occ[:, :9].any()  # the left columns lie outside
+    est, seen = log_odds > 0, log_odds != 0
+
+    def near(m):  # within one cell (8-neighbourhood)
+        p = np.pad(m, 1)
+        return np.any([p[1 + dr:1 + dr + m.shape[0], 1 + dc:1 + dc + m.shape[1]]
+                       for dr in (-1, 0, 1) for dc in (-1, 0, 1)], axis=0)
+
+    t_seen = t_occ & near(seen)
+    assert got["occupied_cells"] == est.sum()
+    assert got["precision"] == pytest.approx((est & t_occ).sum() / est.sum(), abs=1e-12)
+    assert got["precision_1cell"] == pytest.approx((est & near(t_occ)).sum() / est.sum(), abs=1e-12)
+    assert got["recall"] == pytest.approx((t_seen & est).sum() / t_seen.sum(), abs=1e-12)
+    assert got["recall_1cell"] == pytest.approx((t_seen & near(est)).sum() / t_seen.sum(), abs=1e-12)
