@@ -8,7 +8,8 @@ the seed) is run once as dead reckoning (configs/dead-reckoning.yaml) and once w
 configured for that profile's sensors (FILTER_CONFIG: configs/default.yaml for the navigation-grade
 ``kaist`` sensors, configs/sim-degraded.yaml for the ``degraded`` ones: the motion noise describes
 the sensors), and the table reports ATE RMSE (unaligned: both start at the true first
-pose), the ratio, and the occupied-cell precision / recall of both maps against the true grid;
+pose), the ratio, and the occupied-cell precision / recall of both maps against the true grid
+(dead reckoning maps at the filter's resolution, so that the two are compared cell for cell);
 where the config has a loop closure (sim-degraded.yaml), "no LC" is the ATE of the filter's own
 trajectory before it. Targets: degraded -- filter ATE <= DR/4 and <= 1.0 m; kaist -- filter ATE <= DR + half a cell.
 """
@@ -29,12 +30,22 @@ from pfslam.runner import run
 FILTER_CONFIG = {"kaist": "default", "degraded": "sim-degraded", "none": "default"}
 
 
+def overrides(profile: str, seed: int, preset: str, extra: list[str]) -> list[str]:
+    return [f"seed={seed}", f"dataset.params.seed={seed}", f"dataset.params.noise={profile}",
+            f"dataset.params.preset={preset}", "output.map_png=false", *extra]
+
+
+def filter_resolution(profile: str, extra: list[str]) -> float:
+    """The map resolution the filter's config (with the user's overrides) runs at."""
+    cfg, _ = cfgmod.load_config(FILTER_CONFIG.get(profile, "default"), overrides(profile, 0, "tiny", extra))
+    return float(cfg.mapper.params.get("resolution", 0.25))
+
+
 def one(config: str, profile: str, seed: int, preset: str, particles: int | None, extra: list[str]):
-    overrides = [f"seed={seed}", f"dataset.params.seed={seed}", f"dataset.params.noise={profile}",
-                 f"dataset.params.preset={preset}", "output.map_png=false", *extra]
+    ov = overrides(profile, seed, preset, extra)
     if particles is not None and config != "dead-reckoning":
-        overrides.append(f"particles={particles}")
-    cfg, src = cfgmod.load_config(config, overrides)
+        ov.append(f"particles={particles}")
+    cfg, src = cfgmod.load_config(config, ov)
     t0 = time.perf_counter()
     res = run(cfg, source=src, plugins=load_plugins(), write=False)
     m = res.metrics
@@ -74,7 +85,10 @@ def main(argv=None) -> int:
     ok_all = True
     for profile in args.profiles:
         for seed in args.seeds:
-            dr = one("dead-reckoning", profile, seed, args.preset, None, [])
+            # dead reckoning maps at the filter's resolution: the precision / recall of the two
+            # maps are compared cell for cell
+            res = filter_resolution(profile, args.sets)
+            dr = one("dead-reckoning", profile, seed, args.preset, None, [f"mapper.params.resolution={res}"])
             pf = one(FILTER_CONFIG.get(profile, "default"), profile, seed, args.preset, args.particles, args.sets)
             ratio = pf["ate_rmse"] / dr["ate_rmse"] if dr["ate_rmse"] > 0 else float("inf")
             if profile == "degraded":
