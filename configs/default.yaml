@@ -14,14 +14,16 @@ dataset:     {name: sim, params: {preset: city-loop, noise: kaist}}
 # reckoning, the yaw error 0.46 deg (tools/eval_slam.py). For other sensors, see the motion
 # model's documentation (`pfslam config defaults motion diffdrive-fog`) and configs/sim-degraded.yaml.
 motion:      {name: diffdrive-fog, params: {sigma_v: 0.001, sigma_w: 0.00001}}
-# Weighting only, on a 0.1 m grid. These sensors keep dead reckoning within about a 0.25 m cell
-# over the whole drive, so on a 0.25 m grid the scan scores could not tell the particles apart
-# and the map was no better than dead reckoning's (precision 0.836 / 0.864 against 0.841 / 0.877
-# on seeds 1 / 3). On 0.1 m cells they can; but moving a particle by a whole cell (refine) is a
-# jump of 0.1 m, more than these sensors drift in a minute (seed 0: ATE 0.31 m against 0.19 m of
-# dead reckoning), so the search window (+-0.4 m) only smooths each particle's score.
+# A 0.1 m grid, and a particle moves by a whole cell only for a gain of 40 hits. These sensors
+# keep dead reckoning within about a 0.25 m cell over the 1 km loop, so on a 0.25 m grid the scan
+# scores could not tell the particles apart and the map was no better than dead reckoning's
+# (precision 0.836 / 0.864 against 0.841 / 0.877 on seeds 1 / 3). On 0.1 m cells they can; but a
+# whole-cell move is then a 0.1 m jump, more than these sensors drift in a minute (with a gain of
+# 20, seed 0: ATE 0.31 m against 0.19 m of dead reckoning). With 40, no particle moves on the
+# city loop (the same results as refine: false, seeds 0-7), and on the 7.5 km kaist-length drive,
+# where dead reckoning drifts to 0.60 m, the moves take the ATE to 0.46 m (weighting only: 0.55).
 # tools/eval_slam.py --profiles kaist, seeds 0-7, dead reckoning on the same 0.1 m grid: README.
-observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine: false}}
+observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine_min_gain: 40}}
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}
 mapper:      {name: logodds, params: {resolution: 0.1}}
 stereo:      {name: sgbm}

@@ -8,6 +8,8 @@ dataset:     {name: sim, params: {preset: kaist-length, noise: kaist}}
 # particles wander in directions the lidar cannot observe at the map's resolution, and the map,
 # built from the best particle, follows them (measured in tools/eval_slam.py).
 motion:      {name: diffdrive-fog, params: {sigma_v: 0.001, sigma_w: 0.00001}}  # as default.yaml
+# 0.25 m cells and a gain of 20 (default.yaml's settings before it went to 0.1 m / 40): on this
+# drive ATE 0.441 m, against 0.461 m with default.yaml's and 0.603 m of dead reckoning (README)
 observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine_min_gain: 20}}
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}
 mapper:      {name: logodds, params: {resolution: 0.25}}
