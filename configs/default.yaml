@@ -27,7 +27,9 @@ observation: {name: correlation, params: {search_xy: 4, temperature: 5.0, refine
 resampler:   {name: systematic, params: {neff_threshold: 0.5}}
 mapper:      {name: logodds, params: {resolution: 0.1}}
 stereo:      {name: sgbm}
-texture:     {name: ground-painter}
+# the ground texture keeps 0.25 m cells: the stereo points are too sparse for 0.1 m ones beyond a
+# few metres (on the map's 0.1 m grid 51.5 % of the ground in view got painted, against 71 %)
+texture:     {name: ground-painter, params: {resolution: 0.25}}
 # the KAIST lidar is rolled 142 deg: its beams sweep up and forward; ground hits lie below 0.5 m
 scan:        {min_range: 1.0, z_min: 0.5, z_max: 30.0}
 output:      {dir: runs}
