@@ -84,10 +84,10 @@ def main(argv=None) -> int:
           f"{'DR prec':>7} {'PF prec':>7} {'DR rec':>7} {'PF rec':>7} {'no LC':>6}  target")
     ok_all = True
     for profile in args.profiles:
+        # dead reckoning maps at the filter's resolution: the precision / recall of the two maps
+        # are compared cell for cell
+        res = filter_resolution(profile, args.sets)
         for seed in args.seeds:
-            # dead reckoning maps at the filter's resolution: the precision / recall of the two
-            # maps are compared cell for cell
-            res = filter_resolution(profile, args.sets)
             dr = one("dead-reckoning", profile, seed, args.preset, None, [f"mapper.params.resolution={res}"])
             pf = one(FILTER_CONFIG.get(profile, "default"), profile, seed, args.preset, args.particles, args.sets)
             ratio = pf["ate_rmse"] / dr["ate_rmse"] if dr["ate_rmse"] > 0 else float("inf")
