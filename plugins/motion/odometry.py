@@ -26,7 +26,7 @@ association is by line order), it is ``odometry.poses[odometry_index[k]]``.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -85,12 +85,61 @@ class OdometryMotion(Component):
             True,
             description="a step whose translation points backwards is driven in reverse "
                         "(negative translation) instead of turn-drive-turn")
+        drift_adapt_distance: float = Field(
+            0.0, ge=0.0,
+            description="learn each particle's odometry yaw drift (rad per metre driven) from the "
+                        "scan matcher's yaw corrections: a correction of c rad moves the drift by "
+                        "-c/drift_adapt_distance, so a drift error decays over about this many "
+                        "metres (0: off; every particle starts at 0)")
+        scale_adapt_distance: float = Field(
+            0.0, ge=0.0,
+            description="learn each particle's odometry distance scale from the matcher's "
+                        "corrections along its heading: a correction of c metres moves the scale "
+                        "by c/scale_adapt_distance (0: off; every particle starts at 1)")
 
     def __init__(self, params: "OdometryMotion.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
         self.controls = np.zeros((0, 3))  # (M, 3) rot1, trans, rot2 of each step; row 0 is zero
         self.association = ""  # "time" or "index" after bind
         self._work = np.zeros((3, 0))
+        self.drift = np.zeros(0)  # (N,) per-particle yaw drift, rad per metre (with *_adapt_*)
+        self.scale = np.zeros(0)  # (N,) per-particle distance scale
+        self._driven = 0.0  # odometry metres driven since the last correction
+
+    @property
+    def _calibrates(self) -> bool:
+        return bool(self.params.drift_adapt_distance or self.params.scale_adapt_distance)
+
+    def resampled(self, indices: np.ndarray) -> None:
+        """Follow the particles through resampling: particle ``i`` is now old ``indices[i]``."""
+        if self.drift.shape[0]:
+            self.drift = self.drift[indices].copy()
+            self.scale = self.scale[indices].copy()
+
+    def corrected(self, before: np.ndarray, after: np.ndarray) -> None:
+        """The observation model moved the ``(N, 3)`` poses ``before`` to ``after``: with
+        ``drift_adapt_distance`` / ``scale_adapt_distance`` each particle's calibration takes a
+        share of its own correction (an integral term beside the matcher's proportional one). A
+        drift error of ``e`` rad/m leaves the predicted yaw ``e * D`` off after ``D`` metres, the
+        matcher turns it back by about that, and the drift moves by ``e * D / drift_adapt_distance``."""
+        p = self.params
+        driven, self._driven = self._driven, 0.0
+        if self.drift.shape[0] != before.shape[0] or driven == 0.0:
+            return
+        if p.drift_adapt_distance > 0.0:
+            self.drift -= wrap_angle(after[:, 2] - before[:, 2]) / p.drift_adapt_distance
+        if p.scale_adapt_distance > 0.0:
+            c, s = np.cos(before[:, 2]), np.sin(before[:, 2])
+            along = c * (after[:, 0] - before[:, 0]) + s * (after[:, 1] - before[:, 1])
+            self.scale += np.sign(driven) * along / p.scale_adapt_distance
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"drift": self.drift.copy(), "scale": self.scale.copy(), "driven": self._driven}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.drift = np.array(state.get("drift", np.zeros(0)), dtype=np.float64)
+        self.scale = np.array(state.get("scale", np.zeros(0)), dtype=np.float64)
+        self._driven = float(state.get("driven", 0.0))
 
     def bind(self, sequence: Sequence, times: np.ndarray) -> None:
         times = np.asarray(times, dtype=np.int64)
@@ -159,6 +208,15 @@ class OdometryMotion(Component):
                 out += mean
             else:
                 out.fill(mean)
+        if self._calibrates:
+            if self.drift.shape[0] != n:
+                self.drift = np.zeros(n)
+                self.scale = np.ones(n)
+            self._driven += trans
+            half = 0.5 * abs(trans) * self.drift  # the drift over the step, half before the drive
+            r1 -= half
+            r2 -= half
+            tr += trans * (self.scale - 1.0)
         heading = poses[:, 2] + r1
         poses[:, 0] += tr * np.cos(heading)
         poses[:, 1] += tr * np.sin(heading)

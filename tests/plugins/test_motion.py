@@ -548,6 +548,90 @@ def test_odometry_index_association_by_line_order():
         model.bind(bad, broken)
 
 
+def straight_odometry(n: int, step: float = 0.5, turn: float = 0.02):
+    """``n`` odometry poses on a gentle left arc, ``step`` metres apart, with their times."""
+    yaw = turn * np.arange(n)
+    poses = np.stack([np.cumsum(step * np.cos(yaw)), np.cumsum(step * np.sin(yaw)), yaw], 1)
+    return T0 + np.arange(n, dtype=np.int64) * 100 * MS, poses
+
+
+def test_odometry_calibration_is_off_by_default_and_follows_resampling_and_checkpoints():
+    t, odo = straight_odometry(5)
+    seq = make_sequence(t, odometry=OdometryStream(t=t, poses=odo))
+    plain = odo_model(**ODO_NO_NOISE)
+    plain.bind(seq, t)
+    poses = np.zeros((3, 3))
+    plain.predict(poses, 1)
+    assert plain.drift.shape == (0,) and plain.scale.shape == (0,)  # no state, no random draws
+    model = odo_model(**ODO_NO_NOISE, drift_adapt_distance=10.0, scale_adapt_distance=20.0)
+    model.bind(seq, t)
+    same = np.zeros((3, 3))
+    model.predict(same, 1)  # a zero calibration predicts what the plain model does
+    np.testing.assert_allclose(same, poses, atol=1e-12)
+    model.drift[:] = [0.1, 0.2, 0.3]
+    model.scale[:] = [1.0, 1.1, 0.9]
+    twin = odo_model(**ODO_NO_NOISE, drift_adapt_distance=10.0, scale_adapt_distance=20.0)
+    twin.load_state_dict(model.state_dict())
+    model.resampled(np.array([2, 2, 0]))
+    np.testing.assert_array_equal(model.drift, [0.3, 0.3, 0.1])
+    np.testing.assert_array_equal(model.scale, [0.9, 0.9, 1.0])
+    np.testing.assert_array_equal(twin.drift, [0.1, 0.2, 0.3])  # the checkpoint is a copy
+
+
+def test_odometry_calibration_takes_a_share_of_each_correction():
+    """corrected(): a yaw correction of y rad moves the drift by -y / drift_adapt_distance, a
+    correction of c metres along the heading moves the scale by c / scale_adapt_distance (across
+    the heading: no effect); a correction with nothing driven since the last one changes
+    nothing."""
+    L, Ls = 10.0, 20.0
+    t, odo = straight_odometry(5)
+    model = odo_model(**ODO_NO_NOISE, drift_adapt_distance=L, scale_adapt_distance=Ls)
+    model.bind(make_sequence(t, odometry=OdometryStream(t=t, poses=odo)), t)
+    poses = np.tile([1.0, 2.0, 0.7], (3, 1))
+    model.predict(poses, 1)
+    after = poses.copy()
+    c = np.array([0.03, -0.01, 0.0])
+    y = np.array([0.0, 0.002, -0.004])
+    h = poses[:, 2]
+    after[:, 0] += c * np.cos(h) - 0.02 * np.sin(h)
+    after[:, 1] += c * np.sin(h) + 0.02 * np.cos(h)
+    after[:, 2] += y
+    model.corrected(poses, after)
+    np.testing.assert_allclose(model.drift, -y / L, atol=1e-12)
+    np.testing.assert_allclose(model.scale, 1.0 + c / Ls, atol=1e-12)
+    drift, scale = model.drift.copy(), model.scale.copy()
+    model.corrected(after, after + np.array([0.05, 0.0, 0.01]))  # nothing driven since
+    np.testing.assert_array_equal(model.drift, drift)
+    np.testing.assert_array_equal(model.scale, scale)
+
+
+def test_odometry_calibration_learns_drift_and_scale_from_a_perfect_matcher():
+    """Closed loop: the odometry overstates every step by 2 % and turns 0.5 deg per metre too far
+    to the left; a matcher puts the pose on the truth at each scan. The learned drift and scale
+    converge to the odometry's, and the correction per scan shrinks to almost nothing."""
+    n = 400
+    t, odo = straight_odometry(n)
+    true_drift, true_scale = np.radians(0.5), 1.0 / 1.02  # rad per odometry metre; true / odometry
+    model = odo_model(**ODO_NO_NOISE, drift_adapt_distance=5.0, scale_adapt_distance=5.0)
+    model.bind(make_sequence(t, odometry=OdometryStream(t=t, poses=odo)), t)
+    truth = odo[0].copy()
+    est = odo[0][None, :].copy()
+    steps = []
+    for k in range(1, n):
+        rot1, trans, rot2 = model.controls[k]
+        half = 0.5 * abs(trans) * true_drift
+        h = truth[2] + rot1 - half
+        truth = np.array([truth[0] + trans * true_scale * np.cos(h),
+                          truth[1] + trans * true_scale * np.sin(h), wrap_angle(h + rot2 - half)])
+        model.predict(est, k)
+        model.corrected(est.copy(), truth[None, :])
+        steps.append(np.hypot(*(truth[:2] - est[0, :2])) + abs(wrap_angle(truth[2] - est[0, 2])))
+        est[0] = truth
+    assert model.drift[0] == pytest.approx(true_drift, abs=1e-5)
+    assert model.scale[0] == pytest.approx(true_scale, abs=1e-4)
+    assert max(steps[-20:]) < 0.01 * max(steps[:20])
+
+
 def test_odometry_missing_stream_is_a_data_error():
     times = lidar_times(1.0)
     with pytest.raises(DataError, match=r"\[odometry\].*needs an odometry stream"):
