@@ -37,17 +37,28 @@ motion:
 # The search moves a particle only for a gain of 3 hits or more over its own pose: along a
 # corridor every offset scores about the same, and a gain of 1 or 2 is noise that slid the
 # particles by up to the window's 0.2 m per scan (aces seed 0: 2.3 m off for 30 scans).
+# The damping's yaw (prior_yaw_deg 3) is about this robot's yaw error per scan (2.6 deg median),
+# as 1 deg is on aces and fr079 (0.7 deg): a prior tighter than the odometry is good holds the
+# particles to its errors. Corrupted odometry, corruption seed 0, seeds 0-11, median / worst ATE
+# at N = 30 and 100: 0.165 / 0.19 and 0.209 / 1.22 m with 1 deg and l_free -0.4; 0.133 / 0.24 and
+# 0.153 / 0.21 with l_free -0.1 (below); 0.083 / 0.19 and 0.140 / 0.16 with both. On aces the same
+# pair was worse (0.28 and 0.29 m median against 0.19 and 0.25), so it stays on intel.
 observation:
   name: likelihood-field
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 6.0, coarse_yaw_steps: 13, sigma: 0.1,
-           prior_xy: 0.1, prior_yaw_deg: 1.0, iterations: 10, temperature: 10.0, endpoints: own,
+           prior_xy: 0.1, prior_yaw_deg: 3.0, iterations: 10, temperature: 10.0, endpoints: own,
            refresh_every: 1, coarse_min_gain: 3}
 # The map (and the trajectory) from the weighted mean pose: the most likely particle changes
 # from scan to scan, and with more particles it is more often one whose score is high by
 # chance (aces, N = 100, seeds 0-2: 0.63, 0.72, 2.94 m with the best particle).
 map_pose: mean
 resampler: {name: systematic, params: {neff_threshold: 0.5}}
-mapper: {name: logodds, params: {resolution: 0.05}}
+# A weak free-space update (l_free -0.1, a cell hit once stays occupied until 9 beams passed
+# through it; the default -0.4 frees it after 3): beams grazing a wall pass through the wall
+# cells their neighbours hit and wore the walls' near side away, so the walls sat behind their
+# surface and the matcher pulled forward at a correct pose by 1.9 % of the distance driven
+# (tools/matcher_bias.py; 1.0 % with -0.1).
+mapper: {name: logodds, params: {resolution: 0.05, l_free: -0.1}}
 # A 2D SICK scanner: no ground to filter (z_min/z_max null); max-range readings are no returns.
 scan: {min_range: 0.1, max_range: 30.0, z_min: null, z_max: null, free_range: 0.0}
 output: {dir: runs}
