@@ -34,10 +34,15 @@ motion:
 # The search moves a particle only for a gain of 3 hits or more over its own pose: along a
 # corridor every offset scores about the same, and a gain of 1 or 2 is noise that slid the
 # particles by up to the window's 0.2 m per scan (aces seed 0: 2.3 m off for 30 scans).
+# The damping's yaw is 3 deg, weaker than this robot's yaw error per scan (0.7 deg median), so
+# the scan decides the heading. Corrupted odometry, corruption seed 0, seeds 0-11, median / worst
+# ATE at N = 30 and 100: 0.185 / 1.92 and 0.249 / 1.82 m with 1 deg; 0.173 / 0.72 and 0.197 / 0.35
+# with 3; 0.242 / 0.31 and 0.200 / 1.26 with 0.5. Intel's l_free -0.1 was worse here (with 3
+# deg: 0.283 and 0.294 median; with 1 deg: 0.185 and 0.314).
 observation:
   name: likelihood-field
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 4.0, coarse_yaw_steps: 9, sigma: 0.1,
-           prior_xy: 0.1, prior_yaw_deg: 1.0, iterations: 10, temperature: 10.0, endpoints: own,
+           prior_xy: 0.1, prior_yaw_deg: 3.0, iterations: 10, temperature: 10.0, endpoints: own,
            refresh_every: 1, coarse_min_gain: 3}
 # The map (and the trajectory) from the weighted mean pose: the most likely particle changes
 # from scan to scan, and with more particles it is more often one whose score is high by

@@ -37,12 +37,12 @@ motion:
 # The search moves a particle only for a gain of 3 hits or more over its own pose: along a
 # corridor every offset scores about the same, and a gain of 1 or 2 is noise that slid the
 # particles by up to the window's 0.2 m per scan (aces seed 0: 2.3 m off for 30 scans).
-# The damping's yaw (prior_yaw_deg 3) is about this robot's yaw error per scan (2.6 deg median),
-# as 1 deg is on aces and fr079 (0.7 deg): a prior tighter than the odometry is good holds the
-# particles to its errors. Corrupted odometry, corruption seed 0, seeds 0-11, median / worst ATE
-# at N = 30 and 100: 0.165 / 0.19 and 0.209 / 1.22 m with 1 deg and l_free -0.4; 0.133 / 0.24 and
-# 0.153 / 0.21 with l_free -0.1 (below); 0.083 / 0.19 and 0.140 / 0.16 with both. On aces the same
-# pair was worse (0.28 and 0.29 m median against 0.19 and 0.25), so it stays on intel.
+# The damping's yaw (prior_yaw_deg 3) is about this robot's yaw error per scan (2.6 deg median): a
+# prior tighter than the odometry is good holds the particles to its errors. Corrupted odometry,
+# corruption seed 0, seeds 0-11, median / worst ATE at N = 30 and 100: 0.165 / 0.19 and 0.209 /
+# 1.22 m with 1 deg and l_free -0.4; 0.133 / 0.24 and 0.153 / 0.21 with l_free -0.1 (below); 0.083
+# / 0.19 and 0.140 / 0.16 with both. On aces l_free -0.1 was worse (carmen-aces.yaml), so it stays
+# on intel; fr079 keeps 1 deg and -0.4 (0.10 m).
 observation:
   name: likelihood-field
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 6.0, coarse_yaw_steps: 13, sigma: 0.1,
