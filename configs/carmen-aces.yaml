@@ -38,7 +38,9 @@ motion:
 # the scan decides the heading. Corrupted odometry, corruption seed 0, seeds 0-11, median / worst
 # ATE at N = 30 and 100: 0.185 / 1.92 and 0.249 / 1.82 m with 1 deg; 0.173 / 0.72 and 0.197 / 0.35
 # with 3; 0.242 / 0.31 and 0.200 / 1.26 with 0.5. Intel's l_free -0.1 was worse here (with 3
-# deg: 0.283 and 0.294 median; with 1 deg: 0.185 and 0.314).
+# deg: 0.283 and 0.294 median; with 1 deg: 0.185 and 0.314). The log's own odometry (no
+# corruption; 0.3 deg/m of yaw drift against 0.5) does better with 1 deg: N = 30, seeds 0-11,
+# median 0.18 m against 0.26 with 3 (--set observation.params.prior_yaw_deg=1).
 observation:
   name: likelihood-field
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 4.0, coarse_yaw_steps: 9, sigma: 0.1,
