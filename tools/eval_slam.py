@@ -37,8 +37,9 @@ def overrides(profile: str, seed: int, preset: str, extra: list[str]) -> list[st
 
 def filter_resolution(profile: str, extra: list[str]) -> float:
     """The map resolution the filter's config (with the user's overrides) runs at."""
-    cfg, _ = cfgmod.load_config(FILTER_CONFIG.get(profile, "default"), overrides(profile, 0, "tiny", extra))
-    return float(cfg.mapper.params.get("resolution", 0.25))
+    cfg, src = cfgmod.load_config(FILTER_CONFIG.get(profile, "default"), overrides(profile, 0, "tiny", extra))
+    cfg = cfgmod.resolve(cfg, load_plugins().registry, src)  # the mapper's own default if unset
+    return float(cfg.mapper.params["resolution"])
 
 
 def one(config: str, profile: str, seed: int, preset: str, particles: int | None, extra: list[str]):

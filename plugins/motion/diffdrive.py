@@ -79,6 +79,7 @@ from pydantic import Field
 
 from pfslam.components import Component, Params
 from pfslam.errors import DataError
+from pfslam.evaluation import relative_poses
 from pfslam.types import NS_PER_S, Sequence, wrap_angle
 
 # --------------------------------------------------------------------------- shared helpers
@@ -233,12 +234,11 @@ class DiffDriveFog(Component):
         driven, self._driven = self._driven, 0.0
         if self.scale.shape[0] != before.shape[0]:
             return  # no calibration drawn yet (or off)
+        move = relative_poses(before, after)  # along, across the heading; yaw
         if p.scale_adapt_distance > 0.0 and driven != 0.0:
-            c, s = np.cos(before[:, 2]), np.sin(before[:, 2])
-            along = c * (after[:, 0] - before[:, 0]) + s * (after[:, 1] - before[:, 1])
-            self.scale += np.sign(driven) * along / p.scale_adapt_distance
+            self.scale += np.sign(driven) * move[:, 0] / p.scale_adapt_distance
         if p.bias_adapt_time > 0.0:
-            self.bias -= wrap_angle(after[:, 2] - before[:, 2]) / p.bias_adapt_time
+            self.bias -= move[:, 2] / p.bias_adapt_time
 
     def state_dict(self) -> dict[str, Any]:
         return {"scale": self.scale.copy(), "bias": self.bias.copy(), "driven": self._driven}

@@ -33,6 +33,7 @@ from pydantic import Field
 
 from pfslam.components import Component, Params
 from pfslam.errors import DataError
+from pfslam.evaluation import relative_poses
 from pfslam.plugins.motion.diffdrive import source_of, usable_samples
 from pfslam.types import Sequence, Trajectory, wrap_angle
 
@@ -126,12 +127,11 @@ class OdometryMotion(Component):
         driven, self._driven = self._driven, 0.0
         if self.drift.shape[0] != before.shape[0] or driven == 0.0:
             return
+        move = relative_poses(before, after)  # along, across the heading; yaw
         if p.drift_adapt_distance > 0.0:
-            self.drift -= wrap_angle(after[:, 2] - before[:, 2]) / p.drift_adapt_distance
+            self.drift -= move[:, 2] / p.drift_adapt_distance
         if p.scale_adapt_distance > 0.0:
-            c, s = np.cos(before[:, 2]), np.sin(before[:, 2])
-            along = c * (after[:, 0] - before[:, 0]) + s * (after[:, 1] - before[:, 1])
-            self.scale += np.sign(driven) * along / p.scale_adapt_distance
+            self.scale += np.sign(driven) * move[:, 0] / p.scale_adapt_distance
 
     def state_dict(self) -> dict[str, Any]:
         return {"drift": self.drift.copy(), "scale": self.scale.copy(), "driven": self._driven}
