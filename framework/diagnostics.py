@@ -26,9 +26,9 @@ import numpy as np
 
 from pfslam import config as cfgmod
 from pfslam.errors import PfslamError
-from pfslam.evaluation import relative_poses
+from pfslam.se2 import relative_poses
 from pfslam.manager import Plugins
-from pfslam.runner import build_components, scan_projector
+from pfslam.filter import build_components, scan_projector
 from pfslam.types import Trajectory
 
 AXES = ("forward_m", "left_m", "yaw_deg")

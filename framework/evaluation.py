@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from pfslam.errors import DataError
-from pfslam.types import NS_PER_S, Trajectory, wrap_angle
+from pfslam.se2 import relative_poses, wrap_angle
+from pfslam.types import NS_PER_S, Trajectory
 
 DEFAULT_MAX_DT_NS = 10_000_000  # evo's --t_max_diff default, 0.01 s
 RPE_UNITS = ("m", "s", "frames")
@@ -204,22 +205,6 @@ def rpe_pairs(poses: np.ndarray, t: np.ndarray, delta: float, unit: str) -> np.n
                 ids_l.append(max(j, ids_l[-1] + 1))
         ids = np.asarray(ids_l, dtype=np.int64)
     return np.stack([ids[:-1], ids[1:]], axis=1) if ids.shape[0] > 1 else np.zeros((0, 2), np.int64)
-
-
-def compose_poses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(K, 3)`` poses ``a b``: the ``(K, 3)`` poses ``b``, given in the frames of the ``(K, 3)``
-    poses ``a``, in the frame ``a`` is given in. The inverse of :func:`relative_poses`:
-    ``compose_poses(a, relative_poses(a, b)) == b`` (yaw wrapped)."""
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    return np.stack([a[:, 0] + c * b[:, 0] - s * b[:, 1], a[:, 1] + s * b[:, 0] + c * b[:, 1],
-                     wrap_angle(a[:, 2] + b[:, 2])], axis=1)
-
-
-def relative_poses(frm: np.ndarray, to: np.ndarray) -> np.ndarray:
-    """``(K, 3)`` poses ``to`` in the frames of the ``(K, 3)`` poses ``frm``: ``frm^-1 to``."""
-    c, s = np.cos(frm[:, 2]), np.sin(frm[:, 2])
-    dx, dy = to[:, 0] - frm[:, 0], to[:, 1] - frm[:, 1]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(to[:, 2] - frm[:, 2])], axis=1)
 
 
 def _relative(poses: np.ndarray, pairs: np.ndarray) -> np.ndarray:

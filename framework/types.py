@@ -16,15 +16,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from pfslam.se2 import wrap_angle
+
 NS_PER_S = 1_000_000_000
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -355,3 +353,25 @@ class StereoResult:
     valid_fraction: float = 0.0
     camera_from_rectified: np.ndarray | None = None  # (3,3): raw-left <- rectified-left rotation
     in_world: bool = False  # points already in the world frame (stage_finish's world_from_camera)
+
+
+# --------------------------------------------------------------------------- run lifecycle
+
+
+@dataclass
+class RunInfo:
+    config: Any  # the resolved pfslam.config.RunConfig
+    run_dir: Path | None
+    sequence: Sequence
+    n_scans: int
+    start_scan: int = 0
+
+
+@dataclass
+class StepInfo:
+    k: int
+    n_scans: int
+    t: int
+    pose: np.ndarray
+    neff: float
+    resampled: bool

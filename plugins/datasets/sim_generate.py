@@ -34,13 +34,13 @@ from pfslam.plugins.datasets import kaist_format as kf
 from pfslam.plugins.datasets import sim_calib, sim_paint, sim_route, sim_sensors
 from pfslam.plugins.datasets.sim_render import Scene, StereoRenderer, lidar_ranges
 from pfslam.plugins.datasets.sim_world import World, WorldSpec, build_world
+from pfslam.se2 import wrap_angle
 from pfslam.types import (
     EncoderStream,
     FogStream,
     GridGeometry,
     LidarStream,
     Trajectory,
-    wrap_angle,
 )
 
 SIM_VERSION = "2"

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pfslam.types import wrap_angle
+from pfslam.se2 import wrap_angle
 
 
 @dataclass

@@ -42,7 +42,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from pfslam.components import Component, Mapper, Params as _Params
-from pfslam.evaluation import compose_poses, relative_poses
+from pfslam.se2 import compose_poses, relative_poses
 from pfslam.types import MapView, Scan
 
 from pfslam.plugins.loopclosure.graph import Edges, chi2, optimize

@@ -79,8 +79,8 @@ from pydantic import Field
 
 from pfslam.components import Component, Params
 from pfslam.errors import DataError
-from pfslam.evaluation import relative_poses
-from pfslam.types import NS_PER_S, Sequence, wrap_angle
+from pfslam.se2 import relative_poses, wrap_angle
+from pfslam.types import NS_PER_S, Sequence
 
 # --------------------------------------------------------------------------- shared helpers
 

@@ -33,9 +33,9 @@ from pydantic import Field
 
 from pfslam.components import Component, Params
 from pfslam.errors import DataError
-from pfslam.evaluation import relative_poses
+from pfslam.se2 import relative_poses, wrap_angle
 from pfslam.plugins.motion.diffdrive import source_of, usable_samples
-from pfslam.types import Sequence, Trajectory, wrap_angle
+from pfslam.types import Sequence, Trajectory
 
 
 def odometry_increments(poses: np.ndarray, min_translation: float = 0.0,

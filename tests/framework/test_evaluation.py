@@ -260,15 +260,3 @@ def test_plot_trajectories_png(tmp_path):
     assert np.all(only_est == ev._REF_RGB, axis=2).sum() == 0
     rows, cols = np.nonzero(np.all(only_est[60:] == ev._EST_RGB, axis=2))  # below the legend
     assert np.corrcoef(rows, cols)[0, 1] < -0.9
-
-
-def test_compose_poses_inverts_relative_poses():
-    rng = np.random.default_rng(4)
-    a = np.column_stack([rng.normal(0, 10, (50, 2)), rng.uniform(-np.pi, np.pi, 50)])
-    b = np.column_stack([rng.normal(0, 10, (50, 2)), rng.uniform(-np.pi, np.pi, 50)])
-    back = ev.compose_poses(a, ev.relative_poses(a, b))
-    assert np.allclose(back[:, :2], b[:, :2], atol=1e-9)
-    assert np.allclose(np.angle(np.exp(1j * (back[:, 2] - b[:, 2]))), 0.0, atol=1e-12)
-    # a step of 1 m ahead from a pose facing +y lands 1 m up
-    assert np.allclose(ev.compose_poses(np.array([[1.0, 2.0, np.pi / 2]]), np.array([[1.0, 0.0, 0.0]])),
-                       [[1.0, 3.0, np.pi / 2]])

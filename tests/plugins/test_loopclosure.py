@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from pfslam.evaluation import compose_poses as compose
-from pfslam.evaluation import relative_poses
+from pfslam.se2 import compose_poses as compose
+from pfslam.se2 import relative_poses
 from pfslam.geometry import ScanProjector
 from pfslam.manager import load_plugins
 from pfslam.plugins.loopclosure import graph
 from pfslam.plugins.loopclosure.posegraph import (constraint_shape, correct, path_distance,
                                                   select_keyframes)
 from pfslam.testing import box_sequence
-from pfslam.types import wrap_angle
+from pfslam.se2 import wrap_angle
 
 REG = load_plugins(autoload=False).registry
 

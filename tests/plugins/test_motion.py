@@ -8,6 +8,7 @@ import pytest
 from pfslam.errors import ConfigError, DataError
 from pfslam.plugins.motion.diffdrive import DiffDriveFog
 from pfslam.plugins.motion.odometry import OdometryMotion, odometry_increments
+from pfslam.se2 import wrap_angle
 from pfslam.types import (
     Calibration,
     EncoderModel,
@@ -18,7 +19,6 @@ from pfslam.types import (
     LidarStream,
     OdometryStream,
     Sequence,
-    wrap_angle,
 )
 
 T0 = 1_544_590_000_000_000_000
@@ -280,13 +280,13 @@ def box_run(hook: str, record) -> tuple:
 
     from pfslam import config as cfgmod
     from pfslam.manager import load_plugins
-    from pfslam.runner import Filter, _Components, build_components
+    from pfslam.filter import Components, Filter, build_components
 
     from ..framework.helpers import BOX_CONFIG, box_plugin
 
     cfg = cfgmod.RunConfig.model_validate(yaml.safe_load(BOX_CONFIG))
     plugins = load_plugins(autoload=False, extra=[box_plugin()])
-    comps = _Components(**build_components(cfg, plugins, "<test>"))
+    comps = Components(**build_components(cfg, plugins, "<test>"))
     setattr(comps.motion, hook, record)
     filt = Filter(cfg, comps, comps.dataset.load())
     while filt.k < filt.n:
