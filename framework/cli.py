@@ -296,7 +296,8 @@ def cmd_texture(
     from pfslam import config as cfgmod
     from pfslam import results
     from pfslam.manager import load_plugins
-    from pfslam.runner import build_components, load_run, run
+    from pfslam.filter import build_components
+    from pfslam.runner import load_run, run
 
     plugins = load_plugins()
     if trajectory is not None:
@@ -432,7 +433,7 @@ def cmd_validate(
     from pfslam import config as cfgmod
     from pfslam.components import ROLES
     from pfslam.manager import load_plugins
-    from pfslam.runner import build_components
+    from pfslam.filter import build_components
 
     plugins = load_plugins()
     cfg, source = cfgmod.load_config(config, list(set_ or []))

@@ -182,10 +182,53 @@ def validate_structure(data: dict[str, Any], source: str) -> RunConfig:
         raise ConfigError(format_validation_error(e, "", source)) from None
 
 
+def merge_config(base: dict[str, Any], child: dict[str, Any]) -> dict[str, Any]:
+    """``child`` laid over ``base``: mappings merge key by key, anything else is replaced.
+
+    A component block whose ``name`` differs from the base's replaces the base's block whole:
+    the params of one component mean nothing to another.
+    """
+    out = dict(base)
+    for key, value in child.items():
+        old = out.get(key)
+        if isinstance(value, dict) and isinstance(old, dict):
+            if key in COMPONENT_KEYS and "name" in value and value["name"] != old.get("name"):
+                out[key] = value
+            else:
+                out[key] = merge_config(old, value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_config_data(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A config file's mapping with its ``extends:`` chain resolved (the parent first).
+
+    ``extends`` names a shipped config (``default``) or a path relative to the file's folder.
+    """
+    data = read_yaml(path)
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str) or not parent.strip():
+        raise ConfigError(f"{path}: extends: expected the name or path of a config, got {parent!r}")
+    here = path.resolve()
+    local = [c for c in (path.parent / parent, path.parent / f"{parent}.yaml") if c.is_file()]
+    try:
+        target = local[0] if local else find_config(parent)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: extends: {e}") from None
+    if target.resolve() in _chain + (here,):
+        cycle = " -> ".join(str(c) for c in _chain + (here, target.resolve()))
+        raise ConfigError(f"{path}: extends: a cycle: {cycle}")
+    return merge_config(read_config_data(target, _chain + (here,)), data)
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> tuple[RunConfig, str]:
-    """Load a config file (default: configs/default.yaml) with overrides; structure only."""
+    """Load a config file (default: configs/default.yaml) with its ``extends`` chain and
+    overrides; structure only."""
     p = default_config_path() if path is None else find_config(path)
-    data = apply_overrides(read_yaml(p), list(overrides or []))
+    data = apply_overrides(read_config_data(p), list(overrides or []))
     return validate_structure(data, str(p)), str(p)
 
 

@@ -18,7 +18,7 @@ if TYPE_CHECKING:  # pragma: no cover
     import typer
 
     from pfslam.registry import Registry
-    from pfslam.runner import RunInfo, StepInfo
+    from pfslam.types import RunInfo, StepInfo
 
 PROJECT = "pfslam"
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import pickle
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,32 +20,11 @@ import numpy as np
 from pfslam import config as cfgmod
 from pfslam import results
 from pfslam.errors import ConfigError, PfslamError, PluginError, RunInterrupted
-from pfslam.geometry import ScanProjector
+from pfslam.filter import Components, Filter, build_components, component_rngs, plugin_of
 from pfslam.manager import Plugins, load_plugins
-from pfslam.types import NS_PER_S, Calibration, OccupancyGrid, ParticleSet, Sequence, Trajectory
-
-STAGES = ("predict", "project", "correlate", "resample", "map", "bookkeeping")
+from pfslam.types import NS_PER_S, OccupancyGrid, RunInfo, Sequence, StepInfo, Trajectory
 CHECKPOINT = "checkpoint.pkl"
 FILTER_TRAJECTORY = "trajectory_filter.tum"  # before loop closure (written only with one)
-
-
-@dataclass
-class RunInfo:
-    config: cfgmod.RunConfig
-    run_dir: Path | None
-    sequence: Sequence
-    n_scans: int
-    start_scan: int = 0
-
-
-@dataclass
-class StepInfo:
-    k: int
-    n_scans: int
-    t: int
-    pose: np.ndarray
-    neff: float
-    resampled: bool
 
 
 @dataclass
@@ -58,203 +37,6 @@ class RunResult:
     config: cfgmod.RunConfig
     # the filter's own trajectory when a loop closure corrected ``trajectory`` (else None)
     filter_trajectory: Trajectory | None = None
-
-
-@dataclass
-class _Components:
-    dataset: Any
-    motion: Any
-    observation: Any
-    resampler: Any
-    mapper: Any
-    loop_closure: Any
-
-
-# (a new role goes last: the generators of the others stay what they were)
-_ROLE_ORDER = ("dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture",
-               "loop_closure")
-
-
-def component_rngs(seed: int) -> dict[str, np.random.Generator]:
-    """One independent generator per role, derived from the run's seed (stable across versions)."""
-    children = np.random.SeedSequence(seed).spawn(len(_ROLE_ORDER))
-    return {role: np.random.default_rng(s) for role, s in zip(_ROLE_ORDER, children)}
-
-
-def build_components(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
-                     roles: tuple[str, ...] = ("dataset", "motion", "observation", "resampler", "mapper",
-                                               "loop_closure"),
-                     ) -> dict[str, Any]:
-    rngs = component_rngs(cfg.seed)
-    out = {}
-    for role in roles:
-        out[role] = plugins.registry.build(role, getattr(cfg, role), rngs[role],
-                                           key=f"{role}.params", source=source)
-    return out
-
-
-def scan_projector(cfg: cfgmod.RunConfig, calibration: Calibration) -> ScanProjector:
-    """The scan filter of ``cfg.scan`` for a sequence's calibration (what the filter loop uses)."""
-    s = cfg.scan
-    return ScanProjector(calibration, min_range=s.min_range, max_range=s.max_range,
-                         z_min=s.z_min, z_max=s.z_max, free_range=s.free_range,
-                         beam_stride=s.beam_stride, observe_margin=s.observe_margin,
-                         edge_jump=s.edge_jump)
-
-
-def _plugin_of(obj: Any) -> str:
-    return getattr(obj, "_pfslam_plugin", type(obj).__module__)
-
-
-def weighted_mean_pose(poses: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Weighted mean of (x, y) and circular mean of yaw."""
-    x = float(np.dot(w, poses[:, 0]))
-    y = float(np.dot(w, poses[:, 1]))
-    yaw = float(np.arctan2(np.dot(w, np.sin(poses[:, 2])), np.dot(w, np.cos(poses[:, 2]))))
-    return np.array([x, y, yaw])
-
-
-def _check_finite(arr: np.ndarray, what: str, component: Any, role: str, k: int) -> None:
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.count_nonzero(~np.isfinite(arr)))
-        raise PluginError(
-            f"{role} {getattr(component, 'name', '?')!r} (plugin {_plugin_of(component)!r}) produced "
-            f"{bad} non-finite {what} at scan {k}"
-        )
-
-
-def _initial_pose(seq: Sequence, t0: int) -> np.ndarray:
-    ref = seq.reference
-    if ref is not None and len(ref) > 0:
-        return ref.interpolate(np.array([t0]))[0]
-    return np.zeros(3)
-
-
-class Filter:
-    """The state of one run and its step; separate from I/O so it can be checkpointed."""
-
-    def __init__(self, cfg: cfgmod.RunConfig, comps: _Components, seq: Sequence):
-        self.cfg = cfg
-        self.c = comps
-        self.seq = seq
-        lidar = seq.lidar
-        n = len(lidar.t) if cfg.max_scans is None else min(len(lidar.t), cfg.max_scans)
-        if n == 0:
-            raise PfslamError(f"{seq.name}: the data set has no lidar scans")
-        self.n = n
-        self.times = np.ascontiguousarray(lidar.t[:n])
-        self.project = scan_projector(cfg, seq.calibration)
-        comps.motion.bind(seq, self.times)
-        self.particles = ParticleSet.at(_initial_pose(seq, int(self.times[0])), cfg.particles)
-        self.traj = np.zeros((n, 3))
-        self.k = 0  # next scan to process
-        self.stage_s = dict.fromkeys(STAGES, 0.0)
-        self.resamples = 0
-        self.updates = 0
-        self.neff_sum = 0.0
-        self.last_step_s = 0.0
-        # a model that declares it does not weigh (the `none` model of dead reckoning) is skipped
-        self.weighs = bool(getattr(comps.observation, "weights_particles", True))
-
-    # ------------------------------------------------------------------ one scan
-    def step(self) -> StepInfo:
-        k = self.k
-        c = self.c
-        p = self.particles
-        t0 = time.perf_counter()
-        if k > 0:
-            c.motion.predict(p.poses, k)
-            _check_finite(p.poses, "poses", c.motion, "motion", k)
-        t1 = time.perf_counter()
-        scan = self.project(int(self.times[k]), self.seq.lidar.ranges[k])
-        t2 = time.perf_counter()
-        resampled = False
-        obs_scan = scan.for_observation() if self.weighs else scan
-        if self.weighs and k % self.cfg.update_every == 0 and obs_scan.points.shape[0] > 0:
-            view = c.mapper.view()
-            if not view.empty:
-                follow = getattr(c.motion, "corrected", None)
-                before = p.poses.copy() if follow is not None else None
-                c.observation.update(p.poses, p.log_weights, obs_scan, view)
-                _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
-                _check_finite(p.poses, "poses", c.observation, "observation", k)
-                if follow is not None:
-                    follow(before, p.poses)
-                p.normalize()
-                self.updates += 1
-        t3 = time.perf_counter()
-        w = p.weights()
-        neff = float(1.0 / np.dot(w, w))
-        self.neff_sum += neff
-        # the pose that builds the map: the most likely particle (chosen before resampling
-        # equalizes the weights) or the weighted mean of the particles
-        if self.cfg.map_pose == "mean":
-            best = weighted_mean_pose(p.poses, w)
-        else:
-            best = p.poses[int(np.argmax(w))].copy()
-        if len(p) > 1 and c.resampler.should_resample(w):
-            idx = np.asarray(c.resampler.indices(w))
-            if idx.shape != (len(p),) or idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= len(p):
-                raise PluginError(
-                    f"resampler {c.resampler.name!r} (plugin {_plugin_of(c.resampler)!r}) returned "
-                    f"invalid indices at scan {k}: expected {len(p)} ints in [0, {len(p)})"
-                )
-            p.take(idx)
-            # components that keep per-particle state (a motion model's calibration) follow
-            for comp in (c.motion, c.observation):
-                follow = getattr(comp, "resampled", None)
-                if follow is not None:
-                    follow(idx)
-            resampled = True
-            self.resamples += 1
-        t4 = time.perf_counter()
-        c.mapper.update(best, scan)
-        t5 = time.perf_counter()
-        self.traj[k] = best
-        self.k = k + 1
-        self.last_step_s = t5 - t0
-        st = self.stage_s
-        st["predict"] += t1 - t0
-        st["project"] += t2 - t1
-        st["correlate"] += t3 - t2
-        st["resample"] += t4 - t3
-        st["map"] += t5 - t4
-        return StepInfo(k=k, n_scans=self.n, t=int(self.times[k]), pose=best, neff=neff,
-                        resampled=resampled)
-
-    def trajectory(self) -> Trajectory:
-        return Trajectory(t=self.times[: self.k].copy(), poses=self.traj[: self.k].copy())
-
-    # ------------------------------------------------------------------ checkpoints
-    def state(self) -> dict[str, Any]:
-        rngs = {role: getattr(self.c, role).rng.bit_generator.state
-                for role in ("motion", "observation", "resampler", "mapper")
-                if hasattr(getattr(self.c, role), "rng")}
-        return {
-            "version": 1,
-            "k": self.k,
-            "poses": self.particles.poses,
-            "log_weights": self.particles.log_weights,
-            "traj": self.traj[: self.k],
-            "rngs": rngs,
-            "components": {role: getattr(self.c, role).state_dict()
-                           for role in ("motion", "observation", "resampler", "mapper")
-                           if hasattr(getattr(self.c, role), "state_dict")},
-            "counters": {"resamples": self.resamples, "updates": self.updates,
-                         "neff_sum": self.neff_sum, "stage_s": dict(self.stage_s)},
-        }
-
-    def restore(self, st: dict[str, Any]) -> None:
-        self.k = int(st["k"])
-        self.particles = ParticleSet(np.array(st["poses"]), np.array(st["log_weights"]))
-        self.traj[: self.k] = st["traj"]
-        for role, s in st["rngs"].items():
-            getattr(self.c, role).rng.bit_generator.state = s
-        for role, s in st["components"].items():
-            getattr(self.c, role).load_state_dict(s)
-        cnt = st["counters"]
-        self.resamples, self.updates, self.neff_sum = cnt["resamples"], cnt["updates"], cnt["neff_sum"]
-        self.stage_s.update(cnt["stage_s"])
 
 
 def save_checkpoint(run_dir: Path, filt: Filter) -> None:
@@ -328,7 +110,7 @@ def _run(cfg, source, plugins, out_dir, write, resume) -> RunResult:
     filt: Filter | None = None
     try:
         t_start = time.perf_counter()
-        comps = _Components(**build_components(cfg, plugins, source))
+        comps = Components(**build_components(cfg, plugins, source))
         t_load0 = time.perf_counter()
         seq = comps.dataset.load()
         t_load = time.perf_counter() - t_load0
@@ -447,7 +229,7 @@ def close_loops(cfg: cfgmod.RunConfig, filt: Filter, plugins: Plugins, source: s
     poses = np.asarray(poses, dtype=np.float64)
     if poses.shape != raw.poses.shape or not np.all(np.isfinite(poses)):
         raise PluginError(
-            f"loop_closure {getattr(lc, 'name', '?')!r} (plugin {_plugin_of(lc)!r}) returned poses of "
+            f"loop_closure {getattr(lc, 'name', '?')!r} (plugin {plugin_of(lc)!r}) returned poses of "
             f"shape {poses.shape} (finite: {bool(np.all(np.isfinite(poses)))}); expected finite "
             f"{raw.poses.shape}")
     mapper = new_mapper()

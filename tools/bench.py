@@ -393,7 +393,7 @@ class _FallbackSystematic:
 
 def _step_info_cls():
     try:
-        from pfslam.runner import StepInfo
+        from pfslam.types import StepInfo
     except Exception:
         return None
     return StepInfo

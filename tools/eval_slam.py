@@ -17,7 +17,6 @@ trajectory before it. Targets: degraded -- filter ATE <= DR/4 and <= 1.0 m; kais
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 

@@ -28,7 +28,8 @@ import numpy as np
 
 from pfslam import config as cfgmod
 from pfslam.manager import load_plugins
-from pfslam.runner import build_components, run
+from pfslam.filter import build_components
+from pfslam.runner import run
 from pfslam.texturing import _resample_nearest, texture_pass
 
 

@@ -150,7 +150,7 @@ def test_map_pose_mean_runs_and_differs(box_plugins, tmp_path):
 
 
 def test_weighted_mean_pose_wraps_yaw():
-    from pfslam.runner import weighted_mean_pose
+    from pfslam.se2 import weighted_mean_pose
 
     poses = np.array([[0.0, 0.0, np.pi - 0.01], [2.0, 4.0, -np.pi + 0.01]])
     m = weighted_mean_pose(poses, np.array([0.5, 0.5]))
@@ -276,7 +276,7 @@ def test_loop_closure_corrects_the_trajectory_and_keeps_the_filters(box_plugins,
     assert np.allclose(read_tum(d / "trajectory.tum").poses, res.trajectory.poses, atol=1e-5)
     assert m["accuracy"]["ate"]["rmse"] < 0.2 and m["accuracy_filter"]["ate"]["rmse"] < 0.2
     # the map is rebuilt from the corrected poses: the same as mapping them directly
-    from pfslam.runner import scan_projector
+    from pfslam.filter import scan_projector
 
     mapper = box_plugins.registry.build("mapper", cfg.mapper)
     proj = scan_projector(cfg, res.sequence.calibration)
