@@ -297,7 +297,8 @@ def cmd_texture(
     from pfslam import results
     from pfslam.manager import load_plugins
     from pfslam.filter import build_components
-    from pfslam.runner import load_run, run
+    from pfslam.results import load_run
+    from pfslam.runner import run
 
     plugins = load_plugins()
     if trajectory is not None:
@@ -411,11 +412,11 @@ def cmd_plugins(
     from rich.console import Console
     from rich.table import Table
 
-    from pfslam.components import ROLES
+    from pfslam.components import ROLE_NAMES
     from pfslam.manager import load_plugins
 
-    if role is not None and role not in ROLES:
-        raise ConfigError(f"--role {role!r}: expected one of {', '.join(ROLES)}")
+    if role is not None and role not in ROLE_NAMES:
+        raise ConfigError(f"--role {role!r}: expected one of {', '.join(ROLE_NAMES)}")
     plugins = load_plugins()
     t = Table(title="pfslam components")
     for col in ("role", "name", "plugin", "version", "summary"):
@@ -431,14 +432,14 @@ def cmd_validate(
 ) -> None:
     """Check a config: structure, every component's params, and build every component."""
     from pfslam import config as cfgmod
-    from pfslam.components import ROLES
+    from pfslam.components import ROLE_NAMES
     from pfslam.manager import load_plugins
     from pfslam.filter import build_components
 
     plugins = load_plugins()
     cfg, source = cfgmod.load_config(config, list(set_ or []))
     cfg = cfgmod.resolve(cfg, plugins.registry, source)
-    build_components(cfg, plugins, source, roles=ROLES)
+    build_components(cfg, plugins, source, roles=ROLE_NAMES)
     typer.echo(f"{source}: ok")
 
 

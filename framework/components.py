@@ -9,14 +9,21 @@ A component is a class with
 * ``__init__(self, params, *, rng)`` -- built from its params (never from the whole config) and a
   ``numpy.random.Generator`` of its own.
 
-The base classes below give the shared plumbing; a plugin may also satisfy the role's Protocol
-without subclassing them. The numerical methods take and return numpy arrays, vectorized over
-particles.
+Every component subclasses :class:`Component` (or a role's base class derived from it): the
+base carries the optional members of every role with their no-op defaults, so the framework
+calls them without probing for them, and a misspelt override is caught when the class is
+registered. The role's Protocol below is the contract of the required methods. The numerical
+methods take and return numpy arrays, vectorized over particles.
+
+:data:`ROLES` is the one table of roles: the config's component fields, their defaults, the
+order in which the roles' random generators are derived from the seed and which roles' state a
+checkpoint holds all come from it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -32,18 +39,6 @@ from pfslam.types import (
     StereoRig,
 )
 
-ROLES: tuple[str, ...] = (
-    "dataset",
-    "motion",
-    "observation",
-    "resampler",
-    "mapper",
-    "stereo",
-    "texture",
-    "loop_closure",
-)
-
-
 class Params(BaseModel):
     """Base of every component's ``Params``: unknown keys are errors, values are validated."""
 
@@ -51,9 +46,19 @@ class Params(BaseModel):
 
 
 class Component:
+    """Base of every component. The members below the constructor are optional: each role uses
+    the ones the :data:`ROLES` table lists for it, and a component overrides those it needs."""
+
     name: ClassVar[str] = ""
     summary: ClassVar[str] = ""
     Params: ClassVar[type[BaseModel]] = Params
+
+    #: observation: ``False`` marks a model that never weighs (dead reckoning's ``none``): the
+    #: filter then skips the update and counts no weight updates.
+    weights_particles: ClassVar[bool] = True
+    #: loop_closure: ``False`` marks a back end that never changes the trajectory: the runner
+    #: then skips it and keeps the filter's map.
+    closes: ClassVar[bool] = True
 
     def __init__(self, params: BaseModel, *, rng: np.random.Generator):
         self.params = params
@@ -61,10 +66,29 @@ class Component:
 
     # Components with internal state (a map, a counter) override these for checkpoints.
     def state_dict(self) -> dict[str, Any]:
+        """This component's state as arrays, numbers and strings (for checkpoints)."""
         return {}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned."""
         return None
+
+    # motion and observation: per-particle state follows the particles
+    def resampled(self, indices: np.ndarray) -> None:
+        """After resampling: new particle ``i`` is old particle ``indices[i]``."""
+        return None
+
+    # motion: learn a calibration from the observation model's corrections
+    def corrected(self, before: np.ndarray, after: np.ndarray) -> None:
+        """After each observation update: the ``(N, 3)`` poses before and after the observation
+        model refined them (equal where it does not move poses). Only called on a component
+        that overrides it (the filter then keeps a copy of the poses before the update)."""
+        return None
+
+
+def overrides(obj: object, member: str) -> bool:
+    """Whether ``obj``'s class overrides the optional ``member`` of :class:`Component`."""
+    return getattr(type(obj), member) is not getattr(Component, member)
 
 
 # --------------------------------------------------------------------------- dataset
@@ -98,12 +122,9 @@ class MotionModel(Protocol):
     def predict(self, poses: np.ndarray, k: int) -> None:
         """Advance ``(N, 3)`` poses in place by step ``k``, with this model's noise.
 
-        A model that keeps state per particle (e.g. each particle's own wheel scale) may define
-        ``resampled(indices)``: the runner calls it after every resampling (new particle ``i`` is
-        old particle ``indices[i]``), for the motion and the observation model alike. It may
-        also define ``corrected(before, after)``: after each observation update the runner passes
-        the ``(N, 3)`` poses before and after the observation model refined them (equal where it
-        does not move poses), so the model can learn its calibration from the corrections.
+        A model that keeps state per particle (e.g. each particle's own wheel scale) overrides
+        :meth:`Component.resampled`; one that learns its calibration from the scan matcher
+        overrides :meth:`Component.corrected`.
         """
         ...
 
@@ -113,8 +134,7 @@ class MotionModel(Protocol):
 
 @runtime_checkable
 class ObservationModel(Protocol):
-    """``weights_particles: ClassVar[bool] = False`` marks a model that never weighs (the runner
-    then skips it and counts no weight updates)."""
+    """See :attr:`Component.weights_particles` for a model that never weighs."""
 
     name: ClassVar[str]
 
@@ -249,8 +269,7 @@ class TexturePainter(Protocol):
 class LoopCloser(Protocol):
     """Corrects the filter's finished trajectory (a back end), e.g. with loop closures.
 
-    ``closes: ClassVar[bool] = False`` marks a component that never changes the trajectory (the
-    runner then skips it and keeps the filter's map).
+    See :attr:`Component.closes` for a component that never changes the trajectory.
     """
 
     name: ClassVar[str]
@@ -268,13 +287,39 @@ class LoopCloser(Protocol):
         ...
 
 
-PROTOCOLS: dict[str, type] = {
-    "dataset": Dataset,
-    "motion": MotionModel,
-    "observation": ObservationModel,
-    "resampler": Resampler,
-    "mapper": Mapper,
-    "stereo": StereoMatcher,
-    "texture": TexturePainter,
-    "loop_closure": LoopCloser,
-}
+# --------------------------------------------------------------------------- the table of roles
+
+
+@dataclass(frozen=True)
+class Role:
+    """One role: its config key, contract and default component."""
+
+    name: str
+    protocol: type
+    default: str  # the component a config gets when it names none
+    optional: tuple[str, ...] = ()  # optional members of Component that this role uses
+    checkpointed: bool = False  # its state and random generator are part of the filter's state
+
+
+_STATE = ("state_dict", "load_state_dict")
+
+#: Every role, in the order their random generators are derived from the run's seed: a new role
+#: goes last, so that the generators of the others stay what they were.
+ROLES: tuple[Role, ...] = (
+    Role("dataset", Dataset, "sim"),
+    Role("motion", MotionModel, "diffdrive-fog", _STATE + ("resampled", "corrected"), True),
+    Role("observation", ObservationModel, "correlation",
+         _STATE + ("resampled", "weights_particles"), True),
+    Role("resampler", Resampler, "systematic", _STATE, True),
+    Role("mapper", Mapper, "logodds", _STATE, True),
+    Role("stereo", StereoMatcher, "sgbm"),
+    Role("texture", TexturePainter, "ground-painter"),
+    Role("loop_closure", LoopCloser, "none", ("closes",)),
+)
+
+ROLE_NAMES: tuple[str, ...] = tuple(r.name for r in ROLES)
+ROLE: dict[str, Role] = {r.name: r for r in ROLES}
+CHECKPOINTED: tuple[str, ...] = tuple(r.name for r in ROLES if r.checkpointed)
+#: every optional member a role may use (for the registry's check of misspelt overrides)
+OPTIONAL_MEMBERS: tuple[str, ...] = tuple(sorted({m for r in ROLES for m in r.optional}))
+PROTOCOLS: dict[str, type] = {r.name: r.protocol for r in ROLES}

@@ -13,12 +13,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
 from pfslam.errors import ConfigError
 from pfslam.registry import Registry, format_validation_error
 
-COMPONENT_KEYS = ("dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture")
+from pfslam.components import ROLES
+
+#: the config keys that select a component: one per role
+COMPONENT_KEYS: tuple[str, ...] = tuple(r.name for r in ROLES)
 
 
 class _Strict(BaseModel):
@@ -33,15 +36,16 @@ class ComponentSpec(_Strict):
 class ScanSpec(_Strict):
     """How raw lidar ranges become the endpoints that the observation model and mapper use."""
 
-    min_range: float = Field(0.5, ge=0.0, description="ranges below are discarded (m)")
+    min_range: float = Field(1.0, ge=0.0, description="ranges below are discarded (m)")
     max_range: float | None = Field(
         None, gt=0.0, description="ranges above are discarded (m); default: the sensor's max range"
     )
     z_min: float | None = Field(
-        0.3, description="endpoints lower than this in the vehicle frame are ground hits (m)"
+        0.5, description="endpoints lower than this in the vehicle frame are ground hits (m): "
+                         "the KAIST lidar is rolled 142 deg, its beams sweep up and forward"
     )
     z_max: float | None = Field(
-        None, description="endpoints higher than this in the vehicle frame are dropped (m)"
+        30.0, description="endpoints higher than this in the vehicle frame are dropped (m)"
     )
     free_range: float = Field(
         0.0, ge=0.0,
@@ -76,7 +80,7 @@ class CheckpointSpec(_Strict):
     every: int = Field(0, ge=0, description="save the filter state every N scans; 0 disables")
 
 
-class RunConfig(_Strict):
+class _RunSettings(_Strict):
     seed: int = Field(0, description="seed of every random number in the run")
     particles: int = Field(100, ge=1, le=1_000_000, description="number of particles")
     update_every: int = Field(1, ge=1, description="weight update on every k-th scan")
@@ -84,17 +88,33 @@ class RunConfig(_Strict):
     map_pose: Literal["best", "mean"] = Field(
         "best", description="pose that updates the map and the trajectory: the most likely "
                             "particle, or the weighted mean of all particles")
-    dataset: ComponentSpec = ComponentSpec(name="sim", params={"preset": "city-loop"})
-    motion: ComponentSpec = ComponentSpec(name="diffdrive-fog")
-    observation: ComponentSpec = ComponentSpec(name="correlation")
-    resampler: ComponentSpec = ComponentSpec(name="systematic")
-    mapper: ComponentSpec = ComponentSpec(name="logodds")
-    stereo: ComponentSpec = ComponentSpec(name="sgbm")
-    texture: ComponentSpec = ComponentSpec(name="ground-painter")
-    loop_closure: ComponentSpec = ComponentSpec(name="none")
+
+
+class _RunTail(_Strict):
     scan: ScanSpec = ScanSpec()
     output: OutputSpec = OutputSpec()
     checkpoint: CheckpointSpec = CheckpointSpec()
+
+
+class _RunBase(_Strict):
+    def component(self, role: str) -> ComponentSpec:
+        """The config block of ``role`` (one of the roles table's names)."""
+        return getattr(self, role)
+
+
+def _run_fields() -> dict[str, Any]:
+    out: dict[str, Any] = {n: (f.annotation, f) for n, f in _RunSettings.model_fields.items()}
+    for role in ROLES:
+        out[role.name] = (ComponentSpec, Field(
+            default_factory=lambda r=role: ComponentSpec(name=r.default),
+            description=f"the {role.name} component: its name and params"))
+    out.update({n: (f.annotation, f) for n, f in _RunTail.model_fields.items()})
+    return out
+
+
+#: The run configuration: the run's settings, one component block per role of the roles table
+#: (in its order), then how scans are filtered, outputs and checkpoints.
+RunConfig = create_model("RunConfig", __base__=_RunBase, __module__=__name__, **_run_fields())
 
 
 # --------------------------------------------------------------------------- loading
@@ -242,7 +262,7 @@ def resolve(cfg: RunConfig, registry: Registry, source: str) -> RunConfig:
     """Second step: every component's params validated and filled with their defaults."""
     out = cfg.model_copy(deep=True)
     for key in COMPONENT_KEYS:
-        spec: ComponentSpec = getattr(out, key)
+        spec: ComponentSpec = out.component(key)
         params = registry.params(key, spec.name, spec.params, key=f"{key}.params", source=source)
         spec.params = params.model_dump(mode="json")
     return out

@@ -7,12 +7,13 @@ does no I/O, so that a run can checkpoint it and a benchmark can drive it exactl
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
 from pfslam import config as cfgmod
+from pfslam.components import CHECKPOINTED, ROLE_NAMES, Component, overrides
 from pfslam.errors import PfslamError, PluginError
 from pfslam.geometry import ScanProjector
 from pfslam.manager import Plugins
@@ -24,35 +25,34 @@ STAGES = ("predict", "project", "correlate", "resample", "map", "bookkeeping")
 
 @dataclass
 class Components:
-    dataset: Any
-    motion: Any
-    observation: Any
-    resampler: Any
-    mapper: Any
-    loop_closure: Any
+    """The components of the roles a run's filter uses, built from the config."""
+
+    dataset: Component
+    motion: Component
+    observation: Component
+    resampler: Component
+    mapper: Component
+    loop_closure: Component
 
 
-# (a new role goes last: the generators of the others stay what they were)
-_ROLE_ORDER = ("dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture",
-               "loop_closure")
+#: the roles a run builds (stereo and texture are built by the texture pass)
+RUN_ROLES: tuple[str, ...] = tuple(f.name for f in fields(Components))
 
 
 def component_rngs(seed: int) -> dict[str, np.random.Generator]:
-    """One independent generator per role, derived from the run's seed (stable across versions)."""
-    children = np.random.SeedSequence(seed).spawn(len(_ROLE_ORDER))
-    return {role: np.random.default_rng(s) for role, s in zip(_ROLE_ORDER, children)}
+    """One independent generator per role, derived from the run's seed in the order of the roles
+    table (stable across versions: a new role goes last)."""
+    children = np.random.SeedSequence(seed).spawn(len(ROLE_NAMES))
+    return {role: np.random.default_rng(s) for role, s in zip(ROLE_NAMES, children)}
 
 
 def build_components(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
-                     roles: tuple[str, ...] = ("dataset", "motion", "observation", "resampler", "mapper",
-                                               "loop_closure"),
-                     ) -> dict[str, Any]:
+                     roles: tuple[str, ...] = RUN_ROLES) -> dict[str, Any]:
+    """Each of ``roles`` built from its config block with its own generator."""
     rngs = component_rngs(cfg.seed)
-    out = {}
-    for role in roles:
-        out[role] = plugins.registry.build(role, getattr(cfg, role), rngs[role],
-                                           key=f"{role}.params", source=source)
-    return out
+    return {role: plugins.registry.build(role, cfg.component(role), rngs[role],
+                                         key=f"{role}.params", source=source)
+            for role in roles}
 
 
 def scan_projector(cfg: cfgmod.RunConfig, calibration: Calibration) -> ScanProjector:
@@ -108,7 +108,9 @@ class Filter:
         self.neff_sum = 0.0
         self.last_step_s = 0.0
         # a model that declares it does not weigh (the `none` model of dead reckoning) is skipped
-        self.weighs = bool(getattr(comps.observation, "weights_particles", True))
+        self.weighs = bool(comps.observation.weights_particles)
+        # the poses before the update are kept only for a motion model that learns from them
+        self.follows = overrides(comps.motion, "corrected")
 
     # ------------------------------------------------------------------ one scan
     def step(self) -> StepInfo:
@@ -127,13 +129,12 @@ class Filter:
         if self.weighs and k % self.cfg.update_every == 0 and obs_scan.points.shape[0] > 0:
             view = c.mapper.view()
             if not view.empty:
-                follow = getattr(c.motion, "corrected", None)
-                before = p.poses.copy() if follow is not None else None
+                before = p.poses.copy() if self.follows else None
                 c.observation.update(p.poses, p.log_weights, obs_scan, view)
                 _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
                 _check_finite(p.poses, "poses", c.observation, "observation", k)
-                if follow is not None:
-                    follow(before, p.poses)
+                if before is not None:
+                    c.motion.corrected(before, p.poses)
                 p.normalize()
                 self.updates += 1
         t3 = time.perf_counter()
@@ -155,10 +156,8 @@ class Filter:
                 )
             p.take(idx)
             # components that keep per-particle state (a motion model's calibration) follow
-            for comp in (c.motion, c.observation):
-                follow = getattr(comp, "resampled", None)
-                if follow is not None:
-                    follow(idx)
+            c.motion.resampled(idx)
+            c.observation.resampled(idx)
             resampled = True
             self.resamples += 1
         t4 = time.perf_counter()
@@ -181,9 +180,8 @@ class Filter:
 
     # ------------------------------------------------------------------ checkpoints
     def state(self) -> dict[str, Any]:
-        rngs = {role: getattr(self.c, role).rng.bit_generator.state
-                for role in ("motion", "observation", "resampler", "mapper")
-                if hasattr(getattr(self.c, role), "rng")}
+        comps = {role: getattr(self.c, role) for role in CHECKPOINTED}
+        rngs = {role: comp.rng.bit_generator.state for role, comp in comps.items()}
         return {
             "version": 1,
             "k": self.k,
@@ -191,9 +189,7 @@ class Filter:
             "log_weights": self.particles.log_weights,
             "traj": self.traj[: self.k],
             "rngs": rngs,
-            "components": {role: getattr(self.c, role).state_dict()
-                           for role in ("motion", "observation", "resampler", "mapper")
-                           if hasattr(getattr(self.c, role), "state_dict")},
+            "components": {role: comp.state_dict() for role, comp in comps.items()},
             "counters": {"resamples": self.resamples, "updates": self.updates,
                          "neff_sum": self.neff_sum, "stage_s": dict(self.stage_s)},
         }

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import re
 from dataclasses import dataclass
 from typing import Any, Iterator
@@ -9,7 +10,7 @@ from typing import Any, Iterator
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from pfslam.components import PROTOCOLS, ROLES
+from pfslam.components import OPTIONAL_MEMBERS, PROTOCOLS, ROLE_NAMES, Component
 from pfslam.errors import ConfigError, PluginError
 
 
@@ -49,9 +50,28 @@ def format_validation_error(err: ValidationError, prefix: str, source: str | Non
     return "\n".join(lines)
 
 
+# the required methods of every role's contract (never mistaken for a misspelt optional one)
+_REQUIRED = {m for proto in PROTOCOLS.values() for m in vars(proto) if not m.startswith("_")}
+
+
+def _check_overrides(cls: type, role: str, plugin: str) -> None:
+    """A public member whose name is one letter or two off an optional member of Component is a
+    misspelt override (``corected``): the framework would never call it. Refuse it by name."""
+    base = set(dir(Component)) | _REQUIRED
+    for member in vars(cls):
+        if member.startswith("_") or member in base:
+            continue
+        close = difflib.get_close_matches(member, OPTIONAL_MEMBERS, n=1, cutoff=0.85)
+        if close:
+            raise PluginError(
+                f"plugin {plugin!r}: {role} {getattr(cls, 'name', cls.__name__)!r} defines "
+                f"{member!r}, which the framework never calls; did you mean {close[0]!r}?"
+            )
+
+
 class Registry:
     def __init__(self) -> None:
-        self._entries: dict[str, dict[str, Entry]] = {role: {} for role in ROLES}
+        self._entries: dict[str, dict[str, Entry]] = {role: {} for role in ROLE_NAMES}
         self._current_plugin = "<unknown>"
         self._current_version = ""
 
@@ -65,6 +85,13 @@ class Registry:
                 f"plugin {self._current_plugin!r} registers {getattr(cls, '__name__', cls)!r} "
                 f"under unknown role {role!r}; roles are: {', '.join(self._entries)}"
             )
+        if not (isinstance(cls, type) and issubclass(cls, Component)):
+            raise PluginError(
+                f"plugin {self._current_plugin!r} registers {getattr(cls, '__name__', cls)!r} as a "
+                f"{role}, but it does not subclass pfslam.components.Component (the base that "
+                "supplies every role's optional members)"
+            )
+        _check_overrides(cls, role, self._current_plugin)
         name = getattr(cls, "name", "")
         if not isinstance(name, str) or not name:
             raise PluginError(
@@ -94,7 +121,7 @@ class Registry:
         return sorted(self._entries[role])
 
     def entries(self, role: str | None = None) -> Iterator[Entry]:
-        for r in ROLES if role is None else (role,):
+        for r in ROLE_NAMES if role is None else (role,):
             for name in sorted(self._entries[r]):
                 yield self._entries[r][name]
 

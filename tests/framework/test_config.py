@@ -122,3 +122,39 @@ def test_component_param_errors_name_file_and_key(plugins, tmp_path):
     cfg, source = cfgmod.load_config(p)
     with pytest.raises(ConfigError, match=rf"^{p}: motion.name: unknown name 'diffdrive-fgo'; available: .*diffdrive-fog"):
         cfgmod.resolve(cfg, plugins.registry, source)
+
+
+# --------------------------------------------------------------------------- extends
+
+
+def test_extends_merges_mappings_and_replaces_a_renamed_component(tmp_path):
+    (tmp_path / "base.yaml").write_text(
+        "particles: 50\nmotion: {name: diffdrive-fog, params: {sigma_v: 0.3, sigma_w: 0.1}}\n"
+        "observation: {name: correlation, params: {search_xy: 2}}\nscan: {min_range: 2.0}\n")
+    child = write(tmp_path, "extends: base\nmotion: {params: {sigma_w: 0.2}}\n"
+                            "observation: {name: likelihood-field, params: {sigma: 0.2}}\n"
+                            "scan: {max_range: 20.0}\n")
+    cfg, _ = cfgmod.load_config(child)
+    assert cfg.particles == 50
+    assert cfg.motion.params == {"sigma_v": 0.3, "sigma_w": 0.2}
+    assert cfg.observation.name == "likelihood-field" and cfg.observation.params == {"sigma": 0.2}
+    assert cfg.scan.min_range == 2.0 and cfg.scan.max_range == 20.0
+
+
+def test_extends_a_shipped_config_by_name(tmp_path):
+    cfg, _ = cfgmod.load_config(write(tmp_path, "extends: default\nparticles: 7\n"))
+    base, _ = cfgmod.load_config("default")
+    assert cfg.particles == 7
+    assert cfg.model_dump(exclude={"particles"}) == base.model_dump(exclude={"particles"})
+
+
+def test_extends_errors_name_the_file(tmp_path):
+    with pytest.raises(ConfigError, match=r"c.yaml: extends: no-such: no such config file"):
+        cfgmod.load_config(write(tmp_path, "extends: no-such\n"))
+    with pytest.raises(ConfigError, match=r"c.yaml: extends: expected the name or path"):
+        cfgmod.load_config(write(tmp_path, "extends: [a, b]\n"))
+    (tmp_path / "a.yaml").write_text("extends: b\n")
+    (tmp_path / "b.yaml").write_text("extends: a\n")
+    with pytest.raises(ConfigError, match=r"extends: a cycle"):
+        cfgmod.load_config(tmp_path / "a.yaml")
+

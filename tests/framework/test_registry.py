@@ -154,3 +154,47 @@ def test_registration_order_is_builtins_then_extra():
 
     load_plugins(autoload=False, builtins=(), extra=[mk("a"), mk("b"), mk("c")])
     assert seen == ["a", "b", "c"]
+
+
+def test_component_must_subclass_component():
+    class Bare:
+        name = "bare"
+
+        class Params(Params):
+            pass
+
+        def should_resample(self, weights):
+            return False
+
+        def indices(self, weights):
+            return np.arange(weights.shape[0])
+
+    with pytest.raises(PluginError, match=r"'Bare' as a resampler, but it does not subclass "
+                                          r"pfslam.components.Component"):
+        load_plugins(autoload=False, builtins=(), extra=[plugin_module("t", Bare)])
+
+
+@pytest.mark.parametrize("typo, meant", [("resampeld", "resampled"), ("corected", "corrected"),
+                                         ("state_dic", "state_dict")])
+def test_misspelt_optional_member_is_refused(typo, meant):
+    cls = type("Typo", (Dummy,), {"name": "typo", typo: lambda self, *a: None})
+    with pytest.raises(PluginError, match=rf"defines '{typo}', which the framework never calls; "
+                                          rf"did you mean '{meant}'\?"):
+        load_plugins(autoload=False, builtins=(), extra=[plugin_module("t", cls)])
+
+
+def test_optional_members_have_no_op_defaults():
+    d = Dummy(Dummy.Params(), rng=np.random.default_rng(0))
+    assert d.resampled(np.arange(3)) is None and d.corrected(np.zeros((3, 3)), np.zeros((3, 3))) is None
+    assert d.state_dict() == {} and d.weights_particles and d.closes
+
+    class Learner(Dummy):
+        name = "learner"
+
+        def corrected(self, before, after):
+            pass
+
+    from pfslam.components import overrides
+
+    assert overrides(Learner(Dummy.Params(), rng=np.random.default_rng(0)), "corrected")
+    assert not overrides(d, "corrected")
