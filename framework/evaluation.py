@@ -34,7 +34,7 @@ import numpy as np
 
 from pfslam.errors import DataError
 from pfslam.se2 import relative_poses, wrap_angle
-from pfslam.types import NS_PER_S, Trajectory
+from pfslam.types import NS_PER_S, GridGeometry, OccupancyGrid, Trajectory
 
 DEFAULT_MAX_DT_NS = 10_000_000  # evo's --t_max_diff default, 0.01 s
 RPE_UNITS = ("m", "s", "frames")
@@ -235,6 +235,68 @@ def rpe(est: Trajectory, ref: Trajectory, delta: float = 1.0, unit: str = "frame
         rot = np.degrees(np.abs(wrap_angle(p_rel[:, 2] - q_rel[:, 2])))
     return {"delta": float(delta) if unit != "frames" else int(delta), "unit": unit,
             "n": int(pairs.shape[0]), "trans": statistics(trans), "rot_deg": statistics(rot)}
+
+
+# --------------------------------------------------------------------------- a run's metrics
+
+
+def trajectory_accuracy(traj: Trajectory, ref: Trajectory) -> dict[str, Any]:
+    """ATE (unaligned: the filter starts at the reference's first pose; and SE(2)-aligned) + RPE."""
+    out: dict[str, Any] = {}
+    metrics = {
+        "ate": lambda: ate(traj, ref, align=False),
+        "ate_aligned": lambda: ate(traj, ref, align=True),
+        "rpe_10m": lambda: rpe(traj, ref, delta=10.0, unit="m"),
+    }
+    for name, fn in metrics.items():
+        try:
+            out[name] = fn()
+        except Exception as e:  # one metric that cannot be computed must not lose the others
+            out.setdefault("errors", {})[name] = f"{type(e).__name__}: {e}"
+    return out
+
+
+def map_accuracy(grid: OccupancyGrid, truth: np.ndarray, truth_geo: GridGeometry, threshold: float = 0.0) -> dict[str, Any]:
+    """Precision / recall of the occupied cells against the true occupancy, at the run's resolution.
+
+    The truth is sampled at the centres of the estimated grid's cells. Precision: estimated
+    occupied cells that are truly occupied (exactly, and within one cell). Recall: truly occupied
+    cells that the run observed (any log-odds change within one cell) and marked occupied (exactly /
+    within one cell).
+    """
+    geo = grid.geometry
+    rows, cols = geo.shape
+    # both grids are axis-aligned: a cell centre's truth row depends on its row only, its truth
+    # column on its column only (no full-grid index arrays: 0.1 m grids have ~10^7 cells)
+    tr = truth_geo.cell_of(geo.center_of(np.stack([np.arange(rows), np.zeros(rows, np.int64)], -1)))[:, 0]
+    tc = truth_geo.cell_of(geo.center_of(np.stack([np.zeros(cols, np.int64), np.arange(cols)], -1)))[:, 1]
+    r_in = np.flatnonzero((tr >= 0) & (tr < truth_geo.shape[0]))
+    c_in = np.flatnonzero((tc >= 0) & (tc < truth_geo.shape[1]))
+    t_occ = np.zeros((rows, cols), dtype=bool)
+    t_occ[np.ix_(r_in, c_in)] = np.asarray(truth, dtype=bool)[np.ix_(tr[r_in], tc[c_in])]
+    est = grid.log_odds > threshold
+    seen = grid.log_odds != 0
+
+    def dilate(m: np.ndarray) -> np.ndarray:
+        out = m.copy()
+        out[1:, :] |= m[:-1, :]
+        out[:-1, :] |= m[1:, :]
+        out2 = out.copy()
+        out2[:, 1:] |= out[:, :-1]
+        out2[:, :-1] |= out[:, 1:]
+        return out2
+
+    t_d, e_d, seen_d = dilate(t_occ), dilate(est), dilate(seen)
+    n_est = int(est.sum())
+    t_seen = t_occ & seen_d
+    n_t = int(t_seen.sum())
+    return {
+        "occupied_cells": n_est,
+        "precision": float((est & t_occ).sum() / n_est) if n_est else None,
+        "precision_1cell": float((est & t_d).sum() / n_est) if n_est else None,
+        "recall": float((t_seen & est).sum() / n_t) if n_t else None,
+        "recall_1cell": float((t_seen & e_d).sum() / n_t) if n_t else None,
+    }
 
 
 # --------------------------------------------------------------------------- one call

@@ -1,4 +1,4 @@
-"""Run directories, atomic writes, trajectory files (TUM / CSV) and metrics."""
+"""Run directories, atomic writes, trajectory files (TUM / CSV), a run's outputs and reading them back."""
 
 from __future__ import annotations
 
@@ -12,8 +12,11 @@ from typing import IO, Any, Iterator
 
 import numpy as np
 
-from pfslam.errors import DataError
-from pfslam.types import NS_PER_S, Trajectory
+from pfslam.errors import DataError, PfslamError
+from pfslam.types import NS_PER_S, GridGeometry, OccupancyGrid, RunResult, Trajectory
+
+CHECKPOINT = "checkpoint.pkl"
+FILTER_TRAJECTORY = "trajectory_filter.tum"  # before loop closure (written only with one)
 
 
 @contextmanager
@@ -184,3 +187,65 @@ def new_run_dir(parent: str | Path, name: str | None = None) -> Path:
 def write_status(run_dir: Path, state: str, **extra: Any) -> None:
     """``status.json``: ``running`` / ``complete`` / ``failed`` / ``interrupted``, with a reason."""
     write_json(run_dir / "status.json", {"state": state, **extra})
+
+
+# --------------------------------------------------------------------------- a run's outputs
+
+
+def reference_at_scans(traj: Trajectory, ref: Trajectory) -> Trajectory | None:
+    """The reference on the estimate's time base: interpolated at the scan times it covers."""
+    t = traj.t
+    inside = (t >= ref.t[0]) & (t <= ref.t[-1])
+    if not np.any(inside):
+        return None
+    return Trajectory(t=t[inside], poses=ref.interpolate(t[inside]))
+
+
+def write_run(result: RunResult) -> None:
+    """Write a finished run's outputs into its run directory and mark it complete."""
+    run_dir = result.run_dir
+    assert run_dir is not None
+    write_tum(run_dir / "trajectory.tum", result.trajectory)
+    write_trajectory_csv(run_dir / "trajectory.csv", result.trajectory)
+    if result.filter_trajectory is not None:
+        write_tum(run_dir / FILTER_TRAJECTORY, result.filter_trajectory)
+    grid = result.grid
+    save_npy(run_dir / "map.npy", grid.log_odds)
+    write_json(run_dir / "map.json", {"geometry": grid.geometry.to_dict(),
+                                      "values": "log-odds", "dtype": str(grid.log_odds.dtype)})
+    ref = result.sequence.reference
+    if ref is not None:
+        at_scans = reference_at_scans(result.trajectory, ref)
+        if at_scans is not None:
+            write_tum(run_dir / "reference.tum", at_scans)
+    if result.config.output.map_png:
+        from pfslam.render import map_image
+
+        save_png(run_dir / "map.png", map_image(grid, result.trajectory, ref))
+    write_json(run_dir / "metrics.json", result.metrics)
+    try:
+        (run_dir / CHECKPOINT).unlink()
+    except FileNotFoundError:
+        pass
+    write_status(run_dir, "complete")
+
+
+def load_run(run_dir: str | Path) -> tuple[Any, Trajectory, OccupancyGrid]:
+    """Read a finished run directory back: its config (a ``RunConfig``), trajectory and map."""
+    from pfslam import config as cfgmod
+
+    run_dir = Path(run_dir)
+    status = run_dir / "status.json"
+    if status.exists():
+        state = json.loads(status.read_text()).get("state")
+        if state != "complete":
+            raise PfslamError(f"{run_dir}: the run is not complete (status: {state})")
+    cfg, _ = cfgmod.load_config(run_dir / "config.yaml")
+    traj = read_tum(run_dir / "trajectory.tum")
+    try:
+        meta = json.loads((run_dir / "map.json").read_text())["geometry"]
+        geo = GridGeometry(meta["x0"], meta["y0"], meta["resolution"], tuple(meta["shape"]))
+        grid = OccupancyGrid(geo, np.load(run_dir / "map.npy"))
+    except (OSError, KeyError, ValueError) as e:
+        raise PfslamError(f"{run_dir}: cannot read the map (map.npy / map.json): {e}") from None
+    return cfg, traj, grid

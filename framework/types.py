@@ -375,3 +375,17 @@ class StepInfo:
     pose: np.ndarray
     neff: float
     resampled: bool
+
+
+@dataclass
+class RunResult:
+    """What a run produced: its trajectory, map and metrics, and what it ran on."""
+
+    run_dir: Path | None
+    trajectory: Trajectory
+    grid: OccupancyGrid
+    metrics: dict[str, Any]
+    sequence: Sequence
+    config: Any  # the resolved pfslam.config.RunConfig
+    # the filter's own trajectory when a loop closure corrected ``trajectory`` (else None)
+    filter_trajectory: Trajectory | None = None

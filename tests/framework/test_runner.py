@@ -12,7 +12,8 @@ from pfslam import config as cfgmod
 from pfslam.errors import PluginError
 from pfslam.manager import load_plugins
 from pfslam.results import read_tum
-from pfslam.runner import load_run, run
+from pfslam.results import load_run
+from pfslam.runner import run
 
 from .helpers import BOX_CONFIG, Recorder, box_plugin, load_config_text
 
@@ -295,7 +296,7 @@ def test_without_loop_closure_there_is_no_filter_trajectory(box_plugins, tmp_pat
 def test_map_accuracy_samples_the_truth_at_each_cell_centre():
     """Precision / recall against a per-cell brute force: the estimate's grid is finer than the
     truth's, offset from it and partly outside it."""
-    from pfslam.runner import map_accuracy
+    from pfslam.evaluation import map_accuracy
     from pfslam.types import GridGeometry, OccupancyGrid
 
     rng = np.random.default_rng(3)
