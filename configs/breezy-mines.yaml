@@ -16,7 +16,7 @@ motion:
   params: {sigma_v: 0.05, sigma_w: 0.02, alpha_v: 0.05, alpha_w: 0.05, use_fog: false}
 observation:
   name: correlation
-  params: {search_xy: 4, search_yaw_deg: 3.0, yaw_steps: 7, temperature: 5.0}
+  params: {search_xy: 4, search_yaw_deg: 3.0, yaw_steps: 7, temperature: 5.0, refine_min_gain: 20}
 resampler: {name: systematic, params: {neff_threshold: 0.5}}
 mapper: {name: logodds, params: {resolution: 0.05}}
 # URG-04LX: 5.6 m at most; readings of 0 are no returns and are not traced as free space.

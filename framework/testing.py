@@ -230,10 +230,19 @@ def check_mapper(cls: type, params: dict[str, Any] | None = None) -> None:
     erc = g.geometry.cell_of(ends)
     ok = (erc[:, 0] >= 0) & (erc[:, 0] < g.geometry.shape[0]) & (erc[:, 1] >= 0) & (erc[:, 1] < g.geometry.shape[1])
     assert ok.all(), f"{cls.name}: grid() does not cover the scan endpoints"
-    # most endpoints end up occupied; at coarse cells the grazing rays of other beams may clear
-    # some of them (the contract does not prescribe an update order within a scan)
-    frac = np.mean(g.log_odds[erc[:, 0], erc[:, 1]] > 0)
-    assert frac > 0.7, f"{cls.name}: only {frac:.0%} of endpoints are occupied"
+    # every endpoint lies on or next to an occupied cell, and most on one: the rays of
+    # neighbouring beams that graze a wall may clear an endpoint's own cell (the contract does not
+    # prescribe an update order within a scan), the more often the finer the cells
+    occ = g.log_odds > 0
+    near = np.zeros(len(erc), dtype=bool)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            rr = np.clip(erc[:, 0] + dr, 0, occ.shape[0] - 1)
+            cc = np.clip(erc[:, 1] + dc, 0, occ.shape[1] - 1)
+            near |= occ[rr, cc]
+    assert near.all(), f"{cls.name}: {np.count_nonzero(~near)} endpoints have no occupied cell within one cell"
+    frac = np.mean(occ[erc[:, 0], erc[:, 1]])
+    assert frac > 0.5, f"{cls.name}: only {frac:.0%} of endpoints are occupied"
     state = m.state_dict()
     m2 = build("mapper", cls, params)
     m2.load_state_dict(state)
@@ -285,10 +294,13 @@ def check_texture(cls: type, params: dict[str, Any] | None = None) -> None:
     cols = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], dtype=np.uint8)
     p.add_frame(pts, cols, np.zeros(3))
     tex, count, g = p.result()
-    assert tex.shape == (3, 20, 20) and tex.dtype == np.uint8, "texture must be (3, H, W) uint8"
-    assert count.shape == (20, 20)
-    assert tuple(tex[:, 2, 2]) == (255, 0, 0), "a ground point must paint its cell"
-    assert count[6, 6] == 0, "a point far above the ground must not paint"
+    # the painter may keep cells of its own size (``g``): check the cells of the points through it
+    h, w = g.shape
+    assert tex.shape == (3, h, w) and tex.dtype == np.uint8, "texture must be (3, H, W) uint8"
+    assert count.shape == (h, w)
+    on_ground, above = g.cell_of(pts[:, :2])[[0, 2]]
+    assert tuple(tex[:, on_ground[0], on_ground[1]]) == (255, 0, 0), "a ground point must paint its cell"
+    assert count[above[0], above[1]] == 0, "a point far above the ground must not paint"
 
 
 CHECKS = {

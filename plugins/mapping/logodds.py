@@ -6,11 +6,10 @@ the vehicle leaves it). The observation model reads a dense uint8 occupied bitma
 table's area (1 byte per cell of the bounding box), updated incrementally for the touched cells
 only, so :meth:`LogOddsMapper.view` is free (no copy).
 
-Memory at the default 0.25 m: 64 MB of float32 log-odds per km² *seen* (whole tiles), plus the
-bitmap's and the known-cells bitmap's 16 MB each per km² of the bounding box (plus its growth
-margin). ``tools/bench.py`` drives 8 km at random through a 1.7 km square city: 0.54 km² seen ->
-35 MB of tiles, a 37 MB bitmap (and as much for the known cells), and 98 MB for one :meth:`grid`
-(a dense float32 array over the touched tiles' bounding box, materialised for outputs only).
+Memory at the default 0.1 m: 400 MB of float32 log-odds per km² *seen* (whole tiles), plus the
+bitmap's and the known-cells bitmap's 100 MB each per km² of the bounding box (plus its growth
+margin); at 0.25 m, 64 and 16 MB. One :meth:`grid` is a dense float32 array over the touched
+tiles' bounding box, materialised for outputs only.
 """
 
 from __future__ import annotations
@@ -43,9 +42,9 @@ class LogOddsMapper(Component):
 
     class Params(_Params):
         resolution: float = Field(
-            0.25, gt=0.0, le=10.0,
-            description="cell size in metres (0.25: a 9x9 correlation window searches ±1 m; "
-                        "64 MB of log-odds per km² seen)",
+            0.1, gt=0.0, le=10.0,
+            description="cell size in metres (0.1: a 9x9 correlation window searches ±0.4 m; "
+                        "400 MB of float32 log-odds per km² seen)",
         )
         l_occ: float = Field(
             0.85, gt=0.0,

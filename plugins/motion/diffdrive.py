@@ -35,14 +35,14 @@ the same idea per metre driven (wheel slip, tyre deformation): after ``L`` metre
 error has std ``alpha_v * sqrt(L)``, again independent of the step size. All four zero: exact,
 deterministic dead reckoning (and no random numbers are drawn).
 
-Defaults: ``sigma_v = 0.05 m/sqrt(s)``, ``sigma_w = 0.002 rad/sqrt(s)``, ``alpha_v = alpha_w = 0``
-(the values of DESIGN.md's example config, so ``{sigma_v: 0, sigma_w: 0}`` is dead reckoning).
-After one second the cloud is 5 cm long along track and 0.11 deg wide in yaw (after a minute:
-39 cm, 0.9 deg): a navigation-grade FOG and 4096-tick encoders (KAIST, the sim's ``kaist``
-profile) drift far less than that, so the cloud covers their error between lidar corrections
-without spreading 100 particles over more than the correlation search can tell apart. For a
-MEMS gyro / slipping wheels (the sim's ``degraded`` profile, FOG-less rovers) raise ``sigma_w``
-to ~0.01-0.02 and use ``alpha_v`` / ``alpha_w``.
+Defaults: ``sigma_v = 0.001 m/sqrt(s)``, ``sigma_w = 1e-5 rad/sqrt(s)``, ``alpha_v = alpha_w = 0``
+(``{sigma_v: 0, sigma_w: 0}`` is dead reckoning), matched to KAIST-class sensors: the FOG's
+angle random walk (about 3.5e-6 rad/sqrt(s)) and bias (about 1 deg/h) and 4096-tick encoders
+with 0.1 % slip drift less than that between lidar corrections. Larger values let the particles
+wander in directions the lidar cannot observe at the map's resolution (yaw below about 0.5 deg,
+position below a cell), and the map, built from the best particle, follows them. For a MEMS
+gyro / slipping wheels (the sim's ``degraded`` profile, FOG-less rovers) raise ``sigma_w`` to
+~0.01-0.02 and use ``alpha_v`` / ``alpha_w``.
 
 Calibration per particle. White noise cannot stand for a wheel diameter that is 1 % off or a
 gyro bias of 30 deg/h: those errors are constant, and their effect grows with distance and time
@@ -139,12 +139,12 @@ class DiffDriveFog(Component):
 
     class Params(Params):
         sigma_v: float = Field(
-            0.05, ge=0.0,
+            0.001, ge=0.0,
             description="white noise on the speed, m/sqrt(s): a step of dt seconds gets distance "
                         "noise with std sigma_v*sqrt(dt) (random walk, independent of the filter rate)",
         )
         sigma_w: float = Field(
-            0.002, ge=0.0,
+            1e-5, ge=0.0,
             description="white noise on the yaw rate, rad/sqrt(s): yaw noise std sigma_w*sqrt(dt) per step",
         )
         alpha_v: float = Field(

@@ -9,10 +9,10 @@ Refinement. Whole-cell moves at every scan (100 Hz on KAIST) are biased: along a
 is flat except for the few points at the edge of the mapped part, which favour the offsets that
 pull the particle back onto the mapped part (and the map, built from the refined pose, follows).
 A particle therefore moves only when its best offset beats its own pose by ``refine_min_gain``
-hits; every particle is weighted by the best score of its window (a smoothed likelihood). On the
-simulator's city-loop (degraded noise, 100 particles, update on every scan) the ATE was 1.9 m
-with the default 20, 1.7-1.9 m with ``refine: false``, 11-12 m with a gain of 3 (dead
-reckoning: 5.2 m).
+hits; every particle is weighted by the best score of its window (a smoothed likelihood). The
+default gain of 40 suits 0.1 m cells and a KAIST scan of up to 286 points: a whole-cell move is
+then a 0.1 m jump, more than navigation-grade sensors drift in a minute, so only a clear gain
+justifies it; a gain of a few hits moves particles on noise and lets the map drift with them.
 
 Temperature. The score is a count of endpoints (a KAIST scan has up to 286), so ``exp(score)``
 (temperature 1, the course's choice) makes one particle take all the weight whenever it hits a
@@ -83,7 +83,7 @@ class CorrelationObservation(Component):
                               "the best score of the window)",
         )
         refine_min_gain: int = Field(
-            20, ge=1,
+            40, ge=1,
             description="move a particle only if its best offset scores at least this many hits "
                         "more than its pose: along a wall the score is flat but for the points at "
                         "the map's edge, which otherwise drag particles back a cell per scan",

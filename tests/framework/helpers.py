@@ -67,8 +67,8 @@ BOX_CONFIG = """
 seed: 3
 particles: 30
 dataset: {name: box, params: {scans: 120, range_sigma: 0.02}}
-motion: {name: diffdrive-fog, params: {}}
-observation: {name: correlation, params: {}}
+motion: {name: diffdrive-fog, params: {sigma_v: 0.05, sigma_w: 0.002}}
+observation: {name: correlation, params: {refine_min_gain: 20}}
 resampler: {name: systematic}
 mapper: {name: logodds, params: {resolution: 0.1}}
 scan: {min_range: 0.2, z_min: null, z_max: null}
