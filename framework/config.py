@@ -191,6 +191,10 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                     f"--set {ov!r}: {'.'.join(parts[: i + 1])} is a {type(nxt).__name__}, not a mapping"
                 )
             node = nxt
+        if (len(parts) == 2 and parts[0] in COMPONENT_KEYS and parts[1] == "name"
+                and node.get("name") != value):
+            # another component: the params of the one it replaces mean nothing to it
+            node["params"] = {}
         node[parts[-1]] = value
     return data
 

@@ -158,3 +158,14 @@ def test_extends_errors_name_the_file(tmp_path):
     with pytest.raises(ConfigError, match=r"extends: a cycle"):
         cfgmod.load_config(tmp_path / "a.yaml")
 
+
+
+def test_setting_a_role_name_drops_the_replaced_components_params():
+    cfg, _ = cfgmod.load_config(None, ["observation.name=none"])
+    assert cfg.observation.name == "none" and cfg.observation.params == {}
+    # the same name keeps its params; params set after the name apply to the new component
+    cfg, _ = cfgmod.load_config(None, ["observation.name=correlation"])
+    assert cfg.observation.params["refine_min_gain"] == 40
+    cfg, _ = cfgmod.load_config(None, ["observation.name=likelihood-field",
+                                       "observation.params.sigma=0.2"])
+    assert cfg.observation.params == {"sigma": 0.2}
