@@ -97,8 +97,6 @@ def test_validate_ok_and_errors(app, tmp_path):
 
 
 def test_unexpected_error_is_traceback_exit_1(app, monkeypatch):
-    import pfslam.cli as cli
-
     def boom(*a, **k):
         raise ZeroDivisionError("bug")
 
@@ -106,7 +104,7 @@ def test_unexpected_error_is_traceback_exit_1(app, monkeypatch):
     res = runner.invoke(app, ["plugins"])
     assert res.exit_code == 1
     assert "Traceback" in res.output and "ZeroDivisionError" in res.output
-    assert cli  # the module is the boundary's home
+    assert "a bug; please report it" in res.output
 
 
 def test_run_and_eval_commands(tmp_path, monkeypatch):

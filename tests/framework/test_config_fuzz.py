@@ -16,7 +16,6 @@ from pfslam.manager import load_plugins
 REPO = Path(__file__).resolve().parents[2]
 BASE = yaml.safe_load((REPO / "configs" / "default.yaml").read_text())
 PLUGINS = load_plugins(autoload=False)
-COUNT = {"cases": 0, "errors": 0}
 
 junk = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
                  st.text(max_size=8), st.lists(st.integers(), max_size=3),
@@ -59,17 +58,45 @@ def corrupted(draw):
 def test_corrupted_config_is_config_error_or_valid(tmp_path_factory, data):
     p = tmp_path_factory.mktemp("cfg") / "c.yaml"
     p.write_text(yaml.safe_dump(data))
-    COUNT["cases"] += 1
     try:
         cfg, src = cfgmod.load_config(p)
         cfgmod.resolve(cfg, PLUGINS.registry, src)
     except ConfigError as e:
-        COUNT["errors"] += 1
         for line in str(e).splitlines():
             assert line.startswith(f"{p}") or line.startswith("--set"), line
 
 
-def test_report_generated_cases():
-    # run after the property test in file order: the catalogue says how many generated cases ran
-    print(f"\nconfig fuzz: {COUNT['cases']} generated configs, {COUNT['errors']} rejected with ConfigError")
-    assert COUNT["cases"] >= 1
+def _strict_mappings(d, prefix=()):
+    """Every mapping of a config whose keys are a model's fields (all forbid unknown keys)."""
+    yield prefix
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _strict_mappings(v, prefix + (k,))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(list(_strict_mappings(BASE))),
+       st.from_regex(r"[a-z][a-z_]{0,7}", fullmatch=True), junk)
+def test_an_unknown_key_anywhere_is_refused_by_its_path(tmp_path_factory, where, key, value):
+    data = copy.deepcopy(BASE)
+    node = data
+    for p in where:
+        node = node[p]
+    if key in node or (where and where[-1] == "params" and key in _fields(where)):
+        return  # not unknown here
+    node[key] = value
+    p = tmp_path_factory.mktemp("cfg") / "c.yaml"
+    p.write_text(yaml.safe_dump(data))
+    try:
+        cfg, src = cfgmod.load_config(p)
+        cfgmod.resolve(cfg, PLUGINS.registry, src)
+    except ConfigError as e:
+        assert f"{p}: {'.'.join(where + (key,))}: unknown key" in str(e).splitlines()
+    else:
+        raise AssertionError(f"{'.'.join(where + (key,))} was accepted")
+
+
+def _fields(where):
+    """The Params fields of the component whose params ``where`` points at."""
+    role = where[0]
+    return set(PLUGINS.registry.get(role, BASE[role]["name"]).cls.Params.model_fields)

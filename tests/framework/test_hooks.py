@@ -31,7 +31,9 @@ def test_hook_is_documented_in_readme(hook):
 def test_hook_has_docstring_saying_how_its_return_is_used(hook):
     doc = inspect.getdoc(getattr(hookspecs, hook)) or ""
     assert doc, hook
-    assert re.search(r"return", doc.splitlines()[-1] + doc, re.I), f"{hook}: say how the return value is used"
+    # pytest's convention: the docstring's last paragraph says how the return value is used
+    last = doc.strip().split("\n\n")[-1]
+    assert re.search(r"\breturn", last, re.I), f"{hook}: the last paragraph must say how the return value is used"
 
 
 @pytest.mark.parametrize("hook", HOOKS)
