@@ -135,23 +135,6 @@ def make_app(plugins=None) -> typer.Typer:
 # --------------------------------------------------------------------------- helpers
 
 
-def _load(config: str | None, overrides: list[str] | None, data: Path | None, plugins):
-    from pfslam import config as cfgmod
-
-    if data is None:
-        return cfgmod.load_config(config, overrides or [])
-    spec = plugins.hook.pfslam_detect_dataset(path=data.expanduser().resolve())
-    if spec is None:
-        names = ", ".join(plugins.registry.names("dataset"))
-        raise ConfigError(f"{data}: no dataset plugin recognizes this path (installed: {names})")
-    spec = dict(spec)
-    base = spec.pop("config", None)
-    # the data set is set before the overrides, so --set dataset.params.X still applies
-    cfg, source = cfgmod.load_config(config if config is not None else base)
-    cfg = cfg.model_copy(update={"dataset": cfgmod.ComponentSpec(**spec)})
-    return cfgmod.override(cfg, list(overrides or []), source), source
-
-
 class ProgressBar:
     """A lifecycle observer: a rich progress bar with scans/s and ETA."""
 
@@ -258,6 +241,7 @@ def cmd_run(
     quiet: QuietOpt = False,
 ) -> None:
     """Run particle-filter SLAM: a trajectory, an occupancy map and metrics in a run directory."""
+    from pfslam.config import load_config_for
     from pfslam.manager import load_plugins
     from pfslam.runner import run
 
@@ -273,7 +257,7 @@ def cmd_run(
 
         cfg, source = cfgmod.load_config(resume / "config.yaml")
     else:
-        cfg, source = _load(config, overrides, data, plugins)
+        cfg, source = load_config_for(config, overrides, data, plugins)
     observers = () if quiet else (ProgressBar(),)
     result = run(cfg, source=source, plugins=plugins, out_dir=out, resume=resume, observers=observers)
     if not quiet:
@@ -295,6 +279,7 @@ def cmd_texture(
     """SLAM + stereo texture: texture map, colored point cloud (.ply) and their metrics."""
     from pfslam import config as cfgmod
     from pfslam import results
+    from pfslam.config import load_config_for
     from pfslam.manager import load_plugins
     from pfslam.filter import build_components
     from pfslam.results import load_run
@@ -312,7 +297,7 @@ def cmd_texture(
         run_dir.mkdir(parents=True, exist_ok=True)
         slam_metrics: dict[str, Any] = {}
     else:
-        cfg, source = _load(config, list(set_ or []), data, plugins)
+        cfg, source = load_config_for(config, list(set_ or []), data, plugins)
         observers = () if quiet else (ProgressBar(),)
         res = run(cfg, source=source, plugins=plugins, out_dir=out, observers=observers)
         cfg, traj, grid, seq, run_dir = res.config, res.trajectory, res.grid, res.sequence, res.run_dir

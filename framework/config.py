@@ -274,3 +274,25 @@ def resolve(cfg: RunConfig, registry: Registry, source: str) -> RunConfig:
 
 def dump_config(cfg: RunConfig) -> str:
     return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+
+
+def load_config_for(config: str | Path | None, overrides: list[str] | None, data: Path | None,
+                    plugins: Any) -> tuple[RunConfig, str]:
+    """The config of ``pfslam run [CONFIG] [--data PATH] [--set ...]``, structure only.
+
+    With ``data``, the dataset plugin that recognizes the path (``pfslam_detect_dataset``)
+    supplies the dataset block, and its suggested config is the base unless ``config`` is given;
+    the overrides apply last, so ``--set dataset.params.X`` still applies. ``plugins`` is a loaded
+    :class:`pfslam.manager.Plugins`.
+    """
+    if data is None:
+        return load_config(config, overrides or [])
+    spec = plugins.hook.pfslam_detect_dataset(path=Path(data).expanduser().resolve())
+    if spec is None:
+        names = ", ".join(plugins.registry.names("dataset"))
+        raise ConfigError(f"{data}: no dataset plugin recognizes this path (installed: {names})")
+    spec = dict(spec)
+    base = spec.pop("config", None)
+    cfg, source = load_config(config if config is not None else base)
+    cfg = cfg.model_copy(update={"dataset": ComponentSpec(**spec)})
+    return override(cfg, list(overrides or []), source), source

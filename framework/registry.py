@@ -117,6 +117,10 @@ class Registry:
 
     # ------------------------------------------------------------------ queries
 
+    def roles(self) -> list[str]:
+        """Every role, in the roles table's order (roles with no component included)."""
+        return list(self._entries)
+
     def names(self, role: str) -> list[str]:
         return sorted(self._entries[role])
 

@@ -154,13 +154,13 @@ def test_every_command_help_exits_cleanly(app):
 
 def test_run_data_uses_the_detected_config(tmp_path, monkeypatch, shared_data):
     """`pfslam run --data exp1.dat` starts from the rover's config (2D lidar: no height band)."""
-    import pfslam.cli as cli
+    from pfslam.config import load_config_for
     from pfslam.manager import load_plugins
 
     p = shared_data / "breezyslam_mines" / "exp1.dat"
-    cfg, source = cli._load(None, ["particles=7"], p, load_plugins(autoload=False))
+    cfg, source = load_config_for(None, ["particles=7"], p, load_plugins(autoload=False))
     assert source.endswith("breezy-mines.yaml")
     assert cfg.dataset.name == "breezy" and cfg.dataset.params == {"path": str(p.resolve())}
     assert cfg.scan.z_min is None and cfg.particles == 7
-    cfg, source = cli._load("default", [], p, load_plugins(autoload=False))  # an explicit CONFIG wins
+    cfg, source = load_config_for("default", [], p, load_plugins(autoload=False))  # an explicit CONFIG wins
     assert source.endswith("default.yaml") and cfg.dataset.name == "breezy"

@@ -41,7 +41,7 @@ def plugin_module(name: str, *classes, role: str = "resampler"):
 def test_builtin_components_by_role(plugins):
     reg = plugins.registry
     # every role the design names exists, even if a plugin fills it later
-    assert set(reg._entries) == {"dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture",
+    assert set(reg.roles()) == {"dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture",
                                  "loop_closure"}
 
 
