@@ -123,12 +123,10 @@ def make_app(plugins=None) -> typer.Typer:
 
             plugins = load_plugins()
         plugins.hook.pfslam_add_commands(app=app)
-    except PfslamError as e:
-        # a broken plugin must not take the whole CLI down: report it on every command
-        @app.command("plugin-error", hidden=True)
-        def _err() -> None:  # pragma: no cover - trivial
-            raise e
-        typer.echo(f"warning: {e}", err=True)
+    except PfslamError:
+        # a broken plugin must not take the whole CLI down (--help, --version, eval still work);
+        # every command that loads the plugins reports the error itself, once
+        pass
     return app
 
 
