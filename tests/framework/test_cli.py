@@ -164,3 +164,19 @@ def test_run_data_uses_the_detected_config(tmp_path, monkeypatch, shared_data):
     assert cfg.scan.z_min is None and cfg.particles == 7
     cfg, source = load_config_for("default", [], p, load_plugins(autoload=False))  # an explicit CONFIG wins
     assert source.endswith("default.yaml") and cfg.dataset.name == "breezy"
+
+
+def test_a_broken_plugin_is_reported_once_and_spares_help(monkeypatch):
+    from pfslam.errors import PluginError
+
+    def broken(*a, **k):
+        raise PluginError("plugin 'shaky' (entry point 'shaky:plugin') failed to import: ImportError: x")
+
+    monkeypatch.setattr("pfslam.manager.load_plugins", broken)
+    app = make_app()
+    res = runner.invoke(app, ["--version"])
+    assert res.exit_code == 0 and __version__ in res.output and "shaky" not in res.output
+    res = runner.invoke(app, ["plugins"])
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert lines == ["error: plugin 'shaky' (entry point 'shaky:plugin') failed to import: ImportError: x"]
