@@ -14,7 +14,7 @@ import typer
 from typer.core import TyperGroup
 
 from pfslam import __version__
-from pfslam.errors import ConfigError, PfslamError
+from pfslam.errors import ConfigError, PfslamError, RunInterrupted
 from pfslam.hookspecs import hookimpl
 
 
@@ -45,6 +45,11 @@ class _Boundary(TyperGroup):
             return super().invoke(ctx)
         except _PASSTHROUGH:
             raise
+        except RunInterrupted as e:
+            # Ctrl-C and SIGTERM alike: 128 + SIGINT, as a shell reports an interrupted command
+            typer.echo(f"interrupted: {str(e).removeprefix('interrupted').lstrip(' :;')}"
+                       if str(e) != "interrupted" else "interrupted", err=True)
+            raise typer.Exit(130) from None
         except PfslamError as e:
             for line in str(e).splitlines() or [type(e).__name__]:
                 typer.echo(f"error: {line}", err=True)
@@ -122,7 +127,7 @@ def make_app(plugins=None) -> typer.Typer:
             from pfslam.manager import load_plugins
 
             plugins = load_plugins()
-        plugins.hook.pfslam_add_commands(app=app)
+        plugins.call("pfslam_add_commands", app=app)
     except PfslamError:
         # a broken plugin must not take the whole CLI down (--help, --version, eval still work);
         # every command that loads the plugins reports the error itself, once
@@ -236,28 +241,29 @@ def cmd_run(
     checkpoint_every: Annotated[Optional[int], typer.Option(
         "--checkpoint-every", min=0, help="Save the filter state every N scans.",
         rich_help_panel="Checkpoints")] = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Replace the run in --out (once the new run is complete).")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Run particle-filter SLAM: a trajectory, an occupancy map and metrics in a run directory."""
     from pfslam.config import load_config_for
     from pfslam.manager import load_plugins
-    from pfslam.runner import run
+    from pfslam.runner import resumable_config, run
 
     plugins = load_plugins()
     overrides = list(set_ or [])
     if checkpoint_every is not None:
         overrides.append(f"checkpoint.every={checkpoint_every}")
     if resume is not None:
-        if config or overrides or data or out:
+        if config or overrides or data or out or force:
             raise ConfigError("--resume continues a run with its own config: give no CONFIG, --set, "
-                              "--data, --out or --checkpoint-every")
-        from pfslam import config as cfgmod
-
-        cfg, source = cfgmod.load_config(resume / "config.yaml")
+                              "--data, --out, --force or --checkpoint-every")
+        cfg, source = resumable_config(resume)
     else:
         cfg, source = load_config_for(config, overrides, data, plugins)
     observers = () if quiet else (ProgressBar(),)
-    result = run(cfg, source=source, plugins=plugins, out_dir=out, resume=resume, observers=observers)
+    result = run(cfg, source=source, plugins=plugins, out_dir=out, resume=resume, force=force,
+                 observers=observers)
     if not quiet:
         _summary(result)
     else:

@@ -287,7 +287,7 @@ def load_config_for(config: str | Path | None, overrides: list[str] | None, data
     """
     if data is None:
         return load_config(config, overrides or [])
-    spec = plugins.hook.pfslam_detect_dataset(path=Path(data).expanduser().resolve())
+    spec = plugins.call("pfslam_detect_dataset", path=Path(data).expanduser().resolve())
     if spec is None:
         names = ", ".join(plugins.registry.names("dataset"))
         raise ConfigError(f"{data}: no dataset plugin recognizes this path (installed: {names})")

@@ -107,6 +107,7 @@ class Filter:
         self.updates = 0
         self.neff_sum = 0.0
         self.last_step_s = 0.0
+        self.mid_step = False  # True while step() runs: the state is then not one of a scan boundary
         # a model that declares it does not weigh (the `none` model of dead reckoning) is skipped
         self.weighs = bool(comps.observation.weights_particles)
         # the poses before the update are kept only for a motion model that learns from them
@@ -117,6 +118,7 @@ class Filter:
         k = self.k
         c = self.c
         p = self.particles
+        self.mid_step = True
         t0 = time.perf_counter()
         if k > 0:
             c.motion.predict(p.poses, k)
@@ -165,6 +167,7 @@ class Filter:
         t5 = time.perf_counter()
         self.traj[k] = best
         self.k = k + 1
+        self.mid_step = False
         self.last_step_s = t5 - t0
         st = self.stage_s
         st["predict"] += t1 - t0

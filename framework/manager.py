@@ -9,12 +9,12 @@ import importlib
 import os
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
-from typing import Iterable
+from typing import Any, Iterable
 
 import pluggy
 
 from pfslam import hookspecs
-from pfslam.errors import PluginError
+from pfslam.errors import PfslamError, PluginError
 from pfslam.registry import Registry
 
 ENTRY_POINT_GROUP = "pfslam"
@@ -46,6 +46,33 @@ class Plugins:
     @property
     def hook(self):
         return self.pm.hook
+
+    def call(self, hook: str, *, after: str | None = None, **kwargs: Any) -> Any:
+        """Call ``hook`` with ``kwargs``; an exception in a plugin's implementation becomes a
+        :class:`PluginError` naming the plugin and the hook (``after``: what is already done,
+        for the message). Known pfslam errors and interrupts pass unchanged."""
+        caller = getattr(self.pm.hook, hook)
+        try:
+            return caller(**kwargs)
+        except (PfslamError, KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as e:
+            plugin = _failing_plugin(caller, e)
+            note = f" ({after})" if after else ""
+            raise PluginError(f"plugin {plugin!r} failed in hook {hook}: {type(e).__name__}: {e}"
+                              f"{note}") from e
+
+
+def _failing_plugin(caller: Any, error: BaseException) -> str:
+    """The plugin whose implementation of the hook raised ``error`` (from its traceback)."""
+    codes = {impl.function.__code__: impl.plugin_name for impl in caller.get_hookimpls()
+             if hasattr(impl.function, "__code__")}
+    tb = error.__traceback__
+    name = "?"
+    while tb is not None:
+        name = codes.get(tb.tb_frame.f_code, name)
+        tb = tb.tb_next
+    return name
 
 
 def _autoload_disabled() -> bool:
@@ -123,7 +150,13 @@ def load_plugins(
     registry = Registry()
     for impl in pm.hook.pfslam_register_components.get_hookimpls():  # registration order
         registry._set_plugin(impl.plugin_name, versions.get(impl.plugin_name, ""))
-        impl.function(registry=registry) if _accepts(impl, "registry") else impl.function()
+        try:
+            impl.function(registry=registry) if _accepts(impl, "registry") else impl.function()
+        except PfslamError:
+            raise
+        except Exception as e:
+            raise PluginError(f"plugin {impl.plugin_name!r} failed in hook pfslam_register_components: "
+                              f"{type(e).__name__}: {e}") from e
     registry._set_plugin("<unknown>", "")
     return Plugins(pm=pm, registry=registry, versions=versions)
 

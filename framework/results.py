@@ -15,7 +15,7 @@ import numpy as np
 from pfslam.errors import DataError, PfslamError
 from pfslam.types import NS_PER_S, GridGeometry, OccupancyGrid, RunResult, Trajectory
 
-CHECKPOINT = "checkpoint.pkl"
+CHECKPOINT = "checkpoint.npz"
 FILTER_TRAJECTORY = "trajectory_filter.tum"  # before loop closure (written only with one)
 
 

@@ -18,10 +18,12 @@ import numpy as np
 
 from pfslam import config as cfgmod
 from pfslam import evaluation, results
-from pfslam.checkpoint import load_checkpoint, save_checkpoint
+from pfslam.checkpoint import (check_matches, config_hash, data_fingerprint, load_checkpoint,
+                               save_checkpoint)
 from pfslam.errors import PfslamError, PluginError, RunInterrupted
 from pfslam.filter import Components, Filter, build_components, component_rngs, plugin_of
 from pfslam.manager import Plugins, load_plugins
+from pfslam.rundir import RunDirectory
 from pfslam.types import NS_PER_S, OccupancyGrid, RunInfo, RunResult, Trajectory
 
 
@@ -33,20 +35,24 @@ def run(
     out_dir: str | Path | None = None,
     write: bool = True,
     resume: str | Path | None = None,
+    force: bool = False,
     observers: tuple[object, ...] = (),
 ) -> RunResult:
     """Run SLAM for ``cfg``.
 
-    ``out_dir`` is the run directory (default: a new one under ``cfg.output.dir``); ``resume`` a
-    run directory whose checkpoint to continue from (its config is used). ``observers`` are
-    plugin objects (e.g. a progress bar) registered for this run's lifecycle hooks.
+    ``out_dir`` is the run directory (default: a new one under ``cfg.output.dir``); one that
+    already holds a run is refused unless ``force``, which replaces it once the new run is
+    complete. ``resume`` is a run directory whose checkpoint to continue from (its config is
+    used). ``observers`` are plugin objects (e.g. a progress bar) registered for this run's
+    lifecycle hooks.
     """
     plugins = plugins or load_plugins()
     for obs in observers:
-        plugins.pm.register(obs)
+        name = type(obs).__name__
+        plugins.pm.register(obs, name=name if plugins.pm.get_plugin(name) is None else None)
     try:
         return Run(cfg, source=source, plugins=plugins, out_dir=out_dir, write=write,
-                   resume=resume).execute()
+                   resume=resume, force=force).execute()
     finally:
         for obs in observers:
             plugins.pm.unregister(obs)
@@ -75,58 +81,77 @@ class Run:
     """One run of the filter over a data set, with its run directory."""
 
     def __init__(self, cfg: cfgmod.RunConfig, *, source: str, plugins: Plugins,
-                 out_dir: str | Path | None, write: bool, resume: str | Path | None):
+                 out_dir: str | Path | None, write: bool, resume: str | Path | None,
+                 force: bool = False):
         self.plugins = plugins
         self.resume_state: dict[str, Any] | None = None
         if resume is not None:
             resume = Path(resume)
-            if not (resume / "config.yaml").exists():
-                raise PfslamError(f"{resume}: not a run directory (no config.yaml)")
-            cfg, source = cfgmod.load_config(resume / "config.yaml")
+            cfg, source = resumable_config(resume)
             self.resume_state = load_checkpoint(resume)
         self.source = source
         self.cfg = cfgmod.resolve(cfg, plugins.registry, source)
-        self.run_dir = self._run_dir(out_dir, resume) if write else None
+        self.config_text = cfgmod.dump_config(self.cfg)
+        self.config_hash = config_hash(self.config_text)
+        if self.resume_state is not None:
+            check_matches(resume, self.resume_state, config=self.config_hash)
+        self.dir: RunDirectory | None = None
+        if write:
+            self.dir = RunDirectory.open(resume if resume is not None else out_dir,
+                                         parent=self.cfg.output.dir, name=self.cfg.output.name,
+                                         resume=resume is not None, force=force)
+            results.write_text(self.dir.path / "config.yaml", self.config_text)
+            results.write_status(self.dir.path, "running")
+        self.run_dir = None if self.dir is None else self.dir.path
+        self.data_fingerprint: str | None = None
         self.filt: Filter | None = None
         self.info: RunInfo | None = None
         self.timing = _Timing()
 
-    def _run_dir(self, out_dir: str | Path | None, resume: Path | None) -> Path:
-        if resume is not None:
-            run_dir = resume
-        elif out_dir is not None:
-            run_dir = Path(out_dir)
-            run_dir.mkdir(parents=True, exist_ok=True)
-        else:
-            run_dir = results.new_run_dir(self.cfg.output.dir, self.cfg.output.name)
-        results.write_text(run_dir / "config.yaml", cfgmod.dump_config(self.cfg))
-        results.write_status(run_dir, "running")
-        return run_dir
-
     # ------------------------------------------------------------------ the template
     def execute(self) -> RunResult:
-        metrics: dict[str, Any] = {}
+        try:
+            with _sigterm_as_interrupt():
+                result = self._execute()
+        finally:
+            if self.dir is not None:
+                self.dir.close()
+        # the run is complete and its outputs are in place: a failing observer cannot undo that
+        self.plugins.call("pfslam_run_end", info=self.info, metrics=result.metrics, error=None,
+                          after=f"the run is complete; its outputs are in {result.run_dir}")
+        return result
+
+    def _execute(self) -> RunResult:
         try:
             self.load()
             self.loop()
             closed = self.close_loops()
             result = self.evaluate(closed)
-            if self.run_dir is not None:
+            if self.dir is not None:
                 results.write_run(result)
-            self.plugins.hook.pfslam_run_end(info=self.info, metrics=result.metrics, error=None)
+                result.run_dir = self.dir.commit()
             return result
         except KeyboardInterrupt as e:
             msg = self._interrupted()
-            if self.info is not None:
-                self.plugins.hook.pfslam_run_end(info=self.info, metrics=metrics, error=e)
+            self._end(e)
             raise RunInterrupted(msg) from None
         except BaseException as e:
             if self.run_dir is not None:
                 results.write_status(self.run_dir, "failed", reason=f"{type(e).__name__}: {e}",
                                      scan=(self.filt.k if self.filt is not None else None))
-            if self.info is not None:
-                self.plugins.hook.pfslam_run_end(info=self.info, metrics=metrics, error=e)
+                if self.dir.final != self.dir.path:
+                    self.dir.discard()
+            self._end(e)
             raise
+
+    def _end(self, error: BaseException) -> None:
+        """``pfslam_run_end`` for a run that stopped on ``error`` (its own failure is secondary)."""
+        if self.info is None:
+            return
+        try:
+            self.plugins.call("pfslam_run_end", info=self.info, metrics={}, error=error)
+        except PfslamError:
+            pass  # the run's own error is the one to report
 
     def load(self) -> None:
         """Build the components, load the data and set up the filter (restored on resume)."""
@@ -136,29 +161,37 @@ class Run:
         seq = comps.dataset.load()
         self.timing.load_s = time.perf_counter() - t0
         self.filt = Filter(self.cfg, comps, seq)
+        self.data_fingerprint = data_fingerprint(seq)
         if self.resume_state is not None:
-            self.filt.restore(self.resume_state)
+            check_matches(self.run_dir, self.resume_state, config=self.config_hash,
+                          data=self.data_fingerprint)
+            self.filt.restore(self.resume_state["state"])
         self.info = RunInfo(config=self.cfg, run_dir=self.run_dir, sequence=seq,
                             n_scans=self.filt.n, start_scan=self.filt.k)
-        self.plugins.hook.pfslam_run_start(info=self.info)
+        self.plugins.call("pfslam_run_start", info=self.info)
 
     def loop(self) -> None:
         """Every scan through the filter, with the step hook and periodic checkpoints."""
         filt = self.filt
         every = self.cfg.checkpoint.every
-        hook_step = self.plugins.hook.pfslam_step_end
+        call = self.plugins.call
         self.timing.start_k = filt.k
         t0 = time.perf_counter()
-        with _sigterm_as_interrupt():
+        with _StopBetweenSteps() as stop:
             while filt.k < filt.n:
                 tb = time.perf_counter()
                 step = filt.step()
-                hook_step(step=step)
+                call("pfslam_step_end", step=step)
                 if every and self.run_dir is not None and filt.k % every == 0:
-                    save_checkpoint(self.run_dir, filt)
+                    self._checkpoint()
                 # hooks, checkpoints and the loop itself: what the stages did not measure
                 filt.stage_s["bookkeeping"] += time.perf_counter() - tb - filt.last_step_s
+                if stop.signum is not None:
+                    raise KeyboardInterrupt
         self.timing.loop_s = time.perf_counter() - t0
+
+    def _checkpoint(self) -> None:
+        save_checkpoint(self.run_dir, self.filt, config=self.config_hash, data=self.data_fingerprint)
 
     def close_loops(self) -> Closed | None:
         """The config's loop closure on the filter's trajectory, and the map rebuilt from the
@@ -210,22 +243,71 @@ class Run:
 
     # ------------------------------------------------------------------ interrupts
     def _interrupted(self) -> str:
-        """On Ctrl-C / SIGTERM: the trajectory so far and, with checkpoints, a resumable state."""
+        """On Ctrl-C / SIGTERM: the trajectory so far and a checkpoint to resume from.
+
+        The loop stops between two steps (:class:`_StopBetweenSteps`), so the filter's state is
+        that of the scans processed: resuming it gives the uninterrupted run's result.
+        """
         filt, run_dir = self.filt, self.run_dir
-        if filt is None or run_dir is None:
+        if run_dir is None:
             return "interrupted"
-        resumable = False
-        if filt.k > 0:
-            traj = filt.trajectory()
-            results.write_tum(run_dir / "trajectory.tum", traj)
-            results.write_trajectory_csv(run_dir / "trajectory.csv", traj)
-            if self.cfg.checkpoint.every:
-                save_checkpoint(run_dir, filt)
-                resumable = True
-        msg = (f"interrupted at scan {filt.k}/{filt.n}; partial outputs in {run_dir}"
-               + (f"; resume with: pfslam run --resume {run_dir}" if resumable else ""))
+        if filt is None or filt.k == 0 or filt.mid_step:
+            reason = "interrupted before the first scan" if filt is None or filt.k == 0 else (
+                f"interrupted during scan {filt.k}/{filt.n}; partial outputs up to the last "
+                f"checkpoint in {run_dir}")
+            results.write_status(run_dir, "interrupted", reason=reason,
+                                 scan=None if filt is None else filt.k)
+            return reason
+        traj = filt.trajectory()
+        results.write_tum(run_dir / "trajectory.tum", traj)
+        results.write_trajectory_csv(run_dir / "trajectory.csv", traj)
+        self._checkpoint()
+        msg = (f"interrupted at scan {filt.k}/{filt.n}; partial outputs in {run_dir}; "
+               f"resume with: pfslam run --resume {run_dir}")
         results.write_status(run_dir, "interrupted", reason=msg, scan=filt.k)
         return msg
+
+
+def resumable_config(run_dir: Path) -> tuple[cfgmod.RunConfig, str]:
+    """The config of a run directory to resume, or one line saying why it cannot be resumed."""
+    if not run_dir.is_dir():
+        raise PfslamError(f"--resume {run_dir}: no such run directory")
+    if not (run_dir / "config.yaml").is_file():
+        raise PfslamError(f"--resume {run_dir}: not a run directory (no config.yaml)")
+    try:
+        import json
+
+        state = json.loads((run_dir / "status.json").read_text()).get("state")
+    except (OSError, ValueError):
+        state = None
+    if state == "complete":
+        raise PfslamError(f"--resume {run_dir}: the run is complete; nothing to resume")
+    return cfgmod.load_config(run_dir / "config.yaml")
+
+
+class _StopBetweenSteps:
+    """Inside the scan loop, SIGINT and SIGTERM only set a flag that the loop checks after each
+    step, so that a run stops with a consistent state; a second signal stops it at once."""
+
+    def __enter__(self):
+        self.signum: int | None = None
+        self.old: dict[int, Any] = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self.old[sig] = signal.signal(sig, self._flag)
+            except ValueError:  # not the main thread: signals stay as they are
+                break
+        return self
+
+    def _flag(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __exit__(self, *exc):
+        for sig, old in self.old.items():
+            signal.signal(sig, old)
+        return False
 
 
 class _sigterm_as_interrupt:
@@ -270,7 +352,8 @@ def close_loops(cfg: cfgmod.RunConfig, filt: Filter, plugins: Plugins, source: s
 
     def progress(done: int, total: int) -> None:
         if info is not None:
-            plugins.hook.pfslam_stage_progress(info=info, stage="loop closure", done=done, total=total)
+            plugins.call("pfslam_stage_progress", info=info, stage="loop closure", done=done,
+                         total=total)
 
     poses, report = lc.close(raw.poses.copy(), scan, new_mapper, progress)
     poses = np.asarray(poses, dtype=np.float64)
