@@ -46,8 +46,8 @@ from pfslam.se2 import compose_poses, relative_poses
 from pfslam.types import MapView, Scan
 
 from pfslam.plugins.loopclosure.graph import Edges, chi2, optimize
-from pfslam.plugins.observation.field import LikelihoodFieldObservation
-from pfslam.plugins.observation.field_kernels import scan_normals
+from pfslam.plugins.observation.scanmatch import (FieldMatcher, FieldMatchSettings, match_from_starts,
+                                                  surface_normals)
 
 _HALF = 3  # whole cells searched around each start of a loop match
 _YAW_HALF_DEG = 1.5  # and degrees (7 yaw steps)
@@ -188,15 +188,15 @@ class PoseGraphLoopClosure(Component):
                                  "would hold the scans it is matched against")
             return self
 
-    def _matcher(self) -> LikelihoodFieldObservation:
+    def _matcher(self) -> FieldMatcher:
         """A likelihood-field matcher without damping: a whole-cell search of ``_HALF`` cells and
-        ``_YAW_HALF_DEG`` around each start, then Gauss-Newton; gains the smooth hit count."""
-        lp = LikelihoodFieldObservation.Params(
+        ``_YAW_HALF_DEG`` around each start, then Gauss-Newton; scores the smooth hit count."""
+        settings = FieldMatchSettings(
             iterations=self.params.matcher_iterations, prior_xy=100.0, prior_yaw_deg=100.0,
-            temperature=1.0, endpoints="own", refresh_every=1, margin=2.0,
+            endpoints="own", refresh_every=1, margin=2.0,
             coarse_search_xy=_HALF, coarse_search_yaw_deg=_YAW_HALF_DEG, coarse_yaw_steps=7,
             coarse_min_gain=1)
-        return LikelihoodFieldObservation(lp, rng=self.rng)
+        return FieldMatcher(settings, rng=self.rng)
 
     # ------------------------------------------------------------------ matching
     def _starts(self, resolution: float) -> np.ndarray:
@@ -211,23 +211,19 @@ class PoseGraphLoopClosure(Component):
         g = np.stack(np.meshgrid(offs, offs, yaws, indexing="ij"), axis=-1).reshape(-1, 3)
         return g[np.hypot(g[:, 0], g[:, 1]) <= p.search_xy + spacing / 2]
 
-    def match(self, view: MapView, query: Scan, guess: np.ndarray, matcher, starts: np.ndarray
-              ) -> tuple[np.ndarray, float, bool]:
+    def match(self, view: MapView, query: Scan, guess: np.ndarray, matcher: FieldMatcher,
+              starts: np.ndarray) -> tuple[np.ndarray, float, bool]:
         """Best pose of ``query`` in ``view`` near ``guess``, its overlap (fraction of the points
         on occupied cells), and whether it is unique (every start that scored within
         ``ambiguity_margin`` of it converged to it)."""
         p = self.params
-        poses = compose_poses(np.repeat(guess[None, :], starts.shape[0], axis=0), starts)
-        score = np.zeros(poses.shape[0])
-        matcher.update(poses, score, query, view)
-        b = int(np.argmax(score))
-        best = poses[b].copy()
-        close = score >= score[b] * (1.0 - p.ambiguity_margin)
-        d = relative_poses(np.repeat(best[None, :], int(close.sum()), axis=0), poses[close])
+        m = match_from_starts(matcher, view, query, guess, starts)
+        close = m.scores >= m.score * (1.0 - p.ambiguity_margin)
+        d = relative_poses(np.repeat(m.pose[None, :], int(close.sum()), axis=0), m.poses[close])
         tol_xy = p.ambiguity_xy if p.ambiguity_xy is not None else 2.0 * view.geometry.resolution
         unique = bool(np.all(np.hypot(d[:, 0], d[:, 1]) <= tol_xy)
                       and np.all(np.abs(d[:, 2]) <= math.radians(p.ambiguity_yaw_deg)))
-        return best, float(score[b]) / max(1, query.points.shape[0]), unique
+        return m.pose, m.score / max(1, query.points.shape[0]), unique
 
     def _odometry_edges(self, kpose: np.ndarray, kdist: np.ndarray,
                         shapes: np.ndarray | None) -> Edges:
@@ -344,10 +340,7 @@ def constraint_shape(points: np.ndarray, radius: float, min_normals: int = 10) -
     """What a scan's endpoints (in beam order) constrain: the mean ``n n^T`` of their surface
     normals, ``(2, 2)`` with trace 1, in the scan's frame; ``I/2`` (every direction alike) with
     fewer than ``min_normals`` normals. Along a corridor it is about ``diag(0, 1)`` (x along)."""
-    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
-    normals = np.zeros_like(pts)
-    if pts.shape[0]:
-        scan_normals(pts, radius, 3, 0.3, normals)
+    normals = surface_normals(points, radius, 3, 0.3)
     n = normals[np.any(normals != 0.0, axis=1)]
     if n.shape[0] < min_normals:
         return 0.5 * np.eye(2)

@@ -21,24 +21,23 @@ part of a wall then does not pull the pose back toward the wall's mapped end, at
 Field cache. The field is computed on a crop of the bitmap that covers every particle's scan with
 a margin, and recomputed every ``refresh_every`` updates (the map changes little in a few scans)
 or when a particle's scan would leave the crop.
+
+The matching itself is :class:`.scanmatch.FieldMatcher` (shared with the ``pose-graph`` loop
+closure); this model adds each particle's score, over ``temperature``, to its log-weight.
 """
 
 from __future__ import annotations
 
-import math
 from typing import ClassVar, Literal
 
-import cv2
-import numba
 import numpy as np
 from pydantic import Field, model_validator
 
 from pfslam.components import Component, Params as _Params
 from pfslam.types import MapView, Scan
 
-from pfslam.plugins.observation.correlation import CorrelationObservation, check_yaw_steps
-from pfslam.plugins.observation.field_kernels import (common_known, map_normals, refine,
-                                                      refine_serial, scan_normals)
+from pfslam.plugins.observation.correlation import check_yaw_steps
+from pfslam.plugins.observation.scanmatch import FieldMatcher
 
 
 class LikelihoodFieldObservation(Component):
@@ -150,120 +149,10 @@ class LikelihoodFieldObservation(Component):
 
     def __init__(self, params: Params, *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
-        self._field = np.zeros((0, 0), dtype=np.float32)
-        self._known = np.zeros((0, 0), dtype=np.uint8)
-        self._box = (0, 0, 0, 0)  # field rows r0..r1, cols c0..c1 (bitmap cells, half-open)
-        self._key: tuple | None = None  # (x0, y0, resolution) of the bitmap the field came from
-        self._age = 0
-        self._scores = np.zeros(0, dtype=np.float64)
-        self._use = np.zeros(0, dtype=np.uint8)
-        self._normals = np.zeros((0, 2), dtype=np.float64)
-        self._coarse = None
-        p = self.params
-        if p.coarse_search_xy > 0 or p.coarse_search_yaw_deg > 0:
-            cp = CorrelationObservation.Params(
-                search_xy=p.coarse_search_xy, search_yaw_deg=p.coarse_search_yaw_deg,
-                yaw_steps=p.coarse_yaw_steps, refine=True, refine_min_gain=p.coarse_min_gain,
-                parallel_min_particles=p.parallel_min_particles)
-            self._coarse = CorrelationObservation(cp, rng=rng)
-
-    def _sigma_cells(self, res: float) -> float:
-        return 1.0 if self.params.sigma is None else float(self.params.sigma) / res
-
-    def _cut(self, res: float) -> float:
-        """Distance (cells) from which an endpoint counts as off the map: 3 sigma."""
-        return 3.0 * self._sigma_cells(res)
-
-    def _needed_box(self, poses: np.ndarray, reach: float, view: MapView) -> tuple[int, int, int, int]:
-        """Bitmap rows r0..r1, cols c0..c1 (half-open) within ``reach`` of every pose, clipped to
-        the map: the scans reach beyond a growing map's edge, and a box that is not clipped is
-        never inside the (clipped) cached crop, which would then be recomputed every update."""
-        g = view.geometry
-        rows, cols = view.occupied.shape
-        xmin, ymin = poses[:, 0].min() - reach, poses[:, 1].min() - reach
-        xmax, ymax = poses[:, 0].max() + reach, poses[:, 1].max() + reach
-        return (max(0, math.floor((ymin - g.y0) / g.resolution)),
-                min(rows, math.ceil((ymax - g.y0) / g.resolution)),
-                max(0, math.floor((xmin - g.x0) / g.resolution)),
-                min(cols, math.ceil((xmax - g.x0) / g.resolution)))
-
-    def _update_field(self, poses: np.ndarray, scan: Scan, view: MapView) -> None:
-        g = view.geometry
-        res = float(g.resolution)
-        reach = float(np.sqrt((scan.points ** 2).sum(axis=1)).max()) + (self._cut(res) + 2.0) * res
-        rows, cols = view.occupied.shape
-        need = self._needed_box(poses, reach, view)
-        key = (float(g.x0), float(g.y0), res)
-        r0, r1, c0, c1 = self._box
-        fresh = (self._key == key and self._age < self.params.refresh_every
-                 and need[0] >= r0 and need[1] <= r1 and need[2] >= c0 and need[3] <= c1)
-        self._age += 1
-        if fresh:
-            return
-        m = int(math.ceil(self.params.margin / res))
-        r0, r1 = max(0, need[0] - m), min(rows, need[1] + m)
-        c0, c1 = max(0, need[2] - m), min(cols, need[3] + m)
-        if r1 - r0 < 2 or c1 - c0 < 2:
-            r0, r1, c0, c1 = 0, 0, 0, 0
-            field = np.zeros((0, 0), dtype=np.float32)
-            known = np.zeros((0, 0), dtype=np.uint8)
-        else:
-            free = (view.occupied[r0:r1, c0:c1] == 0).astype(np.uint8)
-            field = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-            np.minimum(field, self._cut(res), out=field)
-            if view.known is not None:
-                known = np.ascontiguousarray(view.known[r0:r1, c0:c1])
-            else:
-                known = np.ones(field.shape, dtype=np.uint8)
-        self._field, self._known = field, known
-        self._box, self._key, self._age = (r0, r1, c0, c1), key, 1
+        # the matcher reads this model's params at every update (they hold its settings)
+        self.matcher = FieldMatcher(self.params, rng=rng)
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
-        if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
-            return
-        if self._coarse is not None and self.params.refine:
-            # moves only: the weight comes from the field at the refined pose
-            self._coarse.update(poses, np.zeros(poses.shape[0]), scan, view)
-        self._update_field(poses, scan, view)
-        if self._field.size == 0:
-            return
-        g = view.geometry
-        res = float(g.resolution)
-        r0, _, c0, _ = self._box
-        ox = g.x0 + (c0 + 0.5) * res
-        oy = g.y0 + (r0 + 0.5) * res
-        p = self.params
-        n = poses.shape[0]
-        if self._scores.shape[0] < n:
-            self._scores = np.zeros(n, dtype=np.float64)
-        scores = self._scores[:n]
-        work = poses if p.refine else poses.copy()
-        parallel = n >= p.parallel_min_particles and numba.get_num_threads() > 1
-        kernel = refine if parallel else refine_serial
-        iterations = int(p.iterations) if p.refine else 0
-        s = self._sigma_cells(res)
-        points = np.ascontiguousarray(scan.points, dtype=np.float64)
-        if self._use.shape[0] < points.shape[0]:
-            self._use = np.zeros(points.shape[0], dtype=np.uint8)
-        use = self._use[: points.shape[0]]
-        if self._normals.shape[0] < points.shape[0]:
-            self._normals = np.zeros((points.shape[0], 2), dtype=np.float64)
-        normals = self._normals[: points.shape[0]]
-        if p.residual == "surface" and p.normal_source != "map":
-            scan_normals(points, p.normal_radius, p.normal_min_points, p.normal_max_flatness, normals)
-        else:
-            normals[:] = 0.0
-        if p.residual == "surface" and p.normal_source != "scan":
-            # the map around the most likely pose (the particles are cells apart at most)
-            ref = poses[int(np.argmax(log_weights))]
-            map_normals(points, ref, self._field, float(ox), float(oy), 1.0 / res,
-                        self._cut(res), p.normal_radius / res, p.normal_min_points,
-                        p.normal_max_flatness, normals)
-        own = p.endpoints == "own"
-        if not own:
-            common_known(poses, points, self._known, float(ox), float(oy), 1.0 / res, use)
-        kernel(work, points, normals, use, self._known, own, self._field,
-               float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
-               1.0 / math.radians(p.prior_yaw_deg) ** 2, iterations, p.max_step * res,
-               math.radians(p.max_step_yaw_deg), scores)
-        log_weights += scores / p.temperature
+        scores = self.matcher.match(poses, scan, view, log_weights)
+        if scores is not None:
+            log_weights += scores / self.params.temperature

@@ -322,7 +322,7 @@ def test_filter_run_on_the_box_room(tmp_path):
 def test_the_field_is_recomputed_every_refresh_every_updates_at_the_map_edge(monkeypatch):
     """The scans reach beyond the map (as they do at a growing map's edge): the cached field,
     clipped to the map, still serves ``refresh_every`` updates."""
-    from pfslam.plugins.observation import field as field_mod
+    from pfslam.plugins.observation import scanmatch as field_mod
 
     view, true, sc = _room()
     assert np.hypot(*sc.points.T).max() > true[0]  # the scan reaches past the map's left edge
