@@ -109,6 +109,7 @@ def make_app(plugins=None) -> typer.Typer:
     app.command("run", context_settings=CONTEXT)(cmd_run)
     app.command("texture", context_settings=CONTEXT)(cmd_texture)
     app.command("eval", context_settings=CONTEXT)(cmd_eval)
+    app.command("export", context_settings=CONTEXT)(cmd_export)
     app.command("plugins", context_settings=CONTEXT)(cmd_plugins)
     app.command("validate", context_settings=CONTEXT)(cmd_validate)
     cfg_app = typer.Typer(help="Inspect configs and component parameters.", context_settings=CONTEXT,
@@ -152,6 +153,27 @@ def _load(config: str | None, overrides: list[str] | None, data: Path | None, pl
     return cfgmod.override(cfg, list(overrides or []), source), source
 
 
+def plural(n: int, word: str) -> str:
+    """``1 particle``, ``2 particles``."""
+    return f"{n:,} {word}" + ("" if n == 1 else "s")
+
+
+def progress_columns(width: int | None = None) -> list:
+    """The progress bar's columns for a terminal ``width`` columns wide (default: the console's):
+    the bar takes what the text leaves, and narrow terminals drop the rate, then the times."""
+    from rich.console import Console
+    from rich.progress import (BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
+
+    width = Console().width if width is None else width
+    cols = [TextColumn("[bold]{task.description}"), BarColumn(bar_width=None), MofNCompleteColumn()]
+    if width >= 100:
+        cols.append(TextColumn("{task.fields[rate]:>16}"))
+    if width >= 70:
+        cols += [TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    return cols
+
+
 class ProgressBar:
     """A lifecycle observer: a rich progress bar with scans/s and ETA."""
 
@@ -168,11 +190,7 @@ class ProgressBar:
         from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                    TimeElapsedColumn, TimeRemainingColumn)
 
-        self.progress = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]:>16}"), TimeElapsedColumn(), TextColumn("ETA"),
-            TimeRemainingColumn(), transient=False,
-        )
+        self.progress = Progress(*progress_columns(), transient=False, expand=True)
         self.progress.start()
         self.task = self.progress.add_task(f"SLAM {info.sequence.name}", total=info.n_scans,
                                            completed=info.start_scan, rate="- scans/s")
@@ -213,7 +231,7 @@ def _summary(result, extra: dict[str, Any] | None = None) -> None:
 
     m = result.metrics
     t = Table(title=f"pfslam run: {m['dataset']}", show_header=False)
-    t.add_row("scans", f"{m['scans']}  ({m['particles']} particles)")
+    t.add_row("scans", f"{m['scans']:,}  ({plural(m['particles'], 'particle')})")
     t.add_row("data duration", f"{m['duration_s']:.1f} s, path {m['path_length_m']:.1f} m")
     tm = m["timing"]
     t.add_row("wall time", f"{tm['total_s']:.1f} s (loop {tm['loop_s']:.1f} s, "
@@ -226,7 +244,8 @@ def _summary(result, extra: dict[str, Any] | None = None) -> None:
     lc = m.get("loop_closure")
     if lc:
         before = m.get("accuracy_filter", {}).get("ate", {}).get("rmse")
-        t.add_row("loop closure", f"{lc.get('loops', 0)} loops of {lc.get('candidates', 0)} candidates, "
+        t.add_row("loop closure", f"{plural(lc.get('loops', 0), 'loop')} of "
+                                  f"{plural(lc.get('candidates', 0), 'candidate')}, "
                                   f"largest correction {lc.get('max_correction_m', 0.0):.2f} m, "
                                   f"{lc['seconds']:.1f} s"
                                   + (f"; filter's ATE before {before:.3f} m" if before is not None else ""))
@@ -327,11 +346,11 @@ def cmd_texture(
     progress_cb = None
     prog = None
     if not quiet:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+        from rich.progress import Progress
 
-        prog = Progress(TextColumn("[bold]texture"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+        prog = Progress(*progress_columns(), expand=True)
         prog.start()
-        task = prog.add_task("texture", total=len(seq.stereo.t[::every]))
+        task = prog.add_task("texture", total=len(seq.stereo.t[::every]), rate="")
 
         def progress_cb(i: int, n: int) -> None:
             prog.update(task, completed=i + 1, total=n)
@@ -355,53 +374,107 @@ def cmd_texture(
     from rich.table import Table
 
     t = Table(title="pfslam texture", show_header=False)
-    labels = {"sgbm_s": "sgbm_s (frames summed)", "total_s": "total_s (wall)"}
-    for k in ("frames", "points", "voxel_size", "painted_cells", "color_mae", "painted_fraction",
-              "match_threads", "sgbm_s", "total_s"):
+    labels = {"frames": "stereo frames", "points": "stereo points", "voxel_size": "cloud voxel (m)",
+              "painted_cells": "painted cells", "color_mae": "colour error vs truth (MAE, 0-255)",
+              "painted_fraction": "ground painted (fraction)", "match_threads": "matching threads",
+              "sgbm_s": "stereo matching (s, summed over frames)", "total_s": "wall time (s)"}
+    for k, label in labels.items():
         if k in tex_metrics and tex_metrics[k] is not None:
             v = tex_metrics[k]
-            t.add_row(labels.get(k, k), f"{v:.3f}" if isinstance(v, float) else str(v))
+            t.add_row(label, f"{v:.3f}" if isinstance(v, float) else f"{v:,}")
     t.add_row("outputs", str(run_dir))
     Console().print(t)
 
 
 def cmd_eval(
-    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory (TUM).")],
-    reference: Annotated[Path, typer.Argument(help="Reference trajectory (TUM).")],
+    estimate: Annotated[Optional[Path], typer.Argument(
+        help="Estimated trajectory (TUM); or give --est.", show_default=False)] = None,
+    reference: Annotated[Optional[Path], typer.Argument(
+        help="Reference trajectory (TUM); or give --ref.", show_default=False)] = None,
+    ref_opt: Annotated[Optional[Path], typer.Option(
+        "--ref", help="Reference trajectory (TUM): evo's first file, `evo_ape tum REF EST`.")] = None,
+    est_opt: Annotated[Optional[Path], typer.Option("--est", help="Estimated trajectory (TUM).")] = None,
     align: Annotated[bool, typer.Option("--align/--no-align", help="SE(2)-align the estimate first.")] = False,
     delta: Annotated[float, typer.Option("--delta", help="RPE delta.")] = 10.0,
     delta_unit: Annotated[str, typer.Option("--delta-unit", help="RPE delta unit: m, s or f (frames).")] = "m",
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON.")] = None,
     plot: Annotated[Optional[Path], typer.Option("--plot", help="Write a PNG of both trajectories.")] = None,
 ) -> None:
-    """ATE and RPE of a trajectory against a reference (TUM files, as evo reads them)."""
+    """ATE and RPE of a trajectory against a reference (TUM files, as evo reads them).
+
+    [b]pfslam eval --ref REF --est EST[/b], or positionally [b]pfslam eval EST REF[/b] (note: evo
+    takes [b]REF EST[/b]). Positional files fill the roles that no option names, estimate first.
+    """
     from rich.console import Console
     from rich.table import Table
 
     from pfslam import evaluation, results
 
+    est_path, ref_path = _eval_files(estimate, reference, est_opt, ref_opt)
     unit = {"f": "frames", "frames": "frames", "m": "m", "s": "s"}.get(delta_unit)
     if unit is None:
         raise ConfigError(f"--delta-unit {delta_unit!r}: expected m, s or f")
-    est = results.read_tum(estimate)
-    ref = results.read_tum(reference)
+    est = results.read_tum(est_path)
+    ref = results.read_tum(ref_path)
     res = evaluation.evaluate(est, ref, align=align, delta=delta, delta_unit=unit)
     d = res.to_dict()
-    t = Table(title=f"{estimate.name} vs {reference.name}" + (" (SE(2)-aligned)" if align else ""))
+    d["files"] = {"estimate": str(est_path), "reference": str(ref_path)}
+    console = Console()
+    console.print(f"estimate:  {est_path}  ({len(est)} poses)\n"
+                  f"reference: {ref_path}  ({len(ref)} poses, {res.n_matched} matched)",
+                  highlight=False)
+    t = Table(title=f"estimate {est_path.name} vs reference {ref_path.name}"
+              + (" (SE(2)-aligned)" if align else "")
+              + f"; RPE per {res.rpe_delta:g} {res.rpe_unit}")
     t.add_column("metric")
     for col in ("rmse", "mean", "median", "std", "max", "n"):
         t.add_column(col, justify="right")
+    labels = {"ate": "ATE (m)", "rpe_trans": "RPE trans. (m)", "rpe_rot_deg": "RPE rot. (deg)"}
     for name in ("ate", "rpe_trans", "rpe_rot_deg"):
         row = d.get(name)
         if not row:
             continue
-        t.add_row(name, *[(f"{row[c]:.6f}" if isinstance(row.get(c), float) else str(row.get(c, "")))
-                          for c in ("rmse", "mean", "median", "std", "max", "n")])
-    Console().print(t)
+        t.add_row(labels[name], *[(f"{row[c]:.6f}" if isinstance(row.get(c), float) else str(row.get(c, "")))
+                                  for c in ("rmse", "mean", "median", "std", "max", "n")])
+    console.print(t)
     if json_out is not None:
         results.write_json(json_out, d)
     if plot is not None:
-        evaluation.plot_trajectories(plot, est, ref, title=f"{estimate.name} vs {reference.name}")
+        evaluation.plot_trajectories(plot, est, ref, title=f"{est_path.name} vs {ref_path.name}")
+
+
+def _eval_files(estimate: Path | None, reference: Path | None, est_opt: Path | None,
+                ref_opt: Path | None) -> tuple[Path, Path]:
+    """(estimate, reference) from the options and the positional files (estimate first)."""
+    positional = [p for p in (estimate, reference) if p is not None]
+    est, ref = est_opt, ref_opt
+    if est is None and positional:
+        est = positional.pop(0)
+    if ref is None and positional:
+        ref = positional.pop(0)
+    if positional:
+        raise ConfigError(f"pfslam eval: {positional[0]}: one file too many (--est and --ref "
+                          "already name both trajectories)")
+    if est is None or ref is None:
+        missing = " and ".join(n for n, v in (("the estimate (--est)", est), ("the reference (--ref)", ref))
+                               if v is None)
+        raise ConfigError(f"pfslam eval: missing {missing}; usage: pfslam eval --ref REF --est EST")
+    return est, ref
+
+
+def cmd_export(
+    run_dir: Annotated[Path, typer.Argument(help="A finished run directory.")],
+    fmt: Annotated[str, typer.Option("--format", "-f", help="nav2 (map.pgm + map.yaml), kitti "
+                                     "(trajectory.kitti), tum (trajectory.tum) or ply (map.ply + "
+                                     "trajectory.ply).")],
+    out: Annotated[Optional[Path], typer.Option(
+        "--out", "-o", help="Directory to write into (default: the run directory).")] = None,
+) -> None:
+    """Write a finished run's map and trajectory in the formats other tools open."""
+    from pfslam.export import export_run
+
+    for path in export_run(run_dir, fmt, out):
+        typer.echo(str(path))
 
 
 def cmd_plugins(

@@ -158,9 +158,31 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return parts, value
 
 
+def _component_roles() -> tuple[str, ...]:
+    """The config keys that hold a component (``name`` + ``params``)."""
+    return tuple(k for k, f in RunConfig.model_fields.items() if f.annotation is ComponentSpec)
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``KEY.PATH=VALUE`` overrides in order.
+
+    ``ROLE.name=X`` that switches a component to another one drops the params of the one it
+    replaces (they mean nothing to the new component); params set by earlier overrides in the
+    same list are kept, so ``ROLE.params.k=v ROLE.name=X`` and the reverse order agree.
+    """
+    roles = _component_roles()
+    set_here: dict[str, dict[str, Any]] = {}  # role -> params given by these overrides
     for ov in overrides:
         parts, value = parse_override(ov)
+        if len(parts) >= 3 and parts[0] in roles and parts[1] == "params":
+            set_here.setdefault(parts[0], {})[parts[2]] = None
+        if len(parts) == 2 and parts[0] in roles and parts[1] == "name":
+            block = data.get(parts[0])
+            if isinstance(block, dict) and block.get("name") != value:
+                params = block.get("params")
+                keep = set_here.get(parts[0], {})
+                block["params"] = ({k: v for k, v in params.items() if k in keep}
+                                   if isinstance(params, dict) else {})
         node = data
         for i, p in enumerate(parts[:-1]):
             nxt = node.get(p)

@@ -280,60 +280,12 @@ def evaluate(est: Trajectory, ref: Trajectory, align: bool = False, delta: float
 # --------------------------------------------------------------------------- plot
 
 
-_EST_RGB = (220, 40, 40)
-_REF_RGB = (30, 90, 220)
-
-
 def plot_trajectories(path_png: str | Path, est: Trajectory, ref: Trajectory | None = None,
-                      title: str = "", size: int = 800) -> np.ndarray:
-    """Draw the estimate (red) and the reference (blue) with north up; write a PNG atomically.
+                      title: str = "") -> np.ndarray:
+    """The estimate and the reference in metres, north up, with the decorations of every pfslam
+    figure (:mod:`pfslam.figures`); written as a PNG atomically. Returns the RGB image."""
+    from pfslam import figures
 
-    numpy + OpenCV only. Returns the ``(H, W, 3)`` RGB image that was written.
-    """
-    import cv2
-
-    from pfslam.results import save_png
-
-    trajs = [(est, _EST_RGB, "estimate")]
-    if ref is not None and len(ref) > 0:
-        trajs.insert(0, (ref, _REF_RGB, "reference"))
-    xy = np.concatenate([tr.poses[:, :2] for tr, _, _ in trajs if len(tr) > 0], axis=0)
-    if xy.shape[0] == 0:
+    if len(est) == 0 and (ref is None or len(ref) == 0):
         raise DataError(path_png, "nothing to plot: the trajectories are empty")
-    margin, header = 40, 40
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
-    span = float(max(hi[0] - lo[0], hi[1] - lo[1], 1e-6))
-    scale = (size - 2 * margin) / span
-    w = int(np.ceil((hi[0] - lo[0]) * scale)) + 2 * margin
-    h = int(np.ceil((hi[1] - lo[1]) * scale)) + 2 * margin + header
-    img = np.full((h, w, 3), 255, dtype=np.uint8)
-
-    def to_px(p: np.ndarray) -> np.ndarray:
-        u = margin + (p[:, 0] - lo[0]) * scale
-        v = h - margin - (p[:, 1] - lo[1]) * scale  # north up
-        return np.round(np.stack([u, v], axis=1)).astype(np.int32)
-
-    # a scale bar of a round length
-    bar_m = 10.0 ** np.floor(np.log10(max(span / 4.0, 1e-6)))
-    bar_px = int(round(bar_m * scale))
-    cv2.line(img, (margin, h - margin // 2), (margin + bar_px, h - margin // 2), (0, 0, 0), 2)
-    cv2.putText(img, f"{bar_m:g} m", (margin + bar_px + 6, h - margin // 2 + 5),
-                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-
-    y_text = 18
-    if title:
-        cv2.putText(img, title, (10, y_text), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    x_leg = 10
-    for tr, rgb, label in trajs:
-        if len(tr) == 0:
-            continue
-        pts = to_px(tr.poses[:, :2])
-        cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, rgb, 2, cv2.LINE_AA)
-        cv2.circle(img, tuple(int(v) for v in pts[0]), 5, rgb, -1, cv2.LINE_AA)  # start
-        cv2.drawMarker(img, tuple(int(v) for v in pts[-1]), rgb, cv2.MARKER_SQUARE, 9, 2)  # end
-        cv2.line(img, (x_leg, y_text + 14), (x_leg + 20, y_text + 14), rgb, 3)
-        cv2.putText(img, label, (x_leg + 26, y_text + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (0, 0, 0), 1, cv2.LINE_AA)
-        x_leg += 130
-    save_png(path_png, img)
-    return img
+    return figures.save(path_png, figures.trajectory_figure(est, ref, title=title))

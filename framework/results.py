@@ -13,7 +13,7 @@ from typing import IO, Any, Iterator
 import numpy as np
 
 from pfslam.errors import DataError
-from pfslam.types import NS_PER_S, Trajectory
+from pfslam.types import NS_PER_S, OccupancyGrid, Trajectory
 
 
 @contextmanager
@@ -104,15 +104,20 @@ def _quat_from_yaw(yaw: np.ndarray) -> np.ndarray:
     return np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], -1)
 
 
-def write_tum(path: str | Path, traj: Trajectory) -> None:
-    """TUM format ``t x y z qx qy qz qw`` (t in seconds), readable by evo."""
+def tum_text(traj: Trajectory) -> str:
+    """The TUM text of ``traj``: ``t x y z qx qy qz qw`` per line (t in seconds), as evo reads it."""
     t = traj.t.astype(np.float64) / NS_PER_S
     q = _quat_from_yaw(traj.poses[:, 2])
     lines = [
         f"{ti:.9f} {p[0]:.6f} {p[1]:.6f} 0.000000 {qi[0]:.9f} {qi[1]:.9f} {qi[2]:.9f} {qi[3]:.9f}"
         for ti, p, qi in zip(t, traj.poses, q)
     ]
-    write_text(path, "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def write_tum(path: str | Path, traj: Trajectory) -> None:
+    """TUM format ``t x y z qx qy qz qw`` (t in seconds), readable by evo."""
+    write_text(path, tum_text(traj))
 
 
 def read_tum(path: str | Path) -> Trajectory:
@@ -121,6 +126,17 @@ def read_tum(path: str | Path) -> Trajectory:
         text = path.read_text()
     except OSError as e:
         raise DataError(path, f"cannot read: {e.strerror or e}") from None
+    return parse_tum(text, path)
+
+
+def as_written(traj: Trajectory) -> Trajectory:
+    """``traj`` as :func:`read_tum` reads it back from :func:`write_tum`'s file: metrics computed
+    from it are the metrics of the file (TUM text keeps 1 um and 1e-9 of a quaternion)."""
+    return parse_tum(tum_text(traj), "<TUM text>")
+
+
+def parse_tum(text: str, path: str | Path) -> Trajectory:
+    """TUM text -> trajectory (``path`` names the source in errors)."""
     rows = []
     for i, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
@@ -148,11 +164,171 @@ def read_tum(path: str | Path) -> Trajectory:
     return Trajectory(t=t, poses=np.stack([a[:, 1], a[:, 2], yaw], axis=1))
 
 
+def reference_at_scans(traj: Trajectory, ref: Trajectory) -> Trajectory | None:
+    """The reference on the estimate's time base: interpolated at the scan times it covers
+    (``reference.tum``); ``None`` when it covers none of them."""
+    t = traj.t
+    inside = (t >= ref.t[0]) & (t <= ref.t[-1])
+    if not np.any(inside):
+        return None
+    return Trajectory(t=t[inside], poses=ref.interpolate(t[inside]))
+
+
 def write_trajectory_csv(path: str | Path, traj: Trajectory) -> None:
     lines = ["t_ns,x,y,yaw"] + [
         f"{int(ti)},{p[0]:.6f},{p[1]:.6f},{p[2]:.9f}" for ti, p in zip(traj.t, traj.poses)
     ]
     write_text(path, "\n".join(lines) + "\n")
+
+
+def kitti_text(traj: Trajectory) -> str:
+    """KITTI odometry poses: per scan one line, the 3x4 matrix ``[R | t]`` row-major (z = 0, a
+    rotation about z by the yaw). The positions carry the TUM file's six decimals, so the two
+    files hold the same trajectory; the time stamps are those of ``trajectory.tum``."""
+    c, s = np.cos(traj.poses[:, 2]), np.sin(traj.poses[:, 2])
+    s = s + 0.0  # no "-0.000000000" for the exact zeros below
+    lines = [
+        f"{ci:.9f} {0.0 - si:.9f} 0.000000000 {p[0]:.6f} {si:.9f} {ci:.9f} 0.000000000 {p[1]:.6f} "
+        "0.000000000 0.000000000 1.000000000 0.000000"
+        for ci, si, p in zip(c, s, traj.poses)
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_kitti(path: str | Path, traj: Trajectory) -> None:
+    write_text(path, kitti_text(traj))
+
+
+def read_kitti(path: str | Path) -> np.ndarray:
+    """``(N, 3, 4)`` pose matrices of a KITTI poses file."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as e:
+        raise DataError(path, f"cannot read: {e.strerror or e}") from None
+    rows = []
+    for i, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            vals = [float(v) for v in line.split()]
+        except ValueError:
+            raise DataError(path, "non-numeric field", i) from None
+        if len(vals) != 12:
+            raise DataError(path, f"expected 12 values (a 3x4 matrix, row-major), got {len(vals)}", i)
+        rows.append(vals)
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 3, 4)
+
+
+# --------------------------------------------------------------------------- maps for other tools
+
+# nav2 / ROS map_server "trinary" images: free 254, occupied 0, unknown 205 (map_saver's shades).
+# A cell is written occupied when its occupancy in percent (rint(100 p), as an OccupancyGrid
+# message holds it) is at least 65 and free when it is at most 20 (rint of 19.6). The YAML's
+# free_thresh is 0.196, ROS 1 map_saver's value: map_server reads a shade s as occupancy
+# 1 - s/255, and 205 gives 0.19608, which must not count as free (with nav2's default of 0.25,
+# unknown space would load as free).
+NAV2_OCCUPIED_THRESH = 0.65
+NAV2_FREE_THRESH = 0.196
+PGM_FREE, PGM_OCCUPIED, PGM_UNKNOWN = 254, 0, 205
+
+
+def nav2_image(log_odds: np.ndarray) -> np.ndarray:
+    """``(rows, cols)`` uint8 trinary image of a log-odds grid, north up (the grid's last row is
+    the image's first): 254 free, 0 occupied, 205 unknown."""
+    p = 1.0 / (1.0 + np.exp(-np.clip(np.asarray(log_odds, dtype=np.float64), -60.0, 60.0)))
+    pct = np.rint(100.0 * p)
+    img = np.full(pct.shape, PGM_UNKNOWN, dtype=np.uint8)
+    img[pct <= np.rint(100.0 * NAV2_FREE_THRESH)] = PGM_FREE
+    img[pct >= np.rint(100.0 * NAV2_OCCUPIED_THRESH)] = PGM_OCCUPIED
+    return np.ascontiguousarray(img[::-1])
+
+
+def write_pgm(path: str | Path, image: np.ndarray, comment: str = "") -> None:
+    """Binary 8-bit PGM (P5), written atomically."""
+    img = np.ascontiguousarray(np.asarray(image, dtype=np.uint8))
+    if img.ndim != 2:
+        raise ValueError(f"write_pgm: need a 2-D image, got shape {img.shape}")
+    head = "P5\n" + (f"# {comment}\n" if comment else "") + f"{img.shape[1]} {img.shape[0]}\n255\n"
+    with atomic_open(path, "wb") as f:
+        f.write(head.encode("ascii"))
+        f.write(img.tobytes())
+
+
+def read_pgm(path: str | Path) -> np.ndarray:
+    """An 8-bit binary PGM (P5) as a ``(rows, cols)`` uint8 array."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise DataError(path, f"cannot read: {e.strerror or e}") from None
+    fields: list[bytes] = []
+    pos = 0
+    while len(fields) < 4:
+        while pos < len(data) and data[pos:pos + 1].isspace():
+            pos += 1
+        if data[pos:pos + 1] == b"#":
+            pos = data.find(b"\n", pos) + 1 or len(data)
+            continue
+        end = pos
+        while end < len(data) and not data[end:end + 1].isspace():
+            end += 1
+        if end == pos:
+            raise DataError(path, "truncated PGM header")
+        fields.append(data[pos:end])
+        pos = end
+    if fields[0] != b"P5" or fields[3] != b"255":
+        raise DataError(path, f"expected a binary 8-bit PGM (P5, maxval 255), got {fields[0]!r} {fields[3]!r}")
+    w, h = int(fields[1]), int(fields[2])
+    body = data[pos + 1:pos + 1 + w * h]
+    if len(body) != w * h:
+        raise DataError(path, f"expected {w * h} bytes of pixels, got {len(body)}")
+    return np.frombuffer(body, dtype=np.uint8).reshape(h, w).copy()
+
+
+def write_nav2_map(run_dir: str | Path, grid: OccupancyGrid, stem: str = "map") -> None:
+    """``map.pgm`` + ``map.yaml`` as nav2's map_server loads them: the image north up, the
+    origin the pose of its lower-left corner (the grid's ``x0, y0``, yaw 0)."""
+    run_dir = Path(run_dir)
+    geo = grid.geometry
+    write_pgm(run_dir / f"{stem}.pgm", nav2_image(grid.log_odds),
+              comment=f"pfslam occupancy, {geo.resolution!r} m/pixel")
+    text = (f"image: {stem}.pgm\n"
+            "mode: trinary\n"
+            f"resolution: {float(geo.resolution)!r}\n"
+            f"origin: [{float(geo.x0)!r}, {float(geo.y0)!r}, 0.0]\n"
+            "negate: 0\n"
+            f"occupied_thresh: {NAV2_OCCUPIED_THRESH}\n"
+            f"free_thresh: {NAV2_FREE_THRESH}\n")
+    write_text(run_dir / f"{stem}.yaml", text)
+
+
+def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """Binary little-endian PLY of ``(N, 3)`` points (float64) with optional uint8 RGB colours."""
+    pts = np.asarray(points, dtype="<f8").reshape(-1, 3)
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    rec = np.empty(pts.shape[0], dtype=fields)
+    rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+    if colors is not None:
+        cols = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
+        rec["red"], rec["green"], rec["blue"] = cols[:, 0], cols[:, 1], cols[:, 2]
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {pts.shape[0]}"]
+    head += [f"property {'double' if t == '<f8' else 'uchar'} {n}" for n, t in fields]
+    head.append("end_header")
+    with atomic_open(path, "wb") as f:
+        f.write(("\n".join(head) + "\n").encode("ascii"))
+        f.write(rec.tobytes())
+
+
+def write_standard_formats(run_dir: str | Path, traj: Trajectory, grid: OccupancyGrid) -> list[str]:
+    """The files other tools open, written into every run directory: ``map.pgm`` + ``map.yaml``
+    (nav2 map_server) and ``trajectory.kitti``. Returns their names."""
+    run_dir = Path(run_dir)
+    write_nav2_map(run_dir, grid)
+    write_kitti(run_dir / "trajectory.kitti", traj)
+    return ["map.pgm", "map.yaml", "trajectory.kitti"]
 
 
 # --------------------------------------------------------------------------- run directories

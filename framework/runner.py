@@ -283,16 +283,23 @@ def _finish(cfg, filt: Filter, seq: Sequence, run_dir: Path | None, t_load: floa
 
 
 def trajectory_accuracy(traj: Trajectory, ref: Trajectory) -> dict[str, Any]:
-    """ATE (unaligned: the filter starts at the reference's first pose; and SE(2)-aligned) + RPE."""
+    """ATE (unaligned: the filter starts at the reference's first pose; and SE(2)-aligned) + RPE,
+    computed from what the run directory holds: the estimate as ``trajectory.tum`` stores it and
+    the reference at the scan times it covers as ``reference.tum`` stores it, so that
+    ``evo_ape tum reference.tum trajectory.tum`` (and ``pfslam eval``) give the same numbers."""
     try:
         from pfslam import evaluation
     except ImportError:  # pragma: no cover - evaluation module missing
         return {}
+    ref_at = results.reference_at_scans(traj, ref)
+    if ref_at is None:
+        return {"errors": {"ate": "the reference covers none of the scan times"}}
+    est_w, ref_w = results.as_written(traj), results.as_written(ref_at)
     out: dict[str, Any] = {}
     metrics = {
-        "ate": lambda: evaluation.ate(traj, ref, align=False),
-        "ate_aligned": lambda: evaluation.ate(traj, ref, align=True),
-        "rpe_10m": lambda: evaluation.rpe(traj, ref, delta=10.0, unit="m"),
+        "ate": lambda: evaluation.ate(est_w, ref_w, align=False),
+        "ate_aligned": lambda: evaluation.ate(est_w, ref_w, align=True),
+        "rpe_10m": lambda: evaluation.rpe(est_w, ref_w, delta=10.0, unit="m"),
     }
     for name, fn in metrics.items():
         try:
@@ -362,16 +369,14 @@ def write_outputs(result: RunResult) -> None:
     ref = result.sequence.reference
     if ref is not None:
         # on the same time base: the reference at the scan times it covers
-        t = result.trajectory.t
-        inside = (t >= ref.t[0]) & (t <= ref.t[-1])
-        if np.any(inside):
-            results.write_tum(run_dir / "reference.tum",
-                              Trajectory(t=t[inside], poses=ref.interpolate(t[inside])))
+        ref_at = results.reference_at_scans(result.trajectory, ref)
+        if ref_at is not None:
+            results.write_tum(run_dir / "reference.tum", ref_at)
+    results.write_standard_formats(run_dir, result.trajectory, grid)
     if result.config.output.map_png:
-        from pfslam.render import map_image
+        from pfslam import figures
 
-        img = map_image(grid, result.trajectory, ref)
-        results.save_png(run_dir / "map.png", img)
+        figures.save(run_dir / "map.png", figures.map_figure(grid, result.trajectory, ref))
     results.write_json(run_dir / "metrics.json", result.metrics)
     try:
         (run_dir / CHECKPOINT).unlink()
