@@ -18,7 +18,7 @@ def export_run(run_dir: str | Path, fmt: str, out_dir: str | Path | None = None)
 
     * ``nav2``: ``map.pgm`` + ``map.yaml`` (map_server, trinary);
     * ``kitti``: ``trajectory.kitti`` (3x4 ``[R | t]`` per scan);
-    * ``tum``: ``trajectory.tum``, and ``reference.tum`` when the run has one;
+    * ``tum``: ``trajectory.tum``, and ``reference.tum`` when the run has one (copies);
     * ``ply``: ``map.ply`` (the occupied cells' centres at z = 0, darker the more certain) and
       ``trajectory.ply`` (the poses at z = 0).
 
@@ -38,12 +38,14 @@ def export_run(run_dir: str | Path, fmt: str, out_dir: str | Path | None = None)
     if fmt == "kitti":
         results.write_kitti(out / "trajectory.kitti", traj)
         return [out / "trajectory.kitti"]
-    if fmt == "tum":
-        written = [out / "trajectory.tum"]
-        results.write_tum(written[0], traj)
-        if (run_dir / "reference.tum").exists():
-            written.append(out / "reference.tum")
-            results.write_tum(written[1], results.read_tum(run_dir / "reference.tum"))
+    if fmt == "tum":  # the run's files as they are (rewriting them would round them again)
+        written = []
+        for name in ("trajectory.tum", "reference.tum"):
+            src = run_dir / name
+            if src.exists():
+                written.append(out / name)
+                if src.resolve() != (out / name).resolve():
+                    results.write_text(out / name, src.read_text())
         return written
     occ = grid.log_odds > 0.0
     rows, cols = np.nonzero(occ)

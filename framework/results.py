@@ -324,10 +324,11 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
 
 def write_standard_formats(run_dir: str | Path, traj: Trajectory, grid: OccupancyGrid) -> list[str]:
     """The files other tools open, written into every run directory: ``map.pgm`` + ``map.yaml``
-    (nav2 map_server) and ``trajectory.kitti``. Returns their names."""
+    (nav2 map_server) and ``trajectory.kitti``, whose poses are those of ``trajectory.tum`` as
+    read back (so that ``pfslam export`` of the run writes the same file). Returns their names."""
     run_dir = Path(run_dir)
     write_nav2_map(run_dir, grid)
-    write_kitti(run_dir / "trajectory.kitti", traj)
+    write_kitti(run_dir / "trajectory.kitti", as_written(traj))
     return ["map.pgm", "map.yaml", "trajectory.kitti"]
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import pytest
@@ -122,3 +123,33 @@ def test_component_param_errors_name_file_and_key(plugins, tmp_path):
     cfg, source = cfgmod.load_config(p)
     with pytest.raises(ConfigError, match=rf"^{p}: motion.name: unknown name 'diffdrive-fgo'; available: .*diffdrive-fog"):
         cfgmod.resolve(cfg, plugins.registry, source)
+
+
+def test_set_component_name_drops_the_replaced_components_params():
+    """`--set ROLE.name=X` switches the component: the old one's params mean nothing to X."""
+    base = {"observation": {"name": "correlation", "params": {"search_xy": 4, "temperature": 5.0}},
+            "mapper": {"name": "logodds", "params": {"resolution": 0.1}}}
+
+    def apply(*ovs):
+        return cfgmod.apply_overrides(copy.deepcopy(base), list(ovs))
+
+    assert apply("observation.name=none")["observation"] == {"name": "none", "params": {}}
+    # the same name again, or another key of the block: the params stay
+    assert apply("observation.name=correlation")["observation"]["params"] == base["observation"]["params"]
+    assert apply("observation.params.search_xy=2")["observation"]["params"]["temperature"] == 5.0
+    # params given with the switch are kept, in either order
+    for ovs in (("observation.name=other", "observation.params.k=1"),
+                ("observation.params.k=1", "observation.name=other")):
+        assert apply(*ovs)["observation"] == {"name": "other", "params": {"k": 1}}
+    # other roles are untouched, and so is a key that is not a component
+    assert apply("observation.name=none")["mapper"] == base["mapper"]
+    assert apply("output.name=x")["observation"] == base["observation"]
+
+
+def test_set_name_then_validates_against_the_new_component(plugins, tmp_path):
+    cfg, src = cfgmod.load_config(None, ["observation.name=none"])
+    resolved = cfgmod.resolve(cfg, plugins.registry, src)  # no "unknown key" from correlation's params
+    assert resolved.observation.name == "none"
+    again = cfgmod.override(resolved, ["observation.name=correlation"], src)
+    assert again.observation.params == {}
+    assert cfgmod.resolve(again, plugins.registry, src).observation.params["search_xy"] >= 1

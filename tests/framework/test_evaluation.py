@@ -240,6 +240,8 @@ def test_evaluate_result_is_json_ready(tum_pair):
 def test_plot_trajectories_png(tmp_path):
     import cv2
 
+    from pfslam import figures
+
     rng = np.random.default_rng(5)
     ref = random_drive(rng, 300)
     est = drifted(rng, ref, 0.1, (2.0, 1.0))
@@ -249,14 +251,15 @@ def test_plot_trajectories_png(tmp_path):
     disk = cv2.imread(str(out), cv2.IMREAD_COLOR)[:, :, ::-1]  # BGR -> RGB
     np.testing.assert_array_equal(disk, img)
     assert max(img.shape[:2]) >= 800
-    red = np.all(img == ev._EST_RGB, axis=2).sum()
-    blue = np.all(img == ev._REF_RGB, axis=2).sum()
+    red = np.all(img == figures.EST_RGB, axis=2).sum()
+    blue = np.all(img == figures.REF_RGB, axis=2).sum()
     assert red > 500 and blue > 500
     # without a reference: no blue; north up: a drive to the north-east goes up and right
     n = 50
     t = T0 + np.arange(n, dtype=np.int64) * 10**8
     ne = Trajectory(t=t, poses=np.stack([np.arange(n), np.arange(n), np.full(n, np.pi / 4)], 1))
     only_est = ev.plot_trajectories(tmp_path / "est.png", ne, None)
-    assert np.all(only_est == ev._REF_RGB, axis=2).sum() == 0
-    rows, cols = np.nonzero(np.all(only_est[60:] == ev._EST_RGB, axis=2))  # below the legend
-    assert np.corrcoef(rows, cols)[0, 1] < -0.9
+    assert np.all(only_est == figures.REF_RGB, axis=2).sum() == 0
+    rows, cols = np.nonzero(np.all(only_est == figures.EST_RGB, axis=2))
+    mid = np.median(cols)  # medians: robust to the legend's short sample line
+    assert np.median(rows[cols < mid]) > np.median(rows[cols > mid]) + 200
