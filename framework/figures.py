@@ -62,7 +62,6 @@ def decorate(ax, extent: tuple[float, float, float, float], title: str = "",
              legend: bool = True) -> None:
     """Axes in metres, equal scale, a scale bar (lower left), a north arrow (upper right) and a
     legend of the labelled lines: the decorations every pfslam figure carries."""
-    from matplotlib.offsetbox import AnchoredText  # noqa: F401  (import check: matplotlib present)
     from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
     ax.set_xlim(extent[0], extent[1])
