@@ -179,8 +179,25 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``KEY.PATH=VALUE`` overrides in order.
+
+    ``ROLE.name=X`` that switches a component to another one drops the params of the one it
+    replaces (they mean nothing to the new component); params set by earlier overrides in the
+    same list are kept, so ``ROLE.params.k=v ROLE.name=X`` and the reverse order agree.
+    """
+    roles = COMPONENT_KEYS
+    set_here: dict[str, dict[str, Any]] = {}  # role -> params given by these overrides
     for ov in overrides:
         parts, value = parse_override(ov)
+        if len(parts) >= 3 and parts[0] in roles and parts[1] == "params":
+            set_here.setdefault(parts[0], {})[parts[2]] = None
+        if len(parts) == 2 and parts[0] in roles and parts[1] == "name":
+            block = data.get(parts[0])
+            if isinstance(block, dict) and block.get("name") != value:
+                params = block.get("params")
+                keep = set_here.get(parts[0], {})
+                block["params"] = ({k: v for k, v in params.items() if k in keep}
+                                   if isinstance(params, dict) else {})
         node = data
         for i, p in enumerate(parts[:-1]):
             nxt = node.get(p)
@@ -191,10 +208,6 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                     f"--set {ov!r}: {'.'.join(parts[: i + 1])} is a {type(nxt).__name__}, not a mapping"
                 )
             node = nxt
-        if (len(parts) == 2 and parts[0] in COMPONENT_KEYS and parts[1] == "name"
-                and node.get("name") != value):
-            # another component: the params of the one it replaces mean nothing to it
-            node["params"] = {}
         node[parts[-1]] = value
     return data
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import pytest
@@ -160,12 +161,32 @@ def test_extends_errors_name_the_file(tmp_path):
 
 
 
-def test_setting_a_role_name_drops_the_replaced_components_params():
-    cfg, _ = cfgmod.load_config(None, ["observation.name=none"])
-    assert cfg.observation.name == "none" and cfg.observation.params == {}
-    # the same name keeps its params; params set after the name apply to the new component
-    cfg, _ = cfgmod.load_config(None, ["observation.name=correlation"])
-    assert cfg.observation.params["refine_min_gain"] == 40
-    cfg, _ = cfgmod.load_config(None, ["observation.name=likelihood-field",
-                                       "observation.params.sigma=0.2"])
-    assert cfg.observation.params == {"sigma": 0.2}
+
+def test_set_component_name_drops_the_replaced_components_params():
+    """`--set ROLE.name=X` switches the component: the old one's params mean nothing to X."""
+    base = {"observation": {"name": "correlation", "params": {"search_xy": 4, "temperature": 5.0}},
+            "mapper": {"name": "logodds", "params": {"resolution": 0.1}}}
+
+    def apply(*ovs):
+        return cfgmod.apply_overrides(copy.deepcopy(base), list(ovs))
+
+    assert apply("observation.name=none")["observation"] == {"name": "none", "params": {}}
+    # the same name again, or another key of the block: the params stay
+    assert apply("observation.name=correlation")["observation"]["params"] == base["observation"]["params"]
+    assert apply("observation.params.search_xy=2")["observation"]["params"]["temperature"] == 5.0
+    # params given with the switch are kept, in either order
+    for ovs in (("observation.name=other", "observation.params.k=1"),
+                ("observation.params.k=1", "observation.name=other")):
+        assert apply(*ovs)["observation"] == {"name": "other", "params": {"k": 1}}
+    # other roles are untouched, and so is a key that is not a component
+    assert apply("observation.name=none")["mapper"] == base["mapper"]
+    assert apply("output.name=x")["observation"] == base["observation"]
+
+
+def test_set_name_then_validates_against_the_new_component(plugins, tmp_path):
+    cfg, src = cfgmod.load_config(None, ["observation.name=none"])
+    resolved = cfgmod.resolve(cfg, plugins.registry, src)  # no "unknown key" from correlation's params
+    assert resolved.observation.name == "none"
+    again = cfgmod.override(resolved, ["observation.name=correlation"], src)
+    assert again.observation.params == {}
+    assert cfgmod.resolve(again, plugins.registry, src).observation.params["search_xy"] >= 1
