@@ -294,7 +294,6 @@ def cmd_texture(
 ) -> None:
     """SLAM + stereo texture: texture map, colored point cloud (.ply) and their metrics."""
     from pfslam import config as cfgmod
-    from pfslam import results
     from pfslam.manager import load_plugins
     from pfslam.filter import build_components
     from pfslam.runner import load_run, run
@@ -322,7 +321,7 @@ def cmd_texture(
     if seq.calibration.stereo is None:
         raise PfslamError(f"{seq.name}: the data set has no stereo calibration")
 
-    from pfslam.texturing import texture_pass, write_texture_outputs
+    from pfslam.texturing import texture
 
     progress_cb = None
     prog = None
@@ -336,18 +335,11 @@ def cmd_texture(
         def progress_cb(i: int, n: int) -> None:
             prog.update(task, completed=i + 1, total=n)
     try:
-        outputs = texture_pass(seq, traj, grid.geometry, comps["stereo"], comps["texture"],
-                               every=every, progress=progress_cb)
+        tex_metrics = texture(seq, traj, grid, comps["stereo"], comps["texture"], run_dir=run_dir,
+                              slam_metrics=slam_metrics, every=every, progress=progress_cb).metrics
     finally:
         if prog is not None:
             prog.stop()
-    tex_metrics = write_texture_outputs(run_dir, outputs, grid, traj, truth=seq.truth)
-    metrics_path = run_dir / "metrics.json"
-    import json
-
-    metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else dict(slam_metrics)
-    metrics["texture"] = tex_metrics
-    results.write_json(metrics_path, metrics)
     if quiet:
         typer.echo(str(run_dir))
         return

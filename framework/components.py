@@ -212,13 +212,103 @@ class StagedStereoMatcher(StereoMatcher, Protocol):
     def stage_finish(self, frame: Any) -> StereoResult:
         """Work after matching (reprojection): the frame's result.
 
-        A component whose ``stage_finish`` has a ``world_from_camera`` parameter is called as
+        A component that declares ``finishes_in_world`` (see :class:`StereoBase`) is called as
         ``stage_finish(frame, world_from_camera=(R, t))``, the raw left camera's pose in the world
         (``p_world = R p_camera + t``), and returns the points in the world frame
         (``StereoResult.in_world``), so that they are written once, not reprojected and then
         transformed.
         """
         ...
+
+
+#: the optional features a stereo component declares as ``ClassVar[bool]`` (see :class:`StereoBase`)
+STEREO_CAPABILITIES: tuple[str, ...] = ("concurrent_match", "finishes_in_world")
+
+
+class StereoBase(Component):
+    """Base of a stereo component: its declared capabilities, each off unless the class sets it.
+
+    Both concern a :class:`StagedStereoMatcher`; the texture pass reads them through
+    :func:`stereo_capability`, which only checks that the methods do not contradict them. A class
+    attribute spelt close to a capability's name is an error at class creation (a typo would
+    switch the capability off).
+    """
+
+    #: ``stage_match`` may be called for different frames on several threads at once (each frame
+    #: object then carries all of its own state)
+    concurrent_match: ClassVar[bool] = False
+    #: ``stage_finish`` takes ``world_from_camera=(R, t)`` and then returns world-frame points
+    finishes_in_world: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        _check_capability_names(cls)
+
+
+def _check_capability_names(cls: type) -> None:
+    import difflib
+
+    from pfslam.errors import PluginError
+
+    for attr in vars(cls):
+        near = difflib.get_close_matches(attr, STEREO_CAPABILITIES, n=1, cutoff=0.8)
+        if near and attr != near[0]:
+            raise PluginError(f"stereo class {cls.__qualname__}: attribute {attr!r} is not a stereo "
+                              f"capability; did you mean {near[0]!r}? (declared: "
+                              f"{', '.join(STEREO_CAPABILITIES)})")
+
+
+def stereo_capability(stereo: Any, capability: str) -> bool:
+    """Whether the stereo component ``stereo`` declares ``capability`` (default: no).
+
+    Raises ``ValueError`` for a name not in :data:`STEREO_CAPABILITIES`, and ``PluginError`` when
+    the declaration is not a bool or the component lacks the stages (or, for
+    ``finishes_in_world``, ``stage_finish``'s ``world_from_camera`` parameter) it concerns. A
+    component that does not subclass :class:`StereoBase` declares it the same way, as a class
+    attribute.
+    """
+    from pfslam.errors import PluginError
+
+    if capability not in STEREO_CAPABILITIES:
+        raise ValueError(f"unknown stereo capability {capability!r}; declared: {', '.join(STEREO_CAPABILITIES)}")
+    name = getattr(stereo, "name", type(stereo).__name__)
+    if not isinstance(stereo, StereoBase):
+        _check_capability_names(type(stereo))
+    value = getattr(type(stereo), capability, False)
+    if not isinstance(value, bool):
+        raise PluginError(f"stereo {name!r}: {capability} must be a bool, got {value!r}")
+    if value and not isinstance(stereo, StagedStereoMatcher):
+        raise PluginError(f"stereo {name!r} declares {capability} but has no stage_prepare / "
+                          "stage_match / stage_finish")
+    if value and capability == "finishes_in_world" and not _takes(stereo.stage_finish, "world_from_camera"):
+        raise PluginError(f"stereo {name!r} declares finishes_in_world but its stage_finish takes no "
+                          "world_from_camera")
+    return value
+
+
+def _takes(fn: Any, parameter: str) -> bool:
+    """Whether ``fn`` accepts the keyword ``parameter`` (True when it has no inspectable signature)."""
+    import inspect
+
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return True
+    return any(p.name == parameter or p.kind is p.VAR_KEYWORD for p in params)
+
+
+def check_stereo_result(res: Any, name: str) -> StereoResult:
+    """``res`` if it is a well-formed :class:`StereoResult` of stereo component ``name``, else a
+    ``PluginError`` naming the component."""
+    from pfslam.errors import PluginError
+
+    if not isinstance(res, StereoResult):
+        raise PluginError(f"stereo {name!r}: compute() returned {type(res).__name__}, not a StereoResult")
+    pts = np.asarray(res.points)
+    if pts.ndim != 2 or pts.shape[1] != 3 or np.asarray(res.colors).shape != pts.shape:
+        raise PluginError(f"stereo {name!r}: points/colors must be (P, 3), got {pts.shape} and "
+                          f"{np.asarray(res.colors).shape}")
+    return res
 
 
 @runtime_checkable

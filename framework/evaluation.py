@@ -22,6 +22,8 @@ definitions follow evo (``evo_ape`` / ``evo_rpe`` on TUM files) so that figures 
   ``|angle(E)|`` in degrees.
 
 Statistics are evo's: rmse, mean, median, std (population), min, max, plus ``n``.
+
+:func:`texture_metrics` scores a texture map against a simulator's true ground texture.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import numpy as np
 
 from pfslam.errors import DataError
 from pfslam.se2 import relative_poses, wrap_angle
-from pfslam.types import NS_PER_S, Trajectory
+from pfslam.types import NS_PER_S, GridGeometry, GroundTruth, Trajectory
 
 DEFAULT_MAX_DT_NS = 10_000_000  # evo's --t_max_diff default, 0.01 s
 RPE_UNITS = ("m", "s", "frames")
@@ -337,3 +339,60 @@ def plot_trajectories(path_png: str | Path, est: Trajectory, ref: Trajectory | N
         x_leg += 130
     save_png(path_png, img)
     return img
+
+
+# --------------------------------------------------------------------------- texture
+
+
+def resample_nearest(values: np.ndarray, src: GridGeometry, dst: GridGeometry,
+                      fill: Any = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Sample ``values`` (..., H_src, W_src) at the cell centres of ``dst``: ``(out, inside)``."""
+    rows, cols = dst.shape
+    cx = dst.x0 + (np.arange(cols) + 0.5) * dst.resolution
+    cy = dst.y0 + (np.arange(rows) + 0.5) * dst.resolution
+    sc = np.floor((cx - src.x0) / src.resolution).astype(np.int64)
+    sr = np.floor((cy - src.y0) / src.resolution).astype(np.int64)
+    okc = (sc >= 0) & (sc < src.shape[1])
+    okr = (sr >= 0) & (sr < src.shape[0])
+    inside = okr[:, None] & okc[None, :]
+    scc, srr = np.clip(sc, 0, src.shape[1] - 1), np.clip(sr, 0, src.shape[0] - 1)
+    out = values[..., srr[:, None], scc[None, :]]
+    out = np.where(inside, out, np.asarray(fill, dtype=values.dtype))
+    return out, inside
+
+
+def texture_metrics(texture: np.ndarray, count: np.ndarray, geometry: GridGeometry,
+                    truth: GroundTruth) -> dict[str, Any]:
+    """Colour error and coverage of a texture map against the true ground texture.
+
+    The truth (and its drivable mask) is sampled at this texture's cell centres. ``color_mae`` is
+    the mean absolute RGB error (0..255, over the three channels) over painted cells that the
+    truth covers; ``painted_fraction`` is the share of the truth's drivable (visible ground) cells
+    that got painted (all truth cells when it has no mask).
+    """
+    if truth is None or truth.texture is None or truth.texture_geometry is None:
+        return {}
+    tt, inside = resample_nearest(np.asarray(truth.texture), truth.texture_geometry, geometry)
+    if truth.drivable is not None:
+        drv, _ = resample_nearest(np.asarray(truth.drivable, dtype=bool), truth.texture_geometry,
+                                   geometry, fill=False)
+        drv &= inside
+    else:
+        drv = inside
+    painted = np.asarray(count) > 0
+    cmp = painted & inside
+    n_cmp = int(np.count_nonzero(cmp))
+    if n_cmp:
+        diff = np.abs(texture[:, cmp].astype(np.int16) - tt[:, cmp].astype(np.int16))
+        mae = float(diff.mean())
+        mae_ch = [float(v) for v in diff.mean(axis=1)]
+    else:
+        mae, mae_ch = None, None
+    n_drv = int(np.count_nonzero(drv))
+    return {
+        "color_mae": mae,
+        "color_mae_rgb": mae_ch,
+        "compared_cells": n_cmp,
+        "painted_fraction": float(np.count_nonzero(painted & drv)) / n_drv if n_drv else None,
+        "drivable_cells": n_drv,
+    }

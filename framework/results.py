@@ -1,4 +1,9 @@
-"""Run directories, atomic writes, trajectory files (TUM / CSV) and metrics."""
+"""Run directories, atomic writes, trajectory files (TUM / CSV) and metrics.
+
+The texture pass's outputs (:class:`TextureOutputs`) are written by :func:`write_texture_outputs`:
+the texture map as PNG (north up, :func:`texture_image`) and npy, the coloured cloud as PLY
+(:func:`write_cloud`) and a top-down view of it (:func:`cloud_topdown`).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,7 @@ import json
 import os
 import tempfile
 from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import IO, Any, Iterator
@@ -13,7 +19,7 @@ from typing import IO, Any, Iterator
 import numpy as np
 
 from pfslam.errors import DataError
-from pfslam.types import NS_PER_S, Trajectory
+from pfslam.types import NS_PER_S, GridGeometry, GroundTruth, OccupancyGrid, Trajectory
 
 
 @contextmanager
@@ -184,3 +190,191 @@ def new_run_dir(parent: str | Path, name: str | None = None) -> Path:
 def write_status(run_dir: Path, state: str, **extra: Any) -> None:
     """``status.json``: ``running`` / ``complete`` / ``failed`` / ``interrupted``, with a reason."""
     write_json(run_dir / "status.json", {"state": state, **extra})
+
+
+# --------------------------------------------------------------------------- texture pass outputs
+
+
+@dataclass
+class FrameStats:
+    """One frame's counts and times.
+
+    The stage times ``read_s``, ``transform_s``, ``paint_s`` and ``cloud_s`` are CPU seconds of the
+    thread that ran the stage (``time.thread_time``: in a pipeline, time spent waiting for a core
+    held by another stage is not counted). ``stereo_s`` and ``sgbm_s`` are wall seconds of the
+    calls, as OpenCV runs them on its own threads too. ``wall_s`` is the frame's share of the
+    pass's wall time: from the previous frame's completion (or the start) to its own.
+    """
+
+    index: int  # index into sequence.stereo
+    t: int  # ns
+    valid_fraction: float
+    points: int  # points returned by the stereo component
+    ground_points: int  # points the painter used (if it reports it), else -1
+    cloud_points: int  # points offered to the cloud
+    read_s: float
+    stereo_s: float
+    sgbm_s: float  # the matcher alone (the component's ``last_timings["match"]``), else stereo_s
+    transform_s: float
+    paint_s: float
+    cloud_s: float
+    work_s: float  # the frame's stage times summed (stages of different frames overlap in a pipeline)
+    wall_s: float = 0.0
+
+
+@dataclass
+class TextureOutputs:
+    """What a texture pass made (:func:`pfslam.texturing.texture_pass`)."""
+
+    texture: np.ndarray  # (3, H, W) uint8 RGB
+    count: np.ndarray  # (H, W) int32 points per cell
+    geometry: GridGeometry
+    cloud_points: np.ndarray  # (M, 3) float64 world
+    cloud_colors: np.ndarray  # (M, 3) uint8 RGB
+    voxel_size: float
+    frames: list[FrameStats] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def cloud(self):
+        """The cloud as an ``open3d.geometry.PointCloud`` (colours in [0, 1])."""
+        from pfslam.o3d import open3d
+
+        o3d = open3d()
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(self.cloud_points)
+        pc.colors = o3d.utility.Vector3dVector(self.cloud_colors.astype(np.float64) / 255.0)
+        return pc
+
+
+@dataclass
+class TextureRun:
+    """What :func:`pfslam.texturing.texture` made: the pass's outputs, its metrics (as written into
+    ``metrics.json`` under ``texture``) and the run directory (None: nothing written)."""
+
+    outputs: TextureOutputs
+    metrics: dict[str, Any]
+    run_dir: Path | None
+
+
+MAX_SIDE = 8192  # texture images larger than this are written at a coarser scale
+
+
+def image_step(shape: tuple[int, int], max_side: int = MAX_SIDE) -> int:
+    """Cells per image pixel so that neither side exceeds ``max_side``."""
+    return max(1, int(np.ceil(max(shape) / max_side)))
+
+
+def texture_image(outputs: TextureOutputs, occupancy: OccupancyGrid | None = None,
+                  step: int | None = None) -> np.ndarray:
+    """North-up RGB image of the texture; unpainted cells show the occupancy map's gray (if given).
+
+    With ``step > 1`` (default: :func:`image_step`) each pixel is the mean of a ``step x step``
+    block of cells (painted cells only, where any is painted).
+    """
+    step = image_step(outputs.geometry.shape) if step is None else int(step)
+    rgb = outputs.texture.transpose(1, 2, 0)
+    painted = outputs.count > 0
+    if occupancy is not None:
+        from pfslam.render import occupancy_gray
+
+        from pfslam.evaluation import resample_nearest
+
+        lo, _ = resample_nearest(occupancy.log_odds, occupancy.geometry, outputs.geometry, fill=0.0)
+        back = occupancy_gray(lo)
+    else:
+        back = np.zeros(painted.shape, np.uint8)
+    if step > 1:
+        h, w = (painted.shape[0] // step) * step, (painted.shape[1] // step) * step
+
+        def blocks(a: np.ndarray) -> np.ndarray:
+            a = a[:h, :w]
+            return a.reshape(h // step, step, w // step, step, *a.shape[2:]).sum(axis=(1, 3))
+
+        n = blocks(painted.astype(np.int64))
+        rgb = np.rint(blocks(rgb.astype(np.float64) * painted[:, :, None]) / np.maximum(n, 1)[:, :, None])
+        back = np.rint(blocks(back.astype(np.float64)) / (step * step))
+        painted = n > 0
+    out = np.where(painted[:, :, None], rgb, np.asarray(back)[:, :, None])
+    return np.ascontiguousarray(np.clip(out, 0, 255).astype(np.uint8)[::-1])
+
+
+def cloud_topdown(points: np.ndarray, colors: np.ndarray, resolution: float,
+                  max_side: int = 4096) -> tuple[np.ndarray, GridGeometry]:
+    """Top-down (north-up) RGB image of a coloured cloud: each pixel shows its highest point."""
+    if points.shape[0] == 0:
+        return np.zeros((1, 1, 3), np.uint8), GridGeometry(0.0, 0.0, resolution, (1, 1))
+    lo = points[:, :2].min(axis=0)
+    hi = points[:, :2].max(axis=0)
+    res = max(float(resolution), float(np.max(hi - lo)) / max_side)
+    shape = (int(np.floor((hi[1] - lo[1]) / res)) + 1, int(np.floor((hi[0] - lo[0]) / res)) + 1)
+    geo = GridGeometry(float(lo[0]), float(lo[1]), res, shape)
+    c = np.minimum(((points[:, 0] - lo[0]) / res).astype(np.int64), shape[1] - 1)
+    r = np.minimum(((points[:, 1] - lo[1]) / res).astype(np.int64), shape[0] - 1)
+    cell = r * shape[1] + c
+    order = np.lexsort((points[:, 2], cell))  # by cell, then by height (highest last)
+    cs = cell[order]
+    last = np.ones(cs.shape[0], dtype=bool)
+    last[:-1] = cs[1:] != cs[:-1]  # the last (highest) point of each cell
+    top = order[last]
+    img = np.zeros((shape[0] * shape[1], 3), dtype=np.uint8)
+    img[cell[top]] = colors[top]
+    return np.ascontiguousarray(img.reshape(shape[0], shape[1], 3)[::-1]), geo
+
+
+def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray) -> None:
+    """Binary PLY (or any Open3D format by extension) written atomically (temp name + rename)."""
+    from pfslam.o3d import open3d
+
+    o3d = open3d()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if len(points) == 0 and path.suffix.lower() == ".ply":  # Open3D refuses to write no points
+        header = ("ply\nformat binary_little_endian 1.0\nelement vertex 0\n"
+                  + "".join(f"property double {a}\n" for a in "xyz")
+                  + "".join(f"property uchar {c}\n" for c in ("red", "green", "blue"))
+                  + "end_header\n")
+        with atomic_open(path, "wb") as f:
+            f.write(header.encode("ascii"))
+        return
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64))
+    pc.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64) / 255.0)
+    with atomic_path(path, suffix=path.suffix) as tmp:  # Open3D picks the format by suffix
+        if not o3d.io.write_point_cloud(str(tmp), pc, write_ascii=False, compressed=False):
+            raise OSError(f"{path}: Open3D could not write the point cloud")
+
+
+def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupancy: OccupancyGrid | None,
+                          trajectory: Trajectory | None, *, truth: GroundTruth | None = None) -> dict[str, Any]:
+    """Write texture.png / texture_trajectory.png / texture.npy / texture_count.npy / cloud.ply /
+    cloud_topdown.png / texture.json into ``run_dir``; return the texture metrics.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    step = image_step(outputs.geometry.shape)
+    img = texture_image(outputs, occupancy, step)
+    save_png(run_dir / "texture.png", img)
+    if trajectory is not None and len(trajectory) >= 2:
+        from pfslam.render import draw_path
+
+        with_traj = img.copy()
+        draw_path(with_traj, trajectory, outputs.geometry, (220, 0, 0), step,
+                  1 if max(img.shape[:2]) < 1500 else 2)
+        save_png(run_dir / "texture_trajectory.png", with_traj)
+    save_npy(run_dir / "texture.npy", outputs.texture)
+    save_npy(run_dir / "texture_count.npy", outputs.count)
+    write_cloud(run_dir / "cloud.ply", outputs.cloud_points, outputs.cloud_colors)
+    top, _ = cloud_topdown(outputs.cloud_points, outputs.cloud_colors, outputs.voxel_size)
+    save_png(run_dir / "cloud_topdown.png", top)
+    metrics = dict(outputs.metrics)
+    from pfslam.evaluation import texture_metrics
+
+    if truth is not None and truth.texture is not None:
+        metrics.update(texture_metrics(outputs.texture, outputs.count, outputs.geometry, truth))
+    metrics["timings"] = dict(outputs.timings)
+    metrics["files"] = ["texture.png", "texture.npy", "texture_count.npy", "cloud.ply", "cloud_topdown.png"] + (
+        ["texture_trajectory.png"] if trajectory is not None and len(trajectory) >= 2 else [])
+    write_json(run_dir / "texture.json", {
+        "metrics": metrics, "frames": [asdict(f) for f in outputs.frames]})
+    return metrics

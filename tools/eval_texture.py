@@ -7,7 +7,7 @@ The run's config (``configs/default.yaml``: the ``city-loop`` preset) is run onc
 (``pfslam.runner.run``); its stereo frames then go through :func:`pfslam.texturing.texture_pass`
 twice, along the simulator's true trajectory and along the filter's, onto the same grid (the
 filter's occupancy grid). For each the table gives the texture metrics of
-:func:`pfslam.texturing.texture_metrics` against the simulator's true ground texture:
+:func:`pfslam.evaluation.texture_metrics` against the simulator's true ground texture:
 ``color_mae`` (mean absolute RGB error, 0..255, over painted cells) and ``painted_fraction`` (the
 share of the whole world's uncovered ground that gets painted: parks and courtyards the drive
 never sees included), plus ``painted_in_view``: the share of the uncovered ground *in view* that
@@ -30,7 +30,8 @@ from pfslam import config as cfgmod
 from pfslam.manager import load_plugins
 from pfslam.filter import build_components
 from pfslam.runner import run
-from pfslam.texturing import _resample_nearest, texture_pass
+from pfslam.evaluation import resample_nearest
+from pfslam.texturing import texture_pass
 
 
 def in_view(seq, traj, geometry, every: int, view_range: float) -> np.ndarray:
@@ -96,8 +97,8 @@ def main() -> int:
                                             "painted_cells", "drivable_cells", "points", "voxel_size")}
         rows[name]["texture_s"] = time.perf_counter() - t1
         # the truth's uncovered ground, sampled at the texture's cells, within view of a camera
-        ground, inside = _resample_nearest(np.asarray(seq.truth.drivable, dtype=bool),
-                                           seq.truth.texture_geometry, out.geometry, fill=False)
+        ground, inside = resample_nearest(np.asarray(seq.truth.drivable, dtype=bool),
+                                          seq.truth.texture_geometry, out.geometry, fill=False)
         view = ground & inside & in_view(seq, traj, out.geometry, a.every, a.view_range)
         n_view = int(np.count_nonzero(view))
         rows[name]["view_cells"] = n_view

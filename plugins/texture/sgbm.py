@@ -46,7 +46,7 @@ import numpy as np
 from numba import njit
 from pydantic import Field, field_validator, model_validator
 
-from pfslam.components import Component, Params as BaseParams
+from pfslam.components import Params as BaseParams, StereoBase
 from pfslam.errors import ConfigError, DataError
 from pfslam.types import CameraModel, StereoResult, StereoRig
 
@@ -194,7 +194,7 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
 # --------------------------------------------------------------------------- the component
 
 
-class SgbmStereo(Component):
+class SgbmStereo(StereoBase):
     """Semi-global block matching (OpenCV StereoSGBM) on the demosaiced, rectified stereo pair."""
 
     name: ClassVar[str] = "sgbm"
@@ -259,6 +259,8 @@ class SgbmStereo(Component):
 
     #: stage_match may be called for different frames on several threads at once
     concurrent_match: ClassVar[bool] = True
+    #: stage_finish(frame, world_from_camera=(R, t)) reprojects straight into the world frame
+    finishes_in_world: ClassVar[bool] = True
 
     def __init__(self, params: "SgbmStereo.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)

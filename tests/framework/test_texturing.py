@@ -1,213 +1,24 @@
-"""The texture pass: a rendered street scene -> texture map, coloured cloud, files, metrics."""
+"""The texture pass's frame loop: a rendered street scene -> texture map, coloured cloud, files,
+metrics; the library call behind ``pfslam texture``; the stereo capabilities it reads."""
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
 import pytest
 
-from pfslam.errors import DataError
+from pfslam.components import StereoBase, stereo_capability
+from pfslam.errors import DataError, PluginError
+from pfslam.evaluation import texture_metrics
 from pfslam.plugins.texture import GroundPainter, SgbmStereo
-from pfslam.texturing import (
-    TextureOutputs,
-    VoxelCloud,
-    cloud_topdown,
-    image_step,
-    texture_image,
-    texture_metrics,
-    texture_pass,
-    write_texture_outputs,
-)
-from pfslam.types import (
-    Calibration,
-    CameraModel,
-    Extrinsic,
-    GridGeometry,
-    GroundTruth,
-    LidarModel,
-    LidarStream,
-    OccupancyGrid,
-    Sequence,
-    StereoRig,
-    StereoStream,
-    Trajectory,
-    rot_z,
-)
+from pfslam.results import TextureOutputs, cloud_topdown, image_step, texture_image, write_texture_outputs
+from pfslam.texturing import texture, texture_pass
+from pfslam.types import GridGeometry, GroundTruth, OccupancyGrid, Trajectory, rot_z
 
-# --------------------------------------------------------------------------- a rendered street
-
-W, H = 640, 240
-F, CX, CY = 320.0, 319.5, 119.5
-BASELINE = 0.5
-CAM_T = np.array([1.5, 0.0, 1.6])  # left camera in the vehicle frame (m)
-PITCH = np.deg2rad(8.0)  # looking down
-LANES = (-1.75, 1.75)  # white lane lines along world x, 0.15 m wide
-LANE_HALF = 0.075
-PATCH = (14.0, 16.0, -1.2, 0.2)  # a red box on the road: xmin, xmax, ymin, ymax
-WALL_Y = 7.0  # building facades at y = +-7 m, 8 m tall
-LATTICE = 0.06  # m, the asphalt noise
-
-
-def _rot(axis: str, a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    if axis == "x":
-        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    if axis == "y":
-        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-# vehicle <- rectified-left camera (OpenCV axes: x right, y down, z forward), pitched down
-R_V_RECT = _rot("y", PITCH) @ np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])
-# the raw cameras are rotated a little away from the rectified frame: p_rect = R_i p_raw
-R1 = _rot("x", np.deg2rad(0.6)) @ _rot("y", np.deg2rad(-0.8)) @ _rot("z", np.deg2rad(0.4))
-R2 = _rot("x", np.deg2rad(-0.5)) @ _rot("y", np.deg2rad(0.7)) @ _rot("z", np.deg2rad(-0.3))
-K = np.array([[F, 0, CX], [0, F, CY], [0, 0, 1.0]])
-
-
-def street_rig() -> StereoRig:
-    P1 = np.array([[F, 0, CX, 0], [0, F, CY, 0], [0, 0, 1, 0.0]])
-    P2 = P1.copy()
-    P2[0, 3] = -F * BASELINE
-    left = CameraModel(W, H, K, np.zeros(5), R1, P1)
-    right = CameraModel(W, H, K, np.zeros(5), R2, P2)
-    return StereoRig(left, right, BASELINE, Extrinsic(R_V_RECT @ R1, CAM_T), bayer="BG", rectified=False)
-
-
-class Street:
-    """Procedural colours of the world: asphalt noise, lane lines, a red patch, facades, sky."""
-
-    def __init__(self, seed: int = 0):
-        rng = np.random.default_rng(seed)
-        self.x0, self.y0 = -20.0, -12.0
-        self.noise = rng.uniform(50, 150, (int(24 / LATTICE) + 2, int(100 / LATTICE) + 2, 3))
-        self.noise[..., 2] *= 0.9  # slightly warm asphalt
-
-    def _noise(self, a: np.ndarray, b: np.ndarray, a0: float, b0: float) -> np.ndarray:
-        u = np.clip((a - a0) / LATTICE, 0, self.noise.shape[1] - 2)
-        v = np.clip((b - b0) / LATTICE, 0, self.noise.shape[0] - 2)
-        i, j = np.floor(v).astype(int), np.floor(u).astype(int)
-        fv, fu = (v - i)[..., None], (u - j)[..., None]
-        n = self.noise
-        return ((1 - fv) * ((1 - fu) * n[i, j] + fu * n[i, j + 1]) + fv * ((1 - fu) * n[i + 1, j] + fu * n[i + 1, j + 1]))
-
-    def ground(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        rgb = self._noise(x, y, self.x0, self.y0)
-        lane = np.zeros(x.shape, bool)
-        for yl in LANES:
-            lane |= np.abs(y - yl) <= LANE_HALF
-        rgb[lane] = (240.0, 240.0, 235.0)
-        xa, xb, ya, yb = PATCH
-        red = (x >= xa) & (x < xb) & (y >= ya) & (y < yb)
-        rgb[red] = (200.0, 30.0, 30.0) + 0.3 * (rgb[red] - 100.0)
-        return rgb
-
-    def wall(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
-        return 0.8 * self._noise(x, z, self.x0, -1.0)[..., ::-1] + 30.0
-
-    def render(self, pose: np.ndarray, side: str) -> np.ndarray:
-        """The raw (unrectified) RGB image of one camera at vehicle pose (x, y, yaw)."""
-        v, u = np.mgrid[0:H, 0:W].astype(np.float64)
-        rays = np.stack([(u - CX) / F, (v - CY) / F, np.ones_like(u)], -1).reshape(-1, 3)
-        R_wv = rot_z(pose[2])
-        o_v = CAM_T if side == "left" else CAM_T + R_V_RECT @ np.array([BASELINE, 0.0, 0.0])
-        R_raw = R1 if side == "left" else R2
-        d = rays @ (R_wv @ R_V_RECT @ R_raw).T
-        o = R_wv @ o_v + np.array([pose[0], pose[1], 0.0])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_ground = np.where(d[:, 2] < 0, -o[2] / d[:, 2], np.inf)
-            t_wall = np.full(d.shape[0], np.inf)
-            for yw in (-WALL_Y, WALL_Y):
-                t = (yw - o[1]) / d[:, 1]
-                zt = o[2] + t * d[:, 2]
-                ok = (t > 0) & (zt >= 0) & (zt <= 8.0)
-                t_wall = np.where(ok & (t < t_wall), t, t_wall)
-        rgb = np.empty((d.shape[0], 3))
-        rgb[:] = (190.0, 210.0, 240.0)  # sky
-        g = (t_ground <= t_wall) & np.isfinite(t_ground)
-        pg = o + t_ground[g, None] * d[g]
-        rgb[g] = self.ground(pg[:, 0], pg[:, 1])
-        wl = (t_wall < t_ground) & np.isfinite(t_wall)
-        pw = o + t_wall[wl, None] * d[wl]
-        rgb[wl] = self.wall(pw[:, 0], pw[:, 2])
-        return np.clip(rgb, 0, 255).astype(np.uint8).reshape(H, W, 3)
-
-
-def bayer_bg(rgb: np.ndarray) -> np.ndarray:
-    """Mosaic an RGB image so that cv2.COLOR_BAYER_BG2BGR restores it (R at (0, 0))."""
-    raw = np.empty(rgb.shape[:2], np.uint8)
-    raw[0::2, 0::2] = rgb[0::2, 0::2, 0]
-    raw[0::2, 1::2] = rgb[0::2, 1::2, 1]
-    raw[1::2, 0::2] = rgb[1::2, 0::2, 1]
-    raw[1::2, 1::2] = rgb[1::2, 1::2, 2]
-    return raw
-
-
-TRUTH_GEO = GridGeometry(-2.0, -8.0, 0.1, (160, 400))  # x in [-2, 38), y in [-8, 8)
-
-
-def street_truth(street: Street, traj: Trajectory) -> GroundTruth:
-    rows, cols = TRUTH_GEO.shape
-    acc = np.zeros((rows, cols, 3))
-    for dy in (0.25, 0.75):  # 2x2 samples per cell
-        for dx in (0.25, 0.75):
-            x = TRUTH_GEO.x0 + (np.arange(cols) + dx) * TRUTH_GEO.resolution
-            y = TRUTH_GEO.y0 + (np.arange(rows) + dy) * TRUTH_GEO.resolution
-            acc += street.ground(*np.meshgrid(x, y))
-    tex = np.clip(np.rint(acc / 4), 0, 255).astype(np.uint8).transpose(2, 0, 1)
-    # "drivable / visible": the road between the facades, 5-18 m ahead of some frame
-    c = TRUTH_GEO.center_of(np.indices((rows, cols)).transpose(1, 2, 0))
-    ahead = np.zeros((rows, cols), bool)
-    for p in traj.poses:
-        ahead |= (c[..., 0] - p[0] >= 5.0) & (c[..., 0] - p[0] <= 18.0)
-    drivable = ahead & (np.abs(c[..., 1]) <= 4.0)
-    return GroundTruth(texture=tex, texture_geometry=TRUTH_GEO, drivable=drivable)
-
-
-def street_sequence(root: Path, n_frames: int = 6, extra_outside: bool = True) -> tuple[Sequence, Trajectory]:
-    """Frames along a gentle curve, Bayer-encoded, written in the KAIST layout."""
-    t0 = 1_000_000_000_000
-    dt = 200_000_000  # 5 Hz
-    traj_t = t0 + np.arange(0, (n_frames + 1) * 4) * (dt // 4)
-    s = (traj_t - t0) / 1e9 * 5.0  # 5 m/s
-    yaw = 0.06 * np.sin(s / 8.0)
-    traj = Trajectory(t=traj_t, poses=np.stack([s, 0.3 * np.sin(s / 6.0), yaw], 1))
-    frame_t = t0 + dt // 8 + dt * np.arange(n_frames)  # between trajectory samples
-    if extra_outside:
-        frame_t = np.concatenate([[t0 - dt], frame_t])  # before the trajectory: must be skipped
-    poses = traj.interpolate(frame_t)
-    street = Street()
-    for side in ("left", "right"):
-        (root / f"stereo_{side}").mkdir(parents=True, exist_ok=True)
-    left, right = [], []
-    for t, pose in zip(frame_t, poses):
-        for side, paths in (("left", left), ("right", right)):
-            p = root / f"stereo_{side}" / f"{t}.png"
-            cv2.imwrite(str(p), bayer_bg(street.render(pose, side)))
-            paths.append(p)
-    calib = Calibration(vehicle_from_lidar=Extrinsic.identity(),
-                        lidar=LidarModel.from_fov(-5.0, 0.666, 286, 80.0), stereo=street_rig())
-    seq = Sequence(name="street", calibration=calib,
-                   lidar=LidarStream(t=traj_t.copy(), ranges=np.zeros((len(traj_t), 286), np.float32)),
-                   stereo=StereoStream(t=frame_t.astype(np.int64), left=left, right=right),
-                   reference=traj, truth=street_truth(street, traj), source=root)
-    return seq, traj
-
-
-@pytest.fixture(scope="module")
-def street(tmp_path_factory):
-    root = tmp_path_factory.mktemp("street")
-    seq, traj = street_sequence(root)
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
-    calls = []
-    out = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2,
-                       progress=lambda i, n: calls.append((i, n)))
-    return seq, traj, out, calls, root
-
+from ..street import CAM_T, LANE_HALF, LANES, PATCH, TRUTH_GEO, WALL_Y, street, street_sequence  # noqa: F401 (a fixture)
 
 # --------------------------------------------------------------------------- the pass
 
@@ -276,89 +87,6 @@ def test_pass_metrics_against_the_true_texture(street):
     off_wall = np.abs(np.abs(out.cloud_points[high, 1]) - WALL_Y)
     print(f"cloud: {high.sum()} near voxels above 1 m, median {np.median(off_wall):.2f} m off a facade")
     assert high.sum() > 1000 and np.median(off_wall) < 0.3
-
-
-def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
-    seq, traj, out, _, _ = street
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
-    seq_out = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2, pipeline=False)
-    np.testing.assert_array_equal(seq_out.texture, out.texture)
-    np.testing.assert_array_equal(seq_out.count, out.count)
-    np.testing.assert_array_equal(seq_out.cloud_points, out.cloud_points)
-    np.testing.assert_array_equal(seq_out.cloud_colors, out.cloud_colors)
-    assert out.metrics["pipeline"] and not seq_out.metrics["pipeline"]
-    # sgbm matches two frames at once by default (its own StereoSGBM per thread); one or three
-    # at once give the same result
-    for m in (1, 3):
-        o = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2, match_threads=m)
-        np.testing.assert_array_equal(o.texture, out.texture)
-        np.testing.assert_array_equal(o.cloud_points, out.cloud_points)
-    with pytest.raises(ValueError, match="match_threads"):
-        texture_pass(seq, traj, TRUTH_GEO, stereo, painter, match_threads=0)
-    # OpenCV runs single-threaded while two frames are matched at once, and is given back its
-    # thread count afterwards; an explicit count is used as given, with the same result
-    from pfslam.texturing import _cores
-
-    before = cv2.getNumThreads()
-    assert out.metrics["match_threads"] == 2
-    assert out.metrics["opencv_threads"] == (1 if _cores() <= 2 else before)
-    assert seq_out.metrics["opencv_threads"] is None and cv2.getNumThreads() == before
-    o = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2, opencv_threads=2)
-    assert o.metrics["opencv_threads"] == 2 and cv2.getNumThreads() == before
-    np.testing.assert_array_equal(o.texture, out.texture)
-    with pytest.raises(ValueError, match="opencv_threads"):
-        texture_pass(seq, traj, TRUTH_GEO, stereo, painter, opencv_threads=0)
-    for o in (out, seq_out):  # frame wall times add up to the loop; stage times are positive
-        tm = o.timings
-        assert 0 < tm["wall_s"] <= tm["total_s"] and tm["cpu_s"] > 0
-        assert all(f.wall_s > 0 and f.read_s > 0 and f.cloud_s > 0 for f in o.frames)
-
-
-class _ComputeOnly:
-    """A stereo component seen through compute() alone: the pass cannot split it in stages."""
-
-    name = "compute-only"
-
-    def __init__(self, stereo):
-        self._stereo = stereo
-
-    def compute(self, left, right, rig):
-        return self._stereo.compute(left, right, rig)
-
-
-def test_staged_and_compute_only_stereo_give_the_same_result(street):
-    from pfslam.components import StagedStereoMatcher
-
-    seq, traj, out, _, _ = street
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    assert isinstance(stereo, StagedStereoMatcher) and not isinstance(_ComputeOnly(stereo), StagedStereoMatcher)
-    # the stages chained equal compute(), with fresh images (compute() reuses its own)
-    rig = seq.calibration.stereo
-    left = cv2.imread(str(seq.stereo.left[2]), cv2.IMREAD_UNCHANGED)
-    right = cv2.imread(str(seq.stereo.right[2]), cv2.IMREAD_UNCHANGED)
-    a = stereo.compute(left, right, rig)
-    frame = stereo.stage_prepare(left, right, rig)
-    b = stereo.stage_finish(stereo.stage_match(frame))
-    assert frame.match_s > 0 and frame.left is not stereo._work_images["left-rect"]
-    np.testing.assert_array_equal(a.points, b.points)
-    np.testing.assert_array_equal(a.colors, b.colors)
-    np.testing.assert_array_equal(a.disparity, b.disparity)
-    # given the camera's world pose, the points come out in the world frame (what the pass asks
-    # of sgbm), equal to the camera-frame points transformed
-    from pfslam.texturing import _world_from_rectified
-
-    pose = np.array([3.0, -1.0, 0.4])
-    R, t = _world_from_rectified(pose, rig, None)
-    w = stereo.stage_finish(stereo.stage_match(stereo.stage_prepare(left, right, rig)), world_from_camera=(R, t))
-    assert w.in_world and not b.in_world
-    np.testing.assert_allclose(w.points, b.points @ (R @ b.camera_from_rectified).T + t, atol=1e-9)
-    np.testing.assert_array_equal(w.colors, b.colors)
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
-    plain = texture_pass(seq, traj, TRUTH_GEO, _ComputeOnly(stereo), painter, voxel_size=0.2)
-    np.testing.assert_array_equal(plain.texture, out.texture)
-    np.testing.assert_array_equal(plain.cloud_points, out.cloud_points)
-    np.testing.assert_array_equal(plain.cloud_colors, out.cloud_colors)
 
 
 def test_every_and_cloud_range(street):
@@ -441,7 +169,7 @@ def test_a_stage_error_names_the_frame(tmp_path):
     seq, traj = street_sequence(tmp_path, n_frames=3, extra_outside=False)
 
     class Failing(SgbmStereo):
-        def stage_finish(self, frame):
+        def stage_finish(self, frame, world_from_camera=None):
             raise DataError(None, "no usable disparity")
 
     stereo = Failing(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
@@ -450,88 +178,109 @@ def test_a_stage_error_names_the_frame(tmp_path):
         texture_pass(seq, traj, TRUTH_GEO, stereo, painter)
 
 
-# --------------------------------------------------------------------------- building blocks
+# --------------------------------------------------------------------------- the library call
 
 
-def _voxel_means(pts: np.ndarray, cols: np.ndarray, v: float):
-    k = np.floor(pts / v).astype(np.int64)
-    u, inv = np.unique(k, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    n = np.bincount(inv)[:, None]
-    mp = np.stack([np.bincount(inv, weights=pts[:, j]) for j in range(3)], 1) / n
-    mc = np.stack([np.bincount(inv, weights=cols[:, j]) for j in range(3)], 1) / n
-    order = np.lexsort(u.T[::-1])
-    return u[order], mp[order], np.rint(mc[order])
+def test_texture_writes_the_run_directory(street, tmp_path):
+    seq, traj, out, _, _ = street
+    occ = OccupancyGrid(TRUTH_GEO, np.zeros(TRUTH_GEO.shape, np.float32))
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    r = texture(seq, traj, occ, stereo, painter, run_dir=tmp_path / "new", slam_metrics={"scans": 3},
+                voxel_size=0.2)
+    assert r.run_dir == tmp_path / "new"
+    np.testing.assert_array_equal(r.outputs.texture, out.texture)
+    np.testing.assert_array_equal(r.outputs.cloud_points, out.cloud_points)
+    m = json.loads((tmp_path / "new" / "metrics.json").read_text())
+    assert m["scans"] == 3 and m["texture"]["files"] == r.metrics["files"]
+    assert m["texture"]["color_mae"] == pytest.approx(out.metrics["color_mae"])
+    assert (tmp_path / "new" / "cloud.ply").is_file() and (tmp_path / "new" / "texture.json").is_file()
+    # a run's metrics.json keeps its keys and gains the texture's
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.json").write_text(json.dumps({"ate": 1.5}))
+    r = texture(seq, traj, occ, stereo, painter, run_dir=tmp_path / "run", slam_metrics={"scans": 3})
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert m["ate"] == 1.5 and "scans" not in m and m["texture"]["points"] == r.metrics["points"]
+    # without a run directory nothing is written
+    r = texture(seq, traj, occ, stereo, painter, max_frames=2)
+    assert r.run_dir is None and r.metrics["frames"] == 2 and "files" not in r.metrics
 
 
-@pytest.mark.parametrize("max_voxels", [4_000_000, None])
-def test_voxel_cloud_equals_downsampling_everything_at_once(max_voxels):
-    rng = np.random.default_rng(0)
-    pts = rng.normal(0, 8, (60000, 3))
-    pts[:20000] = np.round(pts[:20000], 1) + 0.05  # many points per voxel
-    cols = rng.integers(0, 256, (60000, 3)).astype(np.uint8)
-    vc = VoxelCloud(0.25, capacity=1024, max_voxels=max_voxels)  # the index is rebuilt several times
-    rows = vc.pool.shape[0]
-    for part in np.array_split(np.arange(60000), 9):
-        vc.add(pts[part], cols[part])
-    p, c = vc.arrays()
-    u, mp, mc = _voxel_means(pts, cols, 0.25)
-    assert len(vc) == p.shape[0] == u.shape[0] and vc.capacity >= 2 * len(vc)
-    # reserved for max_voxels at once; without a bound the pool doubles (its rows are copied)
-    assert (vc.pool.shape[0] == rows) if max_voxels else (vc.pool.shape[0] > rows >= 1024)
-    order = np.lexsort(np.floor(p / 0.25).astype(np.int64).T[::-1])
-    np.testing.assert_allclose(p[order], mp, atol=1e-9)
-    np.testing.assert_array_equal(c[order], mc)
-    assert vc.points_added == 60000 and vc.dropped == 0
+# --------------------------------------------------------------------------- stereo capabilities
 
 
-def test_voxel_cloud_resumes_when_its_per_call_voxels_fill(monkeypatch):
-    """More distinct voxels in one add() than its per-call sums hold: still every point, once."""
-    import pfslam.texturing as texturing
+class _Plain:
+    """A stereo component by the protocol alone (no base class, no stages)."""
 
-    monkeypatch.setattr(texturing, "LOCAL_VOXELS", 64)
-    rng = np.random.default_rng(3)
-    pts = rng.normal(0, 5, (5000, 3))
-    pts[::7] = 1e7  # beyond the key range: dropped, counted once
-    cols = rng.integers(0, 256, (5000, 3)).astype(np.uint8)
-    vc = VoxelCloud(0.5, capacity=1024)
-    vc.add(pts, cols)
-    ok = pts[:, 0] < 1e6
-    p, c = vc.arrays()
-    u, mp, mc = _voxel_means(pts[ok], cols[ok], 0.5)
-    order = np.lexsort(np.floor(p / 0.5).astype(np.int64).T[::-1])
-    assert p.shape[0] == u.shape[0] > 64 and vc.dropped == int((~ok).sum())
-    np.testing.assert_allclose(p[order], mp, atol=1e-9)
-    np.testing.assert_array_equal(c[order], mc)
+    name = "plain"
+
+    def compute(self, left, right, rig):  # pragma: no cover - never called
+        raise AssertionError
 
 
-def test_voxel_cloud_coarsens_to_stay_bounded():
-    rng = np.random.default_rng(5)
-    pts = rng.uniform(-20, 20, (40000, 3))
-    cols = rng.integers(0, 256, (40000, 3)).astype(np.uint8)
-    vc = VoxelCloud(0.25, max_voxels=3000)
-    for part in np.array_split(np.arange(40000), 8):
-        vc.add(pts[part], cols[part])
-        assert len(vc) <= 3000
-    assert vc.coarsened >= 1 and vc.voxel_size == 0.25 * 2 ** vc.coarsened
-    assert vc.capacity <= 8192  # the table shrank with the cloud
-    p, c = vc.arrays()
-    u, mp, mc = _voxel_means(pts, cols, vc.voxel_size)  # = downsampling everything at the final size
-    order = np.lexsort(np.floor(p / vc.voxel_size).astype(np.int64).T[::-1])
-    assert p.shape[0] == u.shape[0]
-    np.testing.assert_allclose(p[order], mp, atol=1e-9)
-    np.testing.assert_array_equal(c[order], mc)
+def test_stereo_capabilities_are_declared_not_guessed():
+    sgbm = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    assert stereo_capability(sgbm, "concurrent_match") and stereo_capability(sgbm, "finishes_in_world")
+    assert not stereo_capability(_Plain(), "concurrent_match")
+    assert not stereo_capability(_Plain(), "finishes_in_world")
+    with pytest.raises(ValueError, match="unknown stereo capability 'concurrent_matches'"):
+        stereo_capability(sgbm, "concurrent_matches")
+    # a misspelt declaration would switch the feature off: it is an error instead
+    with pytest.raises(PluginError, match="'concurent_match'.*did you mean 'concurrent_match'"):
+        class Typo(StereoBase):
+            concurent_match: ClassVar[bool] = True
+
+    class PlainTypo(_Plain):
+        finishes_in_wrld = True
+
+    with pytest.raises(PluginError, match="did you mean 'finishes_in_world'"):
+        stereo_capability(PlainTypo(), "finishes_in_world")
+
+    class NotStaged(_Plain):
+        concurrent_match = True
+
+    with pytest.raises(PluginError, match="'plain' declares concurrent_match but has no stage_prepare"):
+        stereo_capability(NotStaged(), "concurrent_match")
+
+    class NotBool(_Plain):
+        concurrent_match = "yes"
+
+    with pytest.raises(PluginError, match="concurrent_match must be a bool"):
+        stereo_capability(NotBool(), "concurrent_match")
+
+    class NoWorld(SgbmStereo):  # declares finishes_in_world (inherited) but cannot honour it
+        def stage_finish(self, frame):
+            return super().stage_finish(frame)
+
+    with pytest.raises(PluginError, match="declares finishes_in_world but its stage_finish takes no"):
+        stereo_capability(NoWorld(SgbmStereo.Params(), rng=np.random.default_rng(0)), "finishes_in_world")
 
 
-def test_voxel_cloud_keep_mask_and_out_of_range():
-    vc = VoxelCloud(0.1)
-    pts = np.array([[0.0, 0.0, 0.0], [1e6, 0.0, 0.0], [0.01, 0.02, 0.03], [5.0, 5.0, 5.0]])
-    cols = np.array([[10, 10, 10], [0, 0, 0], [20, 30, 40], [1, 2, 3]], np.uint8)
-    vc.add(pts, cols, keep=np.array([True, True, True, False]))
-    p, c = vc.arrays()
-    assert vc.dropped == 1 and p.shape == (1, 3)
-    np.testing.assert_allclose(p[0], [0.005, 0.01, 0.015])
-    assert tuple(c[0]) == (15, 20, 25)
+@pytest.mark.parametrize("in_world", [True, False])
+def test_the_declaration_decides_how_stage_finish_is_called(street, in_world):
+    seq, traj, out, _, _ = street
+    calls = []
+
+    class Recording(SgbmStereo):
+        finishes_in_world: ClassVar[bool] = in_world
+
+        def stage_finish(self, frame, world_from_camera=None):
+            calls.append(world_from_camera is not None)
+            return super().stage_finish(frame, world_from_camera=world_from_camera)
+
+    stereo = Recording(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    o = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2)
+    assert calls == [in_world] * 6
+    np.testing.assert_array_equal(o.texture, out.texture)
+    np.testing.assert_array_equal(o.cloud_points, out.cloud_points)
+    # the cloud's range needs the camera-frame points: then never in the world frame
+    calls.clear()
+    texture_pass(seq, traj, TRUTH_GEO, stereo, painter, cloud_max_range=10.0, max_frames=2)
+    assert calls == [False] * 2
+
+
+# --------------------------------------------------------------------------- metrics and images
 
 
 def test_texture_metrics_on_known_values():
