@@ -389,3 +389,68 @@ class RunResult:
     config: Any  # the resolved pfslam.config.RunConfig
     # the filter's own trajectory when a loop closure corrected ``trajectory`` (else None)
     filter_trajectory: Trajectory | None = None
+
+
+# --------------------------------------------------------------------------- texture pass
+
+
+@dataclass
+class FrameStats:
+    """One frame's counts and times.
+
+    The stage times ``read_s``, ``transform_s``, ``paint_s`` and ``cloud_s`` are CPU seconds of the
+    thread that ran the stage (``time.thread_time``: in a pipeline, time spent waiting for a core
+    held by another stage is not counted). ``stereo_s`` and ``sgbm_s`` are wall seconds of the
+    calls, as OpenCV runs them on its own threads too. ``wall_s`` is the frame's share of the
+    pass's wall time: from the previous frame's completion (or the start) to its own.
+    """
+
+    index: int  # index into sequence.stereo
+    t: int  # ns
+    valid_fraction: float
+    points: int  # points returned by the stereo component
+    ground_points: int  # points the painter used (if it reports it), else -1
+    cloud_points: int  # points offered to the cloud
+    read_s: float
+    stereo_s: float
+    sgbm_s: float  # the matcher alone (the component's ``last_timings["match"]``), else stereo_s
+    transform_s: float
+    paint_s: float
+    cloud_s: float
+    work_s: float  # the frame's stage times summed (stages of different frames overlap in a pipeline)
+    wall_s: float = 0.0
+
+
+@dataclass
+class TextureOutputs:
+    """What a texture pass made (:func:`pfslam.texturing.texture_pass`)."""
+
+    texture: np.ndarray  # (3, H, W) uint8 RGB
+    count: np.ndarray  # (H, W) int32 points per cell
+    geometry: GridGeometry
+    cloud_points: np.ndarray  # (M, 3) float64 world
+    cloud_colors: np.ndarray  # (M, 3) uint8 RGB
+    voxel_size: float
+    frames: list[FrameStats] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def cloud(self):
+        """The cloud as an ``open3d.geometry.PointCloud`` (colours in [0, 1])."""
+        from pfslam.o3d import open3d
+
+        o3d = open3d()
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(self.cloud_points)
+        pc.colors = o3d.utility.Vector3dVector(self.cloud_colors.astype(np.float64) / 255.0)
+        return pc
+
+
+@dataclass
+class TextureRun:
+    """What :func:`pfslam.texturing.texture` made: the pass's outputs, its metrics (as written into
+    ``metrics.json`` under ``texture``) and the run directory (None: nothing written)."""
+
+    outputs: TextureOutputs
+    metrics: dict[str, Any]
+    run_dir: Path | None
