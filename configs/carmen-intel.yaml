@@ -1,64 +1,25 @@
-# Intel Research Lab, Seattle: 910 scans x 180 beams, 500 m, long loops; raw odometry drifts ~2 deg per scan.
-# A Radish/Freiburg GMapping-corrected CARMEN log: the FLASER poses are the reference trajectory
-# (a SLAM estimate, not ground truth); the filter runs on the raw wheel odometry, which the
-# carmen dataset reconstructs from the log's re-anchored ODOM lines (odometry: raw).
-#   pfslam run configs/carmen-intel.yaml
-# The data path is relative to the repository root (the shared data sits beside the checkout);
-# elsewhere:  --set dataset.params.path=/path/to/intel-corrected.log.gz
-# Drift test (the odometry corruption protocol of pfslam.plugins.datasets.odometry_noise):
-#   --set 'dataset.params.odometry_noise={}'      (defaults: 2 % scale, 0.2 deg/m yaw drift, noise)
-seed: 0
-particles: 100
-update_every: 1
+# Intel Research Lab, Seattle: 910 scans x 180 beams, 500 m with long loops. A Radish/Freiburg
+# GMapping-corrected CARMEN log: its FLASER poses are the reference trajectory (a SLAM estimate,
+# not ground truth); the filter runs on the raw wheel odometry. Paths are relative to the
+# repository root (else --set dataset.params.path=FILE); corrupted odometry, docs/evaluation.md:
+#   pfslam run carmen-intel --set 'dataset.params.odometry_noise={}'
+extends: default
+map_pose: mean   # the best particle changes from scan to scan; the weighted mean does not jump
 dataset:
   name: carmen
-  params:
-    path: ../shared/data/carmen_radish_corrected/intel-corrected.log.gz
-    odometry: raw
-motion:
-  name: odometry
-  # alpha2 is the yaw variance per squared metre: 0.001 is 1.8 deg (1 sigma) of yaw noise over a
-  # 0.7 m step. The raw odometry's yaw error per scan (median / 90th percentile, against the
-  # corrected poses: intel 2.6 / 5.6 deg, aces 0.7 / 4.0, fr079 0.7 / 2.7) is larger on intel; the
-  # correlation search below takes it up. Ten times that alpha2 (6 deg) spreads the particles over
-  # tens of degrees between scans, and some of them then match a wrong wall (aces: jumps of the
-  # best pose by 20-40 deg).
-  params: {alpha1: 0.05, alpha2: 0.001, alpha3: 0.01, alpha4: 0.01}
-# Sub-cell scan matching: a whole-cell correlation search (+-0.2 m, +-6 deg: this robot's odometry
-# loses more than 4 deg on one scan in five, 6 deg on one in 14; with +-4 deg, as on aces and
-# fr079, the median ATE was 0.29 m at N = 30, with +-8 deg 0.18 m but 0.61 m at worst; on aces,
-# one scan in ten beyond 4 deg, +-6 deg was worse: median 0.35 m) moves each particle,
-# then Gauss-Newton on the likelihood field refines it (10 steps, a weak damping: every particle
-# converges to the scan's best fit, so the best particle is no longer just the one whose sampled
-# yaw happened to be closest). The field is recomputed at every scan (refresh_every 1): these
-# logs keep ~0.5-0.7 m between scans, so a field even a few scans old lacks the walls just
-# mapped. Each particle scores the endpoints known under its own pose; temperature 10 keeps more
-# of them alive than 5. Corrupted odometry, ATE (m): tools/eval_carmen.py and the README.
-# The search moves a particle only for a gain of 3 hits or more over its own pose: along a
-# corridor every offset scores about the same, and a gain of 1 or 2 is noise that slid the
-# particles by up to the window's 0.2 m per scan (aces seed 0: 2.3 m off for 30 scans).
-# The damping's yaw (prior_yaw_deg 3) is about this robot's yaw error per scan (2.6 deg median): a
-# prior tighter than the odometry is good holds the particles to its errors. Corrupted odometry,
-# corruption seed 0, seeds 0-11, median / worst ATE at N = 30 and 100: 0.165 / 0.19 and 0.209 /
-# 1.22 m with 1 deg and l_free -0.4; 0.133 / 0.24 and 0.153 / 0.21 with l_free -0.1 (below); 0.083
-# / 0.19 and 0.140 / 0.16 with both. On aces l_free -0.1 was worse (carmen-aces.yaml), so it stays
-# on intel; fr079 keeps 1 deg and -0.4 (0.10 m).
+  params: {path: ../shared/data/carmen_radish_corrected/intel-corrected.log.gz, odometry: raw}
+# alpha2 0.001: 1.8 deg (1 sigma) of yaw noise over a 0.7 m step; more spreads particles onto wrong walls
+motion: {name: odometry, params: {alpha1: 0.05, alpha2: 0.001, alpha3: 0.01, alpha4: 0.01}}
+# A whole-cell search (+-0.2 m; +-6 deg, as this odometry loses over 4 deg on one scan in five)
+# moves a particle only for a gain of 3 hits (less is corridor noise); then 10 Gauss-Newton steps
+# on a field recomputed every scan, with a 3 deg yaw damping (about this odometry's yaw error per scan).
 observation:
   name: likelihood-field
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 6.0, coarse_yaw_steps: 13, sigma: 0.1,
            prior_xy: 0.1, prior_yaw_deg: 3.0, iterations: 10, temperature: 10.0, endpoints: own,
            refresh_every: 1, coarse_min_gain: 3}
-# The map (and the trajectory) from the weighted mean pose: the most likely particle changes
-# from scan to scan, and with more particles it is more often one whose score is high by
-# chance (aces, N = 100, seeds 0-2: 0.63, 0.72, 2.94 m with the best particle).
-map_pose: mean
-resampler: {name: systematic, params: {neff_threshold: 0.5}}
-# A weak free-space update (l_free -0.1, a cell hit once stays occupied until 9 beams passed
-# through it; the default -0.4 frees it after 3): beams grazing a wall pass through the wall
-# cells their neighbours hit and wore the walls' near side away, so the walls sat behind their
-# surface and the matcher pulled forward at a correct pose by 1.9 % of the distance driven
-# (tools/matcher_bias.py; 1.0 % with -0.1).
-mapper: {name: logodds, params: {resolution: 0.05, l_free: -0.1}}
-# A 2D SICK scanner: no ground to filter (z_min/z_max null); max-range readings are no returns.
-scan: {min_range: 0.1, max_range: 30.0, z_min: null, z_max: null, free_range: 0.0}
-output: {dir: runs}
+# l_free -0.1: a wall cell stays occupied until 9 beams passed it, so grazing beams keep walls whole
+mapper: {params: {resolution: 0.05, l_free: -0.1}}
+# no camera (texture cells: the map's); a 2D SICK scanner: no ground band, max range 30 m
+texture: {params: {resolution: null}}
+scan: {min_range: 0.1, max_range: 30.0, z_min: null, z_max: null}
