@@ -38,7 +38,7 @@ def _shared_data() -> Path | None:
 
 def kaist_sample_sequence(frames: int, work: Path, speed: float = 5.0, fps: float = 10.0):
     """The KAIST sample pair repeated as a straight ``frames``-frame drive (real images + calibration)."""
-    from pfslam.plugins.datasets.kaist_format import read_calibration
+    from pfslam.plugins.datasets.kaist.calib import read_calibration
     from pfslam.types import LidarStream, NS_PER_S, Sequence, StereoStream, Trajectory
 
     data = _shared_data()

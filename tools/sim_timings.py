@@ -37,8 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", type=Path, default=None, help="keep the outputs under this directory")
     args = ap.parse_args(argv)
 
-    from pfslam.plugins.datasets.sim import gen_params_of, simulate_params
-    from pfslam.plugins.datasets.sim_generate import GenParams, generate
+    from pfslam.plugins.datasets.sim.dataset import gen_params_of, simulate_params
+    from pfslam.plugins.datasets.sim.generate import GenParams, generate
 
     work = Path(tempfile.mkdtemp(prefix="sim-timings-"))
     try:

@@ -45,7 +45,7 @@ from pydantic import Field
 from pfslam import hookimpl
 from pfslam.components import Component, Params as BaseParams
 from pfslam.errors import DataError
-from pfslam.plugins.datasets.carmen import BadLines, open_text
+from pfslam.plugins.datasets.carmen.parse import BadLines, open_text
 from pfslam.types import (
     Calibration,
     EncoderModel,

@@ -8,7 +8,7 @@ import pytest
 
 from pfslam import images
 from pfslam.errors import DataError
-from pfslam.plugins.datasets import kaist_format
+from pfslam.plugins.datasets.kaist import stereo as kaist_stereo
 from pfslam.types import CameraModel, Extrinsic, StereoRig
 
 
@@ -19,7 +19,7 @@ def rig(w: int = 16, h: int = 8, bayer: str | None = "BG") -> StereoRig:
 
 
 def test_the_kaist_reader_is_this_one():
-    assert kaist_format.read_stereo_image is images.read_stereo_image  # one implementation
+    assert kaist_stereo.read_stereo_image is images.read_stereo_image  # one implementation
 
 
 def test_bayer_and_colour_images(tmp_path):

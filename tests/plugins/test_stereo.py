@@ -232,7 +232,7 @@ def _parse_extrinsic(path: Path) -> Extrinsic:
 
 def kaist_rig(param: Path) -> StereoRig:
     try:
-        from pfslam.plugins.datasets.kaist_format import read_calibration
+        from pfslam.plugins.datasets.kaist.calib import read_calibration
     except ImportError:  # the KAIST reader is a sibling module; parse here without it
         read_calibration = None
     if read_calibration is not None:

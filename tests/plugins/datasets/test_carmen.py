@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from pfslam.errors import ConfigError, DataError
-from pfslam.plugins.datasets.carmen import CarmenDataset, parse_carmen
+from pfslam.plugins.datasets.carmen.dataset import CarmenDataset
+from pfslam.plugins.datasets.carmen.parse import parse_carmen
 from pfslam.plugins.datasets.odometry_noise import (
     OdometryNoise,
     corrupt,

@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 from pfslam.geometry import ScanProjector
-from pfslam.plugins.datasets import sim
-from pfslam.plugins.datasets.sim_generate import GenParams, generate
-from pfslam.plugins.datasets.sim_sensors import PROFILES, NoiseTerms, resolve_noise
+from pfslam.plugins.datasets.sim.dataset import load_sim
+from pfslam.plugins.datasets.sim.generate import GenParams, generate
+from pfslam.plugins.datasets.sim.sensors import PROFILES, NoiseTerms, resolve_noise
 from pfslam.types import Sequence
 
 
 def _make(root: Path, **kw) -> Sequence:
     generate(root, GenParams(stereo_rate_hz=0.0, **kw), progress=False)
-    return sim.load_sim(root)
+    return load_sim(root)
 
 
 def dead_reckon(seq: Sequence) -> np.ndarray:
@@ -139,7 +139,7 @@ def test_lidar_endpoints_fall_on_true_occupancy(tmp_path):
 def test_lidar_beams_sweep_a_tilted_plane(tmp_path):
     """The extrinsic is used in 3D: end beams are near-horizontal to the sides, the middle beam
     points forward and 37 deg up (the LMS511 is rolled 142.8 deg)."""
-    from pfslam.plugins.datasets.sim_calib import kaist_calibration
+    from pfslam.plugins.datasets.sim.calib import kaist_calibration
 
     cal = kaist_calibration()
     proj = ScanProjector(cal)

@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from pfslam.o3d import open3d
-from pfslam.plugins.datasets import sim_paint
-from pfslam.plugins.datasets.sim_world import World
+from pfslam.plugins.datasets.sim import paint
+from pfslam.plugins.datasets.sim.world import World
 from pfslam.types import CameraModel, StereoRig, rot_z
 
 
@@ -52,7 +52,7 @@ class Scene:
         w = self.world
         out = np.empty((dirs.shape[0], 3), dtype=np.float32)
         prim = np.where(np.isfinite(t_hit), prim, 0).astype(np.int64)
-        sim_paint.shade_rays(float(origin[0]), float(origin[1]), float(origin[2]),
+        paint.shade_rays(float(origin[0]), float(origin[1]), float(origin[2]),
                              np.ascontiguousarray(dirs, dtype=np.float32), t_hit, prim,
                              pix_angle, self.tri_kind, self.tri_obj, w.obj_class, w.obj_rgb,
                              w.obj_rgb2, w.obj_par, w.xs, w.ys, w.block_mat, np.int64(w.seed), out)
@@ -178,6 +178,6 @@ class StereoRenderer:
     def render_bayer(self, pose: np.ndarray, frame_seed: int, noise_dn: float) -> tuple[np.ndarray, np.ndarray]:
         """The stored form: two (H, W) uint8 Bayer-BG mosaics with sensor noise."""
         left, right = self.render_rgb(pose)
-        bl = sim_paint.bayer_bg(left, np.int64(2 * frame_seed), float(noise_dn))
-        br = sim_paint.bayer_bg(right, np.int64(2 * frame_seed + 1), float(noise_dn))
+        bl = paint.bayer_bg(left, np.int64(2 * frame_seed), float(noise_dn))
+        br = paint.bayer_bg(right, np.int64(2 * frame_seed + 1), float(noise_dn))
         return bl, br

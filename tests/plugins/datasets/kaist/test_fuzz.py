@@ -8,7 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pfslam.errors import DataError
-from pfslam.plugins.datasets import kaist_format as kf
+from pfslam.plugins.datasets.kaist.reader import read_encoder, read_fog, read_lidar
+from pfslam.plugins.datasets.kaist.writer import write_encoder, write_fog, write_lidar
 from pfslam.types import EncoderStream, FogStream, LidarStream
 
 COUNT = {"cases": 0, "errors": 0, "loaded": 0}
@@ -19,12 +20,12 @@ def valid_files(tmp):
     n = 40
     t = T0 + np.arange(n, dtype=np.int64) * 10_000_000
     rng = np.random.default_rng(0)
-    kf.write_encoder(tmp / "encoder.csv", EncoderStream(t=t, ticks=np.cumsum(rng.integers(0, 50, (n, 2)), 0)))
-    kf.write_fog(tmp / "fog.csv", FogStream(t=t, delta=rng.normal(0, 1e-4, (n, 3))))
-    kf.write_lidar(tmp / "lidar.csv", LidarStream(t=t, ranges=rng.uniform(0, 80, (n, 286)).astype(np.float32)))
+    write_encoder(tmp / "encoder.csv", EncoderStream(t=t, ticks=np.cumsum(rng.integers(0, 50, (n, 2)), 0)))
+    write_fog(tmp / "fog.csv", FogStream(t=t, delta=rng.normal(0, 1e-4, (n, 3))))
+    write_lidar(tmp / "lidar.csv", LidarStream(t=t, ranges=rng.uniform(0, 80, (n, 286)).astype(np.float32)))
 
 
-READERS = {"encoder.csv": kf.read_encoder, "fog.csv": kf.read_fog, "lidar.csv": kf.read_lidar}
+READERS = {"encoder.csv": read_encoder, "fog.csv": read_fog, "lidar.csv": read_lidar}
 JUNK = st.sampled_from(["", "nan", "inf", "-1", "1e400", "abc", "1.5.5", " ", "0x10", "-0.5", "1,2"])
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from pfslam.plugins.datasets.sim_world import (
+from pfslam.plugins.datasets.sim.world import (
     BRICK,
     CURTAIN,
     GRASS,

@@ -1,28 +1,5 @@
-"""The ``sim`` dataset plugin: a city-driving simulator that writes the KAIST / ECE276A layout plus
-its ground truth, and the ``pfslam simulate`` command.
-
-A vehicle with the real KAIST sensor calibration drives a route through a world of city blocks
-(streets with lane markings, sidewalks, buildings with textured facades, parked vehicles, poles,
-street trees, kiosks):
-
-* wheel encoders: cumulative counts at 100 Hz, 4096 per revolution, with a wheel-diameter error
-  and slip;
-* FOG: (d_roll, d_pitch, d_yaw) increments at 1 kHz with bias, angle random walk and scale error;
-* lidar (LMS511): 100 Hz, 286 beams from -5 to 185 deg, ray cast in 3D through the real (rolled
-  142 deg) extrinsic, with range noise and dropouts; no return = 0.0; max range 80 m;
-* stereo: Bayer-BG 1280x560 pairs rendered through the YAMLs' projection model (rectified views by
-  default, raw distorted / unrectified views with ``raw_stereo``).
-
-Ground truth is written beside the layout (``ground_truth/``) and returned by ``load()`` as the
-sequence's reference (``reference_kind = "ground-truth"``) and ``truth``. See ``sim_generate``
-for the files and ``sim_sensors`` for the noise profiles. The output is a pure function of
-(preset, seed, params, simulator version) and is cached under ``cache_dir`` by a hash of them.
-
-``ROOT/sim.json`` marks a simulator output: ``format: pfslam-sim``, the simulator version, preset,
-seed, every generation parameter, the resolved noise terms, counts, the world summary and whether
-the stereo images are rectified (``stereo.rectified``; the YAMLs say the same: ``R = I``,
-``D = 0``, ``K = P[:3, :3]``).
-"""
+"""The ``sim`` dataset component: its parameters, the generation cache and the reader of a
+simulator output (the KAIST layout plus ``ground_truth/``); see the package docstring."""
 
 from __future__ import annotations
 
@@ -36,10 +13,9 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field, ValidationError
 
-from pfslam import hookimpl
 from pfslam.components import Component, Params as ComponentParams
 from pfslam.errors import ConfigError, DataError
-from pfslam.plugins.datasets.sim_sensors import PROFILES, NoiseTerms
+from pfslam.plugins.datasets.sim.sensors import PROFILES, NoiseTerms
 from pfslam.types import GroundTruth, Sequence
 
 CACHE_ENV = "PFSLAM_CACHE_DIR"
@@ -49,7 +25,7 @@ GEN_FIELDS = ("preset", "seed", "noise", "noise_terms", "stereo_rate_hz", "raw_s
 
 _NOISE_TERMS_HELP = (
     "override single noise terms (null = the profile's value; sources in "
-    "pfslam.plugins.datasets.sim_sensors.NoiseTerms): " + "; ".join(
+    "pfslam.plugins.datasets.sim.sensors.NoiseTerms): " + "; ".join(
         f"{k} (kaist {PROFILES['kaist'][k]:g}, degraded {PROFILES['degraded'][k]:g})"
         for k in NoiseTerms.model_fields)
 )
@@ -116,7 +92,7 @@ class SimDataset(Component):
 
 
 def gen_params_of(p: "SimDataset.Params"):
-    from pfslam.plugins.datasets.sim_generate import GenParams
+    from pfslam.plugins.datasets.sim.generate import GenParams
 
     d = p.model_dump()
     return GenParams(**{k: d[k] for k in GEN_FIELDS})
@@ -124,7 +100,7 @@ def gen_params_of(p: "SimDataset.Params"):
 
 def ensure_generated(gp, cache: Path, *, progress: bool | None = None) -> Path:
     """The cache entry of ``gp`` under ``cache``, generated (atomically) unless present."""
-    from pfslam.plugins.datasets.sim_generate import generate
+    from pfslam.plugins.datasets.sim.generate import generate
 
     root = cache / f"{gp.preset}-seed{gp.seed}-{gp.cache_key()}"
     if (root / "sim.json").is_file():
@@ -167,12 +143,12 @@ def read_meta(root: Path) -> dict[str, Any]:
 
 def load_sim(root: Path) -> Sequence:
     """Read a simulator output: the KAIST layout plus ground truth."""
-    from pfslam.plugins.datasets import kaist_format as kf
-    from pfslam.plugins.datasets.sim_generate import read_geometry, read_trajectory_csv
+    from pfslam.plugins.datasets.kaist.layout import load_layout
+    from pfslam.plugins.datasets.sim.generate import read_geometry, read_trajectory_csv
 
     root = Path(root)
     meta = read_meta(root)
-    seq = kf.load_layout(root)
+    seq = load_layout(root)
     gt = root / "ground_truth"
     truth_traj = read_trajectory_csv(gt / "trajectory.csv")
 
@@ -198,22 +174,6 @@ def load_sim(root: Path) -> Sequence:
                             texture_geometry=tex_geo, drivable=vis.astype(bool))
     seq.source = root
     return seq
-
-
-# --------------------------------------------------------------------------- hooks
-
-
-@hookimpl
-def pfslam_register_components(registry) -> None:
-    registry.add("dataset", SimDataset)
-
-
-@hookimpl
-def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
-    p = Path(path)
-    if (p / "sim.json").is_file() and (p / "ground_truth").is_dir():
-        return {"name": "sim", "params": {"path": str(p)}}
-    return None
 
 
 class PresetName(str, Enum):
@@ -242,10 +202,3 @@ def simulate_params(preset: str, seed: int, noise: str, overrides: list[str]) ->
         return SimDataset.Params.model_validate(data)
     except ValidationError as e:
         raise ConfigError(format_validation_error(e, "")) from None
-
-
-@hookimpl
-def pfslam_add_commands(app) -> None:
-    from pfslam.plugins.datasets.sim_cli import add_simulate
-
-    add_simulate(app)

@@ -1,23 +1,21 @@
-"""The ``kaist`` dataset plugin: the ECE276A / KAIST Complex Urban layout on disk.
+"""The ``kaist`` dataset component: a config's ``dataset: {name: kaist, params: {path: ...}}``.
 
-The reading and writing of the layout is in :mod:`pfslam.plugins.datasets.kaist_format`; this
-module is the component a config selects (``dataset: {name: kaist, params: {path: ...}}``) and the
-hook that recognizes such a directory.
+It reads the layout with :func:`pfslam.plugins.datasets.kaist.layout.load_layout` and optionally
+crops the lidar scans (and stereo pairs) to a time window.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
 
-from pfslam import hookimpl
 from pfslam.components import Component, Params as ComponentParams
 from pfslam.errors import DataError
+from pfslam.plugins.datasets.kaist.layout import load_layout
 from pfslam.types import NS_PER_S, LidarStream, Sequence, StereoStream
-from pfslam.plugins.datasets.kaist_format import load_layout
 
 
 class KaistDataset(Component):
@@ -66,16 +64,3 @@ def _crop(seq: Sequence, root: Path, start_s: float, duration_s: float | None) -
         idx = np.flatnonzero(k)
         seq.stereo = StereoStream(t=st.t[idx], left=[st.left[i] for i in idx],
                                   right=[st.right[i] for i in idx]) if idx.size else None
-
-
-@hookimpl
-def pfslam_register_components(registry) -> None:
-    registry.add("dataset", KaistDataset)
-
-
-@hookimpl
-def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
-    p = Path(path)
-    if (p / "sensor_data").is_dir() and (p / "param").is_dir():
-        return {"name": "kaist", "params": {"path": str(p)}}
-    return None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from pfslam.plugins.datasets.sim_generate import GenParams, generate
+from pfslam.plugins.datasets.sim.generate import GenParams, generate
 
 
 def _digest(root: Path) -> dict[str, str]:

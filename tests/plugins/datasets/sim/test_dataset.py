@@ -8,9 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pfslam.plugins.datasets import kaist_format as kf
-from pfslam.plugins.datasets import sim, sim_calib
-from pfslam.plugins.datasets.sim_generate import GenParams, generate
+from pfslam.plugins.datasets import sim
+from pfslam.plugins.datasets.kaist.calib import PARAM_FILES, read_calibration, write_calibration
+from pfslam.plugins.datasets.kaist.layout import load_layout
+from pfslam.plugins.datasets.kaist.reader import read_encoder
+from pfslam.plugins.datasets.kaist.stereo import read_stereo_image
+from pfslam.plugins.datasets.sim import calib as sim_calib
+from pfslam.plugins.datasets.sim.dataset import default_cache_dir, load_sim
+from pfslam.plugins.datasets.sim.generate import GenParams, generate
 from pfslam.types import Trajectory
 
 
@@ -26,7 +31,7 @@ def tiny(tmp_path_factory) -> Path:
 
 def test_tiny_writes_the_full_layout_and_ground_truth(tiny):
     for f in ("sensor_data/encoder.csv", "sensor_data/fog.csv", "sensor_data/lidar.csv",
-              *(f"param/{p}" for p in kf.PARAM_FILES),
+              *(f"param/{p}" for p in PARAM_FILES),
               "ground_truth/trajectory.tum", "ground_truth/trajectory.csv",
               "ground_truth/occupancy.npy", "ground_truth/occupancy.json",
               "ground_truth/texture.npy", "ground_truth/texture.json", "ground_truth/texture.png",
@@ -45,7 +50,7 @@ def test_tiny_writes_the_full_layout_and_ground_truth(tiny):
 
 
 def test_load_layout_reads_it_back_at_kaist_rates(tiny):
-    seq = kf.load_layout(tiny)
+    seq = load_layout(tiny)
     enc, fog, lid = seq.encoder, seq.fog, seq.lidar
     assert enc.ticks.shape == (1001, 2) and enc.ticks.dtype == np.int64
     assert np.median(np.diff(enc.t)) == pytest.approx(10_000_000, abs=1000)  # 100 Hz
@@ -57,16 +62,16 @@ def test_load_layout_reads_it_back_at_kaist_rates(tiny):
     assert 0.001 < np.mean(r == 0.0) < 0.9  # no-returns (sky, beyond 80 m, dropouts) are 0.0
     assert np.all(np.diff(enc.ticks, axis=0) >= 0)  # driving forward
     assert seq.stereo is not None and len(seq.stereo.t) == 5
-    img = kf.read_stereo_image(seq.stereo.left[0], seq.calibration.stereo)
+    img = read_stereo_image(seq.stereo.left[0], seq.calibration.stereo)
     assert img.shape == (560, 1280) and img.dtype == np.uint8
 
 
 def test_ground_truth_files(tiny):
-    traj = sim.load_sim(tiny).reference
+    traj = load_sim(tiny).reference
     tum = kf_read_tum(tiny / "ground_truth" / "trajectory.tum")
     assert len(tum) == len(traj) == 1001
     np.testing.assert_allclose(tum.poses[:, :2], traj.poses[:, :2], atol=1e-5)
-    enc = kf.read_encoder(tiny / "sensor_data" / "encoder.csv")
+    enc = read_encoder(tiny / "sensor_data" / "encoder.csv")
     assert np.array_equal(traj.t, enc.t)  # poses at the encoder stamps
     assert traj.poses[0] == pytest.approx([0.0, 0.0, 0.0], abs=1e-3)  # starts at the origin, east
     assert abs(traj.poses[-1, 2] - np.pi / 2) < 0.05  # after one left turn: heading north
@@ -79,7 +84,7 @@ def test_ground_truth_files(tiny):
     tgeo = json.loads((tiny / "ground_truth" / "texture.json").read_text())
     assert tex.dtype == np.uint8 and tex.shape == (3, *tgeo["shape"])
     # the route itself is drivable: never inside an occupied cell, ground visible
-    seq = sim.load_sim(tiny)
+    seq = load_sim(tiny)
     rc = seq.truth.occupancy_geometry.cell_of(traj.poses[:, :2])
     assert not occ[rc[:, 0], rc[:, 1]].any()
     rc = seq.truth.texture_geometry.cell_of(traj.poses[:, :2])
@@ -120,7 +125,7 @@ def _assert_same_calibration(a, b, *, cameras: bool = True) -> None:
 
 
 def test_written_calibration_has_the_embedded_kaist_numbers(tiny):
-    cal = kf.read_calibration(tiny / "param")
+    cal = read_calibration(tiny / "param")
     real = sim_calib.kaist_calibration(rectified=False)
     _assert_same_calibration(cal, real, cameras=False)
     assert cal.encoder.resolution == 4096 and cal.encoder.d_left == 0.623479
@@ -136,18 +141,18 @@ def test_written_calibration_has_the_embedded_kaist_numbers(tiny):
 
 def test_raw_calibration_round_trips_exactly(tmp_path):
     real = sim_calib.kaist_calibration(rectified=False)
-    kf.write_calibration(tmp_path, real)
-    back = kf.read_calibration(tmp_path)
+    write_calibration(tmp_path, real)
+    back = read_calibration(tmp_path)
     _assert_same_calibration(back, real)
     assert not back.stereo.rectified
 
 
 def test_embedded_constants_equal_the_real_param_files(shared_data, tmp_path):
-    real = kf.read_calibration(shared_data / "ece276a_pr2_kaist" / "param")
+    real = read_calibration(shared_data / "ece276a_pr2_kaist" / "param")
     ours = sim_calib.kaist_calibration(rectified=False)
     _assert_same_calibration(real, ours)
-    kf.write_calibration(tmp_path, ours)
-    _assert_same_calibration(kf.read_calibration(tmp_path), real)
+    write_calibration(tmp_path, ours)
+    _assert_same_calibration(read_calibration(tmp_path), real)
 
 
 def test_embedded_constants_are_consistent():
@@ -190,9 +195,9 @@ def test_component_generates_into_the_cache_and_loads(tmp_path, plugins):
 
 def test_cache_dir_defaults_to_the_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("PFSLAM_CACHE_DIR", str(tmp_path))
-    assert sim.default_cache_dir() == tmp_path / "sim"
+    assert default_cache_dir() == tmp_path / "sim"
     monkeypatch.delenv("PFSLAM_CACHE_DIR")
-    assert sim.default_cache_dir() == Path("~/.cache/pfslam/sim").expanduser()
+    assert default_cache_dir() == Path("~/.cache/pfslam/sim").expanduser()
 
 
 def test_path_param_loads_an_existing_output(tiny, plugins):
@@ -222,7 +227,7 @@ def test_load_sim_rejects_a_plain_kaist_layout(tmp_path):
     from pfslam.errors import DataError
 
     with pytest.raises(DataError, match="sim.json"):
-        sim.load_sim(tmp_path)
+        load_sim(tmp_path)
 
 
 def test_simulate_command(tmp_path, plugins):
@@ -239,7 +244,7 @@ def test_simulate_command(tmp_path, plugins):
     assert "wrote" in res.output and "sensor_data" in res.output
     meta = json.loads((out / "sim.json").read_text())
     assert meta["seed"] == 3 and meta["params"]["duration_s"] == 2.0 and meta["counts"]["stereo"] == 0
-    assert kf.load_layout(out).lidar.ranges.shape == (200, 286)
+    assert load_layout(out).lidar.ranges.shape == (200, 286)
     # not over an existing output without --force; with it, yes
     res = runner.invoke(app, ["simulate", str(out), "--preset", "tiny", "--set", "duration_s=1"])
     assert res.exit_code == 2 and "--force" in res.output

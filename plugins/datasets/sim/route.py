@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pfslam.plugins.datasets.sim_world import LANE_OFFSET, ROAD_HALF, World
+from pfslam.plugins.datasets.sim.world import LANE_OFFSET, ROAD_HALF, World
 
 LINE, ARC = 0, 1
 

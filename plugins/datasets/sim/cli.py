@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from pfslam.errors import ConfigError
-from pfslam.plugins.datasets.sim import NoiseName, PresetName, gen_params_of, simulate_params
+from pfslam.plugins.datasets.sim.dataset import NoiseName, PresetName, gen_params_of, simulate_params
 
 
 def _fmt_bytes(n: int) -> str:
@@ -40,7 +40,7 @@ def add_simulate(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
-        from pfslam.plugins.datasets.sim_generate import generate
+        from pfslam.plugins.datasets.sim.generate import generate
 
         params = simulate_params(preset.value, seed, noise.value, set_ or [])
         out = out_dir.expanduser()

@@ -6,11 +6,14 @@ import cv2
 import numpy as np
 import pytest
 
-from pfslam.plugins.datasets import kaist_format as kf
-from pfslam.plugins.datasets import sim, sim_calib, sim_paint
-from pfslam.plugins.datasets.sim_generate import GenParams, generate
-from pfslam.plugins.datasets.sim_render import Scene, StereoRenderer
-from pfslam.plugins.datasets.sim_world import WorldSpec, build_world
+from pfslam.plugins.datasets.kaist.calib import read_calibration
+from pfslam.plugins.datasets.kaist.stereo import read_stereo_image
+from pfslam.plugins.datasets.sim import calib as sim_calib
+from pfslam.plugins.datasets.sim import paint as sim_paint
+from pfslam.plugins.datasets.sim.dataset import load_sim
+from pfslam.plugins.datasets.sim.generate import GenParams, generate
+from pfslam.plugins.datasets.sim.render import Scene, StereoRenderer
+from pfslam.plugins.datasets.sim.world import WorldSpec, build_world
 from pfslam.types import Extrinsic, StereoRig
 
 
@@ -54,7 +57,7 @@ def _sgbm_depth(left_bgr: np.ndarray, right_bgr: np.ndarray, f: float, b: float)
 def test_written_pair_disparity_matches_the_true_depth(tmp_path):
     root = tmp_path / "st"
     generate(root, GenParams(preset="tiny", duration_s=3.0), progress=False)
-    seq = sim.load_sim(root)
+    seq = load_sim(root)
     rig = seq.calibration.stereo
     assert rig.rectified
     scene = Scene(build_world(WorldSpec(2, 2, outer=30.0), 0))
@@ -63,8 +66,8 @@ def test_written_pair_disparity_matches_the_true_depth(tmp_path):
     b = -rig.right.P[0, 3] / rig.right.P[0, 0]
     k = 0
     pose = seq.reference.interpolate(seq.stereo.t[k:k + 1])[0]
-    left = cv2.cvtColor(kf.read_stereo_image(seq.stereo.left[k], rig), cv2.COLOR_BAYER_BG2BGR)
-    right = cv2.cvtColor(kf.read_stereo_image(seq.stereo.right[k], rig), cv2.COLOR_BAYER_BG2BGR)
+    left = cv2.cvtColor(read_stereo_image(seq.stereo.left[k], rig), cv2.COLOR_BAYER_BG2BGR)
+    right = cv2.cvtColor(read_stereo_image(seq.stereo.right[k], rig), cv2.COLOR_BAYER_BG2BGR)
     est = _sgbm_depth(left, right, f, b)
     true = renderer.depth(pose)
     assert true.shape == (560, 1280)
@@ -121,7 +124,7 @@ def test_raw_stereo_generation_writes_the_real_yamls(tmp_path):
     root = tmp_path / "raw"
     generate(root, GenParams(preset="tiny", duration_s=1.0, raw_stereo=True, stereo_rate_hz=1.0),
              progress=False)
-    cal = kf.read_calibration(root / "param")
+    cal = read_calibration(root / "param")
     real = sim_calib.kaist_calibration(rectified=False).stereo
     assert not cal.stereo.rectified
     for a, b in ((cal.stereo.left, real.left), (cal.stereo.right, real.right)):
@@ -129,14 +132,14 @@ def test_raw_stereo_generation_writes_the_real_yamls(tmp_path):
         np.testing.assert_array_equal(a.D, b.D)
         np.testing.assert_array_equal(a.R, b.R)
         np.testing.assert_array_equal(a.P, b.P)
-    seq = sim.load_sim(root)
+    seq = load_sim(root)
     assert seq.stereo is not None and len(seq.stereo.t) == 1
-    img = kf.read_stereo_image(seq.stereo.left[0], cal.stereo)
+    img = read_stereo_image(seq.stereo.left[0], cal.stereo)
     assert img.shape == (560, 1280)
 
 
 def test_raw_pixel_rays_reproject_onto_their_pixels():
-    from pfslam.plugins.datasets.sim_render import pixel_rays
+    from pfslam.plugins.datasets.sim.render import pixel_rays
 
     for cam in sim_calib.real_cameras():
         rays = pixel_rays(cam)

@@ -2,9 +2,9 @@
 
 Output (``ROOT``)::
 
-    sensor_data/encoder.csv, fog.csv, lidar.csv      as kaist_format writes them
+    sensor_data/encoder.csv, fog.csv, lidar.csv      as kaist.writer writes them
     stereo_images/stereo_left|stereo_right/<t>.png    8-bit Bayer BG, 1280x560 (if stereo is on)
-    param/*.txt, *.yaml                               the real KAIST calibration (see sim_calib)
+    param/*.txt, *.yaml                               the real KAIST calibration (see calib)
     ground_truth/trajectory.tum, trajectory.csv       vehicle-frame origin (rear axle) at the
                                                       encoder stamps
     ground_truth/occupancy.npy (+ .json, .png)        bool, cells overlapping a solid footprint
@@ -30,10 +30,15 @@ from typing import Any, Callable
 import numpy as np
 
 from pfslam import results
-from pfslam.plugins.datasets import kaist_format as kf
-from pfslam.plugins.datasets import sim_calib, sim_paint, sim_route, sim_sensors
-from pfslam.plugins.datasets.sim_render import Scene, StereoRenderer, lidar_ranges
-from pfslam.plugins.datasets.sim_world import World, WorldSpec, build_world
+from pfslam.plugins.datasets.kaist.calib import write_calibration
+from pfslam.plugins.datasets.kaist.stereo import write_stereo_pair
+from pfslam.plugins.datasets.kaist.writer import write_encoder, write_fog, write_lidar
+from pfslam.plugins.datasets.sim import calib as sim_calib
+from pfslam.plugins.datasets.sim import paint as sim_paint
+from pfslam.plugins.datasets.sim import route as sim_route
+from pfslam.plugins.datasets.sim import sensors as sim_sensors
+from pfslam.plugins.datasets.sim.render import Scene, StereoRenderer, lidar_ranges
+from pfslam.plugins.datasets.sim.world import World, WorldSpec, build_world
 from pfslam.se2 import wrap_angle
 from pfslam.types import (
     EncoderStream,
@@ -295,14 +300,14 @@ def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report
         # ---------------------------------------------------------------- write the layout
         t = time.perf_counter()
         steps.start("writing sensor_data", 4)
-        kf.write_calibration(root / "param", calib)
+        write_calibration(root / "param", calib)
         sd = root / "sensor_data"
         sd.mkdir(parents=True, exist_ok=True)
-        kf.write_encoder(sd / "encoder.csv", EncoderStream(t=t_enc, ticks=ticks))
+        write_encoder(sd / "encoder.csv", EncoderStream(t=t_enc, ticks=ticks))
         steps.advance()
-        kf.write_fog(sd / "fog.csv", FogStream(t=t_fog, delta=delta))
+        write_fog(sd / "fog.csv", FogStream(t=t_fog, delta=delta))
         steps.advance()
-        kf.write_lidar(sd / "lidar.csv", LidarStream(t=t_lid, ranges=ranges))
+        write_lidar(sd / "lidar.csv", LidarStream(t=t_lid, ranges=ranges))
         steps.advance()
         del ranges
         secs["write_sensor_data"] = time.perf_counter() - t
@@ -326,7 +331,7 @@ def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report
                 for k in range(n_st):
                     bl, br = renderer.render_bayer(poses_st[k], p.seed * 100003 + k,
                                                    noise["image_noise_dn"])
-                    pending.append(pool.submit(kf.write_stereo_pair, root, int(t_st[k]), bl, br))
+                    pending.append(pool.submit(write_stereo_pair, root, int(t_st[k]), bl, br))
                     if len(pending) > 4:
                         pending.pop(0).result()
                     steps.advance()

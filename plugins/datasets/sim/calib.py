@@ -3,7 +3,7 @@
 The numbers are copied from the course's ``param.zip`` (see
 ``../shared/data/ece276a_pr2_kaist/PROVENANCE.md``): encoder, lidar (LMS511), FOG and stereo
 extrinsics, both camera YAMLs and the stereo baseline. The simulator writes them back through
-``kaist_format.write_calibration`` so that a simulated sequence is read exactly like a real one.
+``kaist.calib.write_calibration`` so that a simulated sequence is read exactly like a real one.
 
 Only the stereo YAMLs can differ: by default the simulator renders *rectified* views, and then it
 writes the calibration of what it rendered: identity rectification ``R``, zero distortion and

@@ -9,7 +9,10 @@ import pytest
 
 from pfslam.errors import ConfigError, DataError
 from pfslam.manager import load_plugins
-from pfslam.plugins.datasets import kaist, kaist_format as kf
+from pfslam.plugins.datasets import kaist
+from pfslam.plugins.datasets.kaist.dataset import KaistDataset
+from pfslam.plugins.datasets.kaist.layout import write_layout
+from pfslam.plugins.datasets.kaist.stereo import write_stereo_pair
 from pfslam.types import (
     Calibration,
     CameraModel,
@@ -27,7 +30,7 @@ from pfslam.types import (
 T0 = 1544582648735466220
 
 
-def write_layout(root: Path, *, n_scans: int = 30, stereo_every: int = 5) -> LidarStream:
+def make_layout(root: Path, *, n_scans: int = 30, stereo_every: int = 5) -> LidarStream:
     """A small KAIST layout: 10 Hz lidar (9 beams), 100 Hz encoder, 1 kHz FOG, stereo pairs."""
     rng = np.random.default_rng(0)
     cam = CameraModel(32, 16, np.array([[20.0, 0, 16], [0, 20.0, 8], [0, 0, 1]]), np.zeros(5),
@@ -48,10 +51,10 @@ def write_layout(root: Path, *, n_scans: int = 30, stereo_every: int = 5) -> Lid
     enc = EncoderStream(T0 + np.arange(ne, dtype=np.int64) * 10_000_000,
                         np.cumsum(rng.integers(0, 30, (ne, 2)), axis=0))
     fog = FogStream(T0 + np.arange(nf, dtype=np.int64) * 1_000_000, rng.normal(0, 1e-4, (nf, 3)))
-    kf.write_layout(root, Sequence(name="x", calibration=calib, lidar=lidar, encoder=enc, fog=fog))
+    write_layout(root, Sequence(name="x", calibration=calib, lidar=lidar, encoder=enc, fog=fog))
     img = np.zeros((16, 32), np.uint8)
     for t in lidar.t[::stereo_every]:
-        kf.write_stereo_pair(root, int(t), img, img)
+        write_stereo_pair(root, int(t), img, img)
     return lidar
 
 
@@ -62,16 +65,16 @@ def kaist_plugins():
 
 def test_registered_with_documented_params(kaist_plugins):
     entry = kaist_plugins.registry.get("dataset", "kaist")
-    assert entry.cls is kaist.KaistDataset
+    assert entry.cls is KaistDataset
     assert entry.summary.startswith("ECE276A / KAIST")
-    fields = kaist.KaistDataset.Params.model_fields
+    fields = KaistDataset.Params.model_fields
     assert fields["path"].is_required()
     assert all(f.description for f in fields.values())
 
 
 def test_build_and_load(kaist_plugins, tmp_path):
     root = tmp_path / "urban"
-    lidar = write_layout(root)
+    lidar = make_layout(root)
     ds = kaist_plugins.registry.build("dataset", {"name": "kaist", "params": {"path": str(root)}})
     seq = ds.load()
     assert isinstance(seq, Sequence)
@@ -97,7 +100,7 @@ def test_params_are_validated(kaist_plugins):
 
 
 def test_time_window(kaist_plugins, tmp_path):
-    lidar = write_layout(tmp_path)
+    lidar = make_layout(tmp_path)
     ds = kaist_plugins.registry.build("dataset", {"name": "kaist", "params": {
         "path": str(tmp_path), "start_s": 0.5, "duration_s": 1.0}})
     seq = ds.load()
@@ -113,7 +116,7 @@ def test_time_window(kaist_plugins, tmp_path):
 
 
 def test_load_errors_name_the_file(kaist_plugins, tmp_path):
-    write_layout(tmp_path)
+    make_layout(tmp_path)
     lines = (tmp_path / "sensor_data" / "lidar.csv").read_text().splitlines()
     lines[6] = lines[6].replace(",", ",-", 1)  # a negative range on line 7
     (tmp_path / "sensor_data" / "lidar.csv").write_text("\n".join(lines) + "\n")
@@ -127,7 +130,7 @@ def test_load_errors_name_the_file(kaist_plugins, tmp_path):
 
 
 def test_detect_dataset(kaist_plugins, tmp_path):
-    write_layout(tmp_path / "drive")
+    make_layout(tmp_path / "drive")
     spec = kaist_plugins.hook.pfslam_detect_dataset(path=tmp_path / "drive")
     assert spec == {"name": "kaist", "params": {"path": str(tmp_path / "drive")}}
     assert kaist_plugins.hook.pfslam_detect_dataset(path=tmp_path) is None

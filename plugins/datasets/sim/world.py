@@ -4,7 +4,7 @@ Everything solid is an axis-aligned box (buildings, parked vehicles, poles, kios
 standing on the ground plane ``z = 0``; tree canopies from 2.4 m up), so the true occupancy is the
 union of the box footprints and can be rasterized exactly. The world is turned into one triangle mesh for Open3D's ``RaycastingScene``; every
 triangle carries a *kind* (ground / wall facing x / wall facing y / roof) and an *object id* whose
-style (colours, window layout, facade pattern) the shading kernels in ``sim_paint`` use.
+style (colours, window layout, facade pattern) the shading kernels in ``paint`` use.
 
 Street layout (right-hand traffic, metres): a road of half width ``ROAD_HALF`` (two lanes each way,
 the outer lane used for parking), sidewalks of width ``SIDEWALK`` on both sides, buildings beyond.
