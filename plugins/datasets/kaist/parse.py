@@ -3,9 +3,36 @@
 The parser runs over a memory-mapped file (no Python loop per row, no copy of the text: the memory
 used is the result arrays). Integer columns are parsed exactly (never through a float); float64
 columns equal Python's ``float()`` of each field exactly (fields beyond the kernel's exact fast
-path are re-parsed by ``strtod``); float32 columns (lidar ranges) are the float64 value rounded to
-float32. A bad field stops the parse with a code, its line and column, from which ``parse_csv``
-raises one ``DataError`` naming the file, the 1-based line and what was expected.
+path are re-parsed by ``strtod``); float32 columns (lidar ranges) hold the kernel's float64 value
+rounded to float32, without that re-parse. A bad field stops the parse with a code, its line and
+column, from which ``parse_csv`` raises one ``DataError`` naming the file, the 1-based line and
+what was expected.
+
+Why a hand-written parser: no library reads these files with the same error reports. For a bad row
+``parse_csv`` says which file, which 1-based line (blank lines counted) and column, and what was
+expected; ``numpy.loadtxt`` gives a 0-based row, ``pandas.read_csv`` no row at all (and reads an
+empty float field as NaN); ``pyarrow.csv.read_csv`` gives "Row #N" only in a file without blank
+lines (its ``invalid_row_handler`` sees column-count errors only) and reads "nan" and empty fields
+as nulls, which every column would have to be searched for afterwards. Nor is a library clearly
+faster. ``python tools/bench_csv.py`` (2 shared cores under a load average of ~10, best
+of 3, warm numba cache, every reader asked for exact int64 time stamps) measured:
+
+====================  ======================  =====================  ======================
+reader                lidar.csv 1e5 x 286,    encoder.csv 1e5 rows,  fog.csv 1e6 rows,
+                      196 MB (3 decimals)     3.6 MB                 89 MB (17 digits)
+====================  ======================  =====================  ======================
+this parser           4.7 s                   0.036 s                3.1 s
+numpy.loadtxt         10.2 s                  0.043 s                5.0 s
+pandas.read_csv (c)   7.8 s                   0.028 s                0.94 s
+pyarrow, 1 thread     6.4 s                   0.038 s                1.2 s
+pyarrow, threads      7.3 s                   0.014 s                1.2 s
+====================  ======================  =====================  ======================
+
+Every reader gave bit-identical arrays. The lidar file dominates a drive and is fastest here. The
+FOG file written with 17 significant digits (as ``write_fog`` does) is slower because those
+fields leave the exact fast path and are re-parsed by ``strtod``: the same file without the
+re-parse (float32 columns) takes 0.79 s; fields of at most 15 significant digits and a power of
+ten within 1e+-22 never need it.
 """
 
 from __future__ import annotations
