@@ -18,6 +18,7 @@ from pfslam.plugins.datasets.kaist.layout import load_layout
 from pfslam.plugins.datasets.kaist.stereo import read_stereo_image
 from pfslam.plugins.datasets.kaist.writer import write_encoder, write_fog, write_lidar
 from pfslam.types import Calibration, CameraModel, StereoRig, rpy_to_matrix
+
 from .helpers import (
     real_param_dir,
     synthetic_calibration,

@@ -14,6 +14,7 @@ from pfslam.plugins.datasets.kaist.cache import CACHE_DIR
 from pfslam.plugins.datasets.kaist.reader import read_encoder, read_fog, read_lidar
 from pfslam.plugins.datasets.kaist.writer import write_encoder, write_fog, write_lidar
 from pfslam.types import EncoderStream, FogStream, LidarStream
+
 from .helpers import T0, make_streams, error_of
 
 

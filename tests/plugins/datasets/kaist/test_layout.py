@@ -16,6 +16,7 @@ from pfslam.plugins.datasets.kaist.stereo import (
 )
 from pfslam.plugins.datasets.kaist.writer import write_encoder
 from pfslam.types import EncoderStream
+
 from .helpers import (
     T0,
     synthetic_calibration,
