@@ -26,6 +26,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "pfslam.plugins.datasets.sim",
     "pfslam.plugins.datasets.carmen",
     "pfslam.plugins.datasets.breezy",
+    "pfslam.plugins.datasets.rosbag",
     "pfslam.plugins.motion",
     "pfslam.plugins.observation",
     "pfslam.plugins.resampling",

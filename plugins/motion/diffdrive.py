@@ -128,6 +128,34 @@ def increments(cum: np.ndarray) -> np.ndarray:
     return out
 
 
+def fog_yaw_increments(sequence: Sequence, times: np.ndarray) -> np.ndarray:
+    """The vehicle's yaw turned in each step between consecutive ``times`` (int64 ns), from the
+    FOG (or gyro) increments of ``sequence.fog`` rotated into the vehicle frame; step 0 is zero."""
+    clipped = np.asarray(times, dtype=np.int64)
+    fog = sequence.fog
+    delta = np.asarray(fog.delta, dtype=np.float64)
+    t_all = np.asarray(fog.t, dtype=np.int64)
+    if delta.ndim != 2 or delta.shape[1] != 3 or delta.shape[0] != t_all.shape[0]:
+        raise DataError(source_of(sequence, "fog"),
+                        f"FOG rows must be (N, 3) increments (d_roll, d_pitch, d_yaw) for "
+                        f"N={t_all.shape[0]} time stamps, got shape {delta.shape}")
+    if not np.all(np.isfinite(delta)):
+        bad = int(np.argmax(~np.all(np.isfinite(delta), axis=1)))
+        raise DataError(source_of(sequence, "fog"), f"non-finite increment at sample {bad}")
+    ext = sequence.calibration.vehicle_from_fog
+    r_z = np.asarray(ext.R, dtype=np.float64)[2] if ext is not None else np.array([0.0, 0.0, 1.0])
+    # Rotation increments are vectors of the FOG frame: the vehicle's yaw is the z component
+    # of R_vf @ delta.
+    cum = np.cumsum(delta @ r_z)
+    keep = usable_samples(t_all, sequence, "fog")
+    t_fog, cum = t_all[keep], cum[keep]  # equal stamps: the cumulative sum keeps every sample
+    # Row i is the increment over (t[i-1], t[i]]; the first row covers one period before t[0].
+    period = int(t_fog[1] - t_fog[0]) if t_fog.shape[0] > 1 else 1
+    t_fog = np.concatenate([[t_fog[0] - period], t_fog])
+    cum = np.concatenate([[0.0], cum])
+    return increments(interp_ns(clipped, t_fog, cum))
+
+
 # --------------------------------------------------------------------------- the model
 
 
@@ -287,7 +315,7 @@ class DiffDriveFog(Component):
 
         fog = sequence.fog
         if self.params.use_fog and fog is not None:
-            dyaw = self._fog_yaw(sequence, clipped)
+            dyaw = fog_yaw_increments(sequence, clipped)
             self.yaw_source = "fog"
         else:
             dyaw = (d_r - d_l) / cal.wheel_base
@@ -299,30 +327,6 @@ class DiffDriveFog(Component):
         self.ds, self.dyaw, self.dt = ds, dyaw, dt
         self._sd_ds = np.sqrt(p.sigma_v ** 2 * dt + p.alpha_v ** 2 * np.abs(ds))
         self._sd_dyaw = np.sqrt(p.sigma_w ** 2 * dt + p.alpha_w ** 2 * np.abs(ds))
-
-    def _fog_yaw(self, sequence: Sequence, clipped: np.ndarray) -> np.ndarray:
-        fog = sequence.fog
-        delta = np.asarray(fog.delta, dtype=np.float64)
-        t_all = np.asarray(fog.t, dtype=np.int64)
-        if delta.ndim != 2 or delta.shape[1] != 3 or delta.shape[0] != t_all.shape[0]:
-            raise DataError(source_of(sequence, "fog"),
-                            f"FOG rows must be (N, 3) increments (d_roll, d_pitch, d_yaw) for "
-                            f"N={t_all.shape[0]} time stamps, got shape {delta.shape}")
-        if not np.all(np.isfinite(delta)):
-            bad = int(np.argmax(~np.all(np.isfinite(delta), axis=1)))
-            raise DataError(source_of(sequence, "fog"), f"non-finite increment at sample {bad}")
-        ext = sequence.calibration.vehicle_from_fog
-        r_z = np.asarray(ext.R, dtype=np.float64)[2] if ext is not None else np.array([0.0, 0.0, 1.0])
-        # Rotation increments are vectors of the FOG frame: the vehicle's yaw is the z component
-        # of R_vf @ delta.
-        cum = np.cumsum(delta @ r_z)
-        keep = usable_samples(t_all, sequence, "fog")
-        t_fog, cum = t_all[keep], cum[keep]  # equal stamps: the cumulative sum keeps every sample
-        # Row i is the increment over (t[i-1], t[i]]; the first row covers one period before t[0].
-        period = int(t_fog[1] - t_fog[0]) if t_fog.shape[0] > 1 else 1
-        t_fog = np.concatenate([[t_fog[0] - period], t_fog])
-        cum = np.concatenate([[0.0], cum])
-        return increments(interp_ns(clipped, t_fog, cum))
 
     # ------------------------------------------------------------------ predict
 

@@ -22,11 +22,19 @@ and each particle applies a noisy copy, with variances
 The odometry pose at filter step ``k`` is interpolated in time from the odometry stream, or,
 when the lidar stream carries ``odometry_index`` (logs whose clocks cannot be trusted; the
 association is by line order), it is ``odometry.poses[odometry_index[k]]``.
+
+Gyro yaw (``yaw: gyro``). A robot's gyro usually measures yaw far better than its wheels do (a
+skidding or slipping wheel turns the odometry's heading, the gyro does not). With ``yaw: gyro``
+each step's yaw change comes from the data set's gyro stream (``Sequence.fog``: yaw increments
+per sample, rotated into the vehicle frame by ``vehicle_from_fog``, e.g. a ROS bag's
+``sensor_msgs/Imu`` angular velocity times its sample interval); the odometry still gives the
+direction of travel ``rot1`` and the distance ``trans``, and ``rot2`` becomes the gyro's yaw
+change minus ``rot1``. ``yaw: auto`` uses the gyro when the data set has one.
 """
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
@@ -34,7 +42,7 @@ from pydantic import Field
 from pfslam.components import Component, Params
 from pfslam.errors import DataError
 from pfslam.se2 import relative_poses, wrap_angle
-from pfslam.plugins.motion.diffdrive import source_of, usable_samples
+from pfslam.plugins.motion.diffdrive import fog_yaw_increments, source_of, usable_samples
 from pfslam.types import Sequence, Trajectory
 
 
@@ -98,10 +106,17 @@ class OdometryMotion(Component):
                         "corrections along its heading: a correction of c metres moves the scale "
                         "by c/scale_adapt_distance (0: off; every particle starts at 1)")
 
+        yaw: Literal["odometry", "gyro", "auto"] = Field(
+            "odometry",
+            description="where each step's yaw change comes from: the odometry poses, the data "
+                        "set's gyro stream (FOG / IMU yaw increments; the odometry still gives the "
+                        "direction and length of travel), or auto: the gyro when there is one")
+
     def __init__(self, params: "OdometryMotion.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
         self.controls = np.zeros((0, 3))  # (M, 3) rot1, trans, rot2 of each step; row 0 is zero
         self.association = ""  # "time" or "index" after bind
+        self.yaw_source = ""  # "odometry" or "gyro" after bind
         self._work = np.zeros((3, 0))
         self.drift = np.zeros(0)  # (N,) per-particle yaw drift, rad per metre (with *_adapt_*)
         self.scale = np.zeros(0)  # (N,) per-particle distance scale
@@ -167,6 +182,15 @@ class OdometryMotion(Component):
             at = Trajectory(t=t_odo[keep], poses=poses[keep]).interpolate(times)
             self.association = "time"
         self.controls = odometry_increments(at, self.params.min_translation, self.params.reverse)
+        self.yaw_source = "odometry"
+        if self.params.yaw == "gyro" or (self.params.yaw == "auto" and sequence.fog is not None):
+            if sequence.fog is None:
+                raise DataError(source_of(sequence, "fog"),
+                                f"motion {self.name!r} with yaw: gyro needs a gyro stream (yaw "
+                                "increments); this data set has none -- use yaw: odometry or auto")
+            dyaw = fog_yaw_increments(sequence, times)
+            self.controls[1:, 2] = wrap_angle(dyaw[1:] - self.controls[1:, 0])
+            self.yaw_source = "gyro"
 
     @staticmethod
     def _by_index(sequence: Sequence, index: np.ndarray, m: int, poses: np.ndarray) -> np.ndarray:
