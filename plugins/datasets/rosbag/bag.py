@@ -143,6 +143,36 @@ class Bag:
                             f"expected {want}")
         return t
 
+    def raw(self, topic: str) -> Iterator[tuple[int, memoryview | bytes]]:
+        """``(bag time ns, serialized message)`` of ``topic`` (see the fast decoders below)."""
+        conns = [c for c in self.reader.connections if c.topic == topic]
+        if not conns:
+            return
+        it = self.reader.messages(connections=conns)
+        i = 0
+        while True:
+            try:
+                _, t, data = next(it)
+            except StopIteration:
+                return
+            except Exception as e:
+                raise DataError(self.path, f"topic {topic!r}: cannot read message {i} (truncated or "
+                                f"corrupt bag?): {_reason(e)}") from None
+            yield t, data
+            i += 1
+
+    def decode(self, topic: str, i: int, data: bytes | memoryview, fast: Any) -> Any:
+        """``fast(data, ros2)``, or rosbags' deserializer when the fast path cannot read it."""
+        try:
+            return fast(data, self.reader.is2)
+        except (ValueError, IndexError, TypeError, UnicodeError):
+            msgtype = self.topics[topic].msgtype
+            try:
+                return self.reader.deserialize(data, msgtype)
+            except Exception as e:
+                raise DataError(self.path, f"topic {topic!r}: cannot read message {i} (truncated "
+                                f"or corrupt bag?): {_reason(e)}") from None
+
     def messages(self, topic: str) -> Iterator[tuple[int, Any]]:
         """``(bag time ns, message)`` of ``topic`` in bag-time order."""
         conns = [c for c in self.reader.connections if c.topic == topic]
@@ -241,3 +271,85 @@ def check_increasing(path: Path, topic: str, t: np.ndarray) -> None:
         how = "repeats" if d[i - 1] == 0 else "goes back from"
         raise DataError(path, f"topic {topic!r}: out-of-order header stamps: message {i} "
                         f"{how} {int(t[i - 1])} ns to {int(t[i])} ns (stamps must increase)")
+
+
+# --------------------------------------------------------------------------- fast decoders
+#
+# LaserScan and Odometry are the bulk of a bag (10^5 scans, twice as many odometry messages): the
+# two fixed layouts are read straight from the serialized bytes (ROS 1: packed little-endian;
+# ROS 2: CDR, fields aligned to their size from the end of the 4-byte encapsulation header),
+# which is several times faster than building message objects. Only the fields pfslam uses are
+# read; anything unexpected falls back to rosbags' deserializer.
+
+
+class _Cursor:
+    __slots__ = ("buf", "pos", "base", "end", "cdr")
+
+    def __init__(self, raw: bytes | memoryview, ros2: bool):
+        self.buf = memoryview(raw)
+        self.cdr = ros2
+        if ros2:
+            if self.buf[1] != 1:  # big-endian CDR: leave it to rosbags
+                raise ValueError("big-endian CDR")
+            self.base = self.pos = 4
+        else:
+            self.base = self.pos = 0
+
+    def align(self, n: int) -> None:
+        if self.cdr:
+            self.pos += (-(self.pos - self.base)) % n
+
+    def u32(self) -> int:
+        self.align(4)
+        v = int.from_bytes(self.buf[self.pos:self.pos + 4], "little")
+        self.pos += 4
+        return v
+
+    def string(self) -> str:
+        n = self.u32()
+        s = bytes(self.buf[self.pos:self.pos + n])
+        self.pos += n
+        return (s[:-1] if self.cdr else s).decode("utf-8", "replace")
+
+    def floats(self, n: int, dtype: str) -> np.ndarray:
+        size = np.dtype(dtype).itemsize
+        self.align(size)
+        a = np.frombuffer(self.buf, dtype=dtype, count=n, offset=self.pos)
+        self.pos += n * size
+        return a
+
+    def header(self) -> tuple[int, str]:
+        if not self.cdr:
+            self.u32()  # seq
+        sec, nsec = self.u32(), self.u32()
+        if self.cdr and sec >= 2**31:
+            sec -= 2**32  # int32 in ROS 2
+        return sec * 1_000_000_000 + nsec, self.string()
+
+
+@dataclass
+class ScanFields:
+    stamp: int
+    frame_id: str
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    ranges: np.ndarray
+
+
+def decode_scan(raw: bytes | memoryview, ros2: bool) -> ScanFields:
+    c = _Cursor(raw, ros2)
+    stamp, fid = c.header()
+    f = c.floats(7, "<f4")  # angle_min angle_max angle_increment time_increment scan_time rmin rmax
+    n = c.u32()
+    ranges = c.floats(n, "<f4")
+    return ScanFields(stamp, fid, float(f[0]), float(f[2]), float(f[5]), float(f[6]), ranges)
+
+
+def decode_odometry(raw: bytes | memoryview, ros2: bool) -> tuple[int, str, np.ndarray]:
+    """``(stamp, child_frame_id, [x, y, z, qx, qy, qz, qw])`` of a nav_msgs/Odometry."""
+    c = _Cursor(raw, ros2)
+    stamp, _ = c.header()
+    child = c.string()
+    return stamp, child, c.floats(7, "<f8")

@@ -223,46 +223,59 @@ def read_scans(bag: B.Bag, topic: str) -> tuple[np.ndarray, np.ndarray, LidarMod
     t_list: list[int] = []
     rows: list[np.ndarray] = []
     first = None
-    for i, (_, msg) in enumerate(bag.messages(topic)):
-        r = np.asarray(msg.ranges, dtype=np.float32)
+    for i, (_, data) in enumerate(bag.raw(topic)):
+        msg = bag.decode(topic, i, data, B.decode_scan)
+        if not isinstance(msg, B.ScanFields):  # decoded by rosbags
+            msg = B.ScanFields(B.stamp_ns(msg.header), msg.header.frame_id, float(msg.angle_min),
+                               float(msg.angle_increment), float(msg.range_min),
+                               float(msg.range_max), np.asarray(msg.ranges, dtype=np.float32))
+        r = msg.ranges
         if first is None:
             first = msg
             n = r.shape[0]
             if n == 0:
                 raise DataError(bag.path, f"topic {topic!r}: message 0 has no ranges")
-            geometry = (float(msg.angle_min), float(msg.angle_increment))
-            lo, hi = float(msg.range_min), float(msg.range_max)
-        elif r.shape[0] != n or (float(msg.angle_min), float(msg.angle_increment)) != geometry:
+            geometry = (msg.angle_min, msg.angle_increment)
+            lo, hi = msg.range_min, msg.range_max
+        elif r.shape[0] != n or (msg.angle_min, msg.angle_increment) != geometry:
             raise DataError(bag.path, f"topic {topic!r}: message {i} has {r.shape[0]} beams from "
-                            f"{float(msg.angle_min):.6g} rad by {float(msg.angle_increment):.6g}, "
+                            f"{msg.angle_min:.6g} rad by {msg.angle_increment:.6g}, "
                             f"message 0 has {n} from {geometry[0]:.6g} by {geometry[1]:.6g}")
-        t_list.append(B.stamp_ns(msg.header))
+        t_list.append(msg.stamp)
         rows.append(r)
     if first is None:
         raise DataError(bag.path, f"topic {topic!r} ({B.ros_type(B.LASER_SCAN)}) has no messages")
     t = np.array(t_list, dtype=np.int64)
     B.check_increasing(bag.path, topic, t)
-    ranges = np.stack(rows)
+    ranges = np.stack(rows).astype(np.float32, copy=False)
     with np.errstate(invalid="ignore"):
         bad = ~((ranges >= np.float32(lo)) & (ranges <= np.float32(hi)))  # NaN, inf: False -> bad
     ranges[bad] = 0.0
     angles = np.deg2rad(decimal_degrees(geometry[0]) + decimal_degrees(geometry[1]) * np.arange(n))
     model = LidarModel(angles=angles, max_range=hi, min_range=lo, no_return=0.0)
-    return t, ranges, model, B.frame(first.header.frame_id)
+    return t, ranges, model, B.frame(first.frame_id)
 
 
 def read_odometry(bag: B.Bag, topic: str) -> tuple[OdometryStream, str]:
-    t, poses, child = [], [], ""
-    for _, msg in bag.messages(topic):
-        p = msg.pose.pose
-        t.append(B.stamp_ns(msg.header))
-        poses.append((p.position.x, p.position.y, B.yaw_of(p.orientation)))
-        child = child or B.frame(msg.child_frame_id)
+    t, rows, child = [], [], ""
+    for i, (_, data) in enumerate(bag.raw(topic)):
+        msg = bag.decode(topic, i, data, B.decode_odometry)
+        if not isinstance(msg, tuple):  # decoded by rosbags
+            p = msg.pose.pose
+            msg = (B.stamp_ns(msg.header), msg.child_frame_id,
+                   (p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+                    p.orientation.z, p.orientation.w))
+        t.append(msg[0])
+        rows.append(msg[2])
+        child = child or B.frame(msg[1])
     if not t:
         raise DataError(bag.path, f"topic {topic!r} ({B.ros_type(B.ODOMETRY)}) has no messages")
     ta = np.array(t, dtype=np.int64)
     B.check_increasing(bag.path, topic, ta)
-    return OdometryStream(t=ta, poses=np.array(poses, dtype=np.float64)), child
+    a = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    qx, qy, qz, qw = a[:, 3], a[:, 4], a[:, 5], a[:, 6]
+    yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    return OdometryStream(t=ta, poses=np.stack([a[:, 0], a[:, 1], yaw], axis=1)), child
 
 
 def read_imu(bag: B.Bag, topic: str) -> tuple[FogStream, str]:

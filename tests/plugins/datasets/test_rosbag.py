@@ -234,3 +234,22 @@ def test_gyro_yaw_follows_the_gyro_not_the_odometry(plugins, tmp_path):
     for k in range(20):
         m.predict(p, k)
     assert p[0, 2] == pytest.approx(0.2 * 1.9, abs=1e-9)
+
+
+def test_fast_decoders_agree_with_rosbags(bag):
+    from pfslam.plugins.datasets.rosbag import bag as B
+
+    with B.Bag(bag) as b:
+        scans = list(b.raw("/scan"))[:3]
+        for (_, data), (_, msg) in zip(scans, b.messages("/scan")):
+            f = B.decode_scan(data, b.reader.is2)
+            assert f.stamp == B.stamp_ns(msg.header) and f.frame_id == msg.header.frame_id
+            assert (f.angle_min, f.angle_increment) == (float(msg.angle_min), float(msg.angle_increment))
+            assert (f.range_min, f.range_max) == (float(msg.range_min), float(msg.range_max))
+            np.testing.assert_array_equal(f.ranges, msg.ranges)
+        for (_, data), (_, msg) in zip(list(b.raw("/odom"))[:3], b.messages("/odom")):
+            stamp, child, v = B.decode_odometry(data, b.reader.is2)
+            p = msg.pose.pose
+            assert stamp == B.stamp_ns(msg.header) and child == msg.child_frame_id
+            np.testing.assert_array_equal(v, [p.position.x, p.position.y, p.position.z, p.orientation.x,
+                                              p.orientation.y, p.orientation.z, p.orientation.w])
