@@ -111,6 +111,7 @@ def make_app(plugins=None) -> typer.Typer:
     app.command("eval", context_settings=CONTEXT)(cmd_eval)
     app.command("plugins", context_settings=CONTEXT)(cmd_plugins)
     app.command("validate", context_settings=CONTEXT)(cmd_validate)
+    app.command("sweep", context_settings=CONTEXT)(cmd_sweep)
     cfg_app = typer.Typer(help="Inspect configs and component parameters.", context_settings=CONTEXT,
                           cls=_Boundary, no_args_is_help=True)
     cfg_app.command("defaults", context_settings=CONTEXT)(cmd_config_defaults)
@@ -440,6 +441,37 @@ def cmd_validate(
     cfg = cfgmod.resolve(cfg, plugins.registry, source)
     build_components(cfg, plugins, source, roles=ROLES)
     typer.echo(f"{source}: ok")
+
+
+def cmd_sweep(
+    spec: Annotated[Path, typer.Argument(help="Sweep spec (YAML): configs x data sets x set x seeds.")],
+    scheduler: Annotated[Optional[str], typer.Option(
+        "--scheduler", help="A running Dask scheduler, tcp://HOST:PORT (default: a local cluster).")] = None,
+    workers: Annotated[Optional[int], typer.Option(
+        "--workers", "-w", min=1, help="Local worker processes (default: one per core); with "
+        "--scheduler, wait for this many workers.")] = None,
+    out: Annotated[Optional[Path], typer.Option(
+        "--out", "-o", help="Sweep directory (default: runs/sweep-<spec name>); run again to resume.")] = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Run a matrix of pfslam runs on Dask: one row per cell in results.parquet / .csv, plots."""
+    from rich.console import Console
+
+    from pfslam.sweep import run_sweep
+    from pfslam.sweep_report import summary
+
+    res = run_sweep(spec, out, scheduler=scheduler, workers=workers, progress=not quiet)
+    if quiet:
+        typer.echo(str(res.out))
+        return
+    con = Console()
+    con.print(summary(res.rows, res.metric))
+    failed = [r for r in res.rows if r.get("status") != "ok"]
+    for r in failed:
+        con.print(f"[red]{r['status']}[/red] {r['dataset']} {r['config']} {r.get('set') or ''} seed "
+                  f"{r['seed']}: {r.get('error')}", markup=True, highlight=False)
+    con.print(f"{len(res.rows)} cells ({res.ran} run now, {res.skipped} complete before, "
+              f"{len(failed)} not ok) in {res.wall_s:.1f} s: {res.out}")
 
 
 def cmd_config_defaults(
