@@ -351,6 +351,7 @@ def table_rows(p: Plan, recs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]
         rec = recs.get(c.key, {"status": "pending"})
         row = {**c.params, **{k: v for k, v in rec.items() if k not in c.params and k != "kind"}}
         dr = recs.get(c.dr_key) if c.dr_key else None
+        row["dr_key"] = c.dr_key  # its run directory: DIR/dead_reckoning/<dr_key>/
         for k, col in DR_COLUMNS.items():
             row[col] = dr.get(k) if dr and dr.get("status") == "ok" else None
         rows.append(row)

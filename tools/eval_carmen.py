@@ -1,6 +1,6 @@
 """Evaluate pfslam on real laser logs: the CARMEN corrected logs and the BreezySLAM Mines log.
 
-    python tools/eval_carmen.py [--data ../shared/data] [--out runs/eval_carmen]
+    python tools/eval_carmen.py [--data ../shared/data] [--out runs/eval_carmen] [--workers N]
                                 [--logs intel,aces,freiburg-079] [--seeds 0,1,2] [--particles 30,100]
                                 [--conditions raw,raw+noise,logged+noise] [--no-breezy]
     python tools/eval_carmen.py --logs csail,belgioioso,infinite-corridor,freiburg-campus \
@@ -20,9 +20,13 @@ For each CARMEN log (config ``configs/carmen-<key>.yaml``):
     * ``logged+noise``: the ODOM lines as logged (they carry GMapping's corrections: dead reckoning
       on them stays within ~0.07 m of the reference) plus the protocol.
 
-    For each: dead reckoning (the same runner, 1 particle, no motion noise, no weighting) and
-    pfslam at each particle count and filter seed. ATE: RMSE of the SE(2)-aligned translation error
-    against the reference (``pfslam.evaluation.ate(est, ref, align=True)``).
+    The matrix (log x condition x particle count x filter seed, and the Mines log) is a
+    ``pfslam sweep`` spec written to ``--out``/spec.yaml and run on Dask (``--workers``,
+    ``--scheduler``; resumable: the same command skips finished cells). The sweep adds dead
+    reckoning on each input (the same runner, 1 particle, no motion noise, no weighting). ATE:
+    RMSE of the SE(2)-aligned translation error against the reference (the rows'
+    ``ate_aligned_rmse``). This script adds what the sweep does not compute: reference maps,
+    crispness and the PNGs, from the cells' run directories.
 
 For the Mines log (``configs/breezy-mines.yaml``, no reference): the map from wheel odometry alone
 vs pfslam's, PNGs of both and their crispness.
@@ -53,13 +57,15 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+import yaml
+
 from pfslam import config as cfgmod
-from pfslam.evaluation import ate
 from pfslam.geometry import ScanProjector
 from pfslam.manager import load_plugins
 from pfslam.render import map_image
-from pfslam.results import save_png, write_json
-from pfslam.runner import run
+from pfslam.results import read_tum, save_png, write_json, write_text
+from pfslam.runner import load_run
+from pfslam.sweep import run_sweep
 from pfslam.types import Sequence, Trajectory
 
 REPO = Path(__file__).resolve().parents[1]
@@ -73,15 +79,10 @@ LOGS = {  # key -> (config, data file)
 OTHER_LOGS = {key: ("carmen-intel.yaml", f"carmen_radish_corrected/{key}-corrected.log.gz")
               for key in ("csail", "belgioioso", "infinite-corridor", "freiburg-campus", "orebro")}
 BREEZY = ("breezy-mines.yaml", "breezyslam_mines/exp1.dat")
-CONDITIONS = {
-    "raw": ["dataset.params.odometry=raw"],
-    "raw+noise": ["dataset.params.odometry=raw", "dataset.params.odometry_noise={}"],
-    "logged+noise": ["dataset.params.odometry=logged", "dataset.params.odometry_noise={}"],
-}
-DEAD_RECKONING = ["particles=1", "observation={name: none}", "resampler={name: none}"]
-NOISELESS = {  # motion model -> the overrides that make it exact dead reckoning
-    "odometry": [f"motion.params.alpha{i}=0" for i in range(1, 5)],
-    "diffdrive-fog": [f"motion.params.{k}=0" for k in ("sigma_v", "sigma_w", "alpha_v", "alpha_w")],
+CONDITIONS = {  # condition -> (the carmen dataset's odometry, corruption: None = the sweep's, False = off)
+    "raw": ("raw", False),
+    "raw+noise": ("raw", None),
+    "logged+noise": ("logged", None),
 }
 CRISP_RES = 0.05
 
@@ -152,10 +153,6 @@ def crispness(poses: np.ndarray, points: list[np.ndarray], origin: np.ndarray,
 # --------------------------------------------------------------------------- helpers
 
 
-def load_cfg(name: str, overrides: list[str]) -> tuple[cfgmod.RunConfig, str]:
-    return cfgmod.load_config(REPO / "configs" / name, overrides)
-
-
 def scan_points(cfg: cfgmod.RunConfig, seq: Sequence) -> tuple[list[np.ndarray], np.ndarray]:
     s = cfg.scan
     proj = ScanProjector(seq.calibration, min_range=s.min_range, max_range=s.max_range,
@@ -174,103 +171,100 @@ def reference_map(plugins, cfg: cfgmod.RunConfig, seq: Sequence):
     return mapper.grid()
 
 
-def run_one(plugins, cfg_name: str, overrides: list[str]) -> tuple[Any, float]:
-    cfg, src = load_cfg(cfg_name, overrides)
-    t0 = time.perf_counter()
-    res = run(cfg, source=src, plugins=plugins, write=False)
-    return res, time.perf_counter() - t0
-
-
-def ate_rmse(traj: Trajectory, ref: Trajectory) -> float:
-    return float(ate(traj, ref, align=True)["rmse"])
-
-
 def summary(values: list[float]) -> dict[str, float]:
     a = np.asarray(values, dtype=np.float64)
     return {"median": float(np.median(a)), "mean": float(np.mean(a)), "min": float(np.min(a)),
             "max": float(np.max(a))}
 
 
-# --------------------------------------------------------------------------- evaluation
+# --------------------------------------------------------------------------- the matrix
 
 
-def eval_carmen_log(plugins, key: str, data: Path, out: Path, seeds: list[int], particles: list[int],
-                    conditions: list[str]) -> dict[str, Any]:
-    cfg_name, rel = {**LOGS, **OTHER_LOGS}[key]
-    path_ov = [f"dataset.params.path={data / rel}"]
-    cfg, _ = load_cfg(cfg_name, path_ov)
-    seq = plugins.registry.build("dataset", cfg.dataset).load()
-    points, proj = scan_points(cfg, seq)
-    ref = seq.reference
-    grid = reference_map(plugins, cfg, seq)
-    save_png(out / f"{key}-reference.png", map_image(grid, None, ref))
-    result: dict[str, Any] = {
-        "scans": int(len(seq.lidar.t)), "path_length_m": ref.path_length(),
-        "reference_map": {"crispness": crispness(ref.poses, points, proj.origin),
-                          "png": f"{key}-reference.png"},
-        "conditions": {},
-    }
-    print(f"[{key}] {len(seq.lidar.t)} scans, reference path {ref.path_length():.0f} m, reference-map "
-          f"crispness {result['reference_map']['crispness']}", flush=True)
-    for cond in conditions:
-        ov = path_ov + CONDITIONS[cond]
-        dr, _ = run_one(plugins, cfg_name, ov + DEAD_RECKONING + NOISELESS[cfg.motion.name])
-        entry: dict[str, Any] = {
-            "dead_reckoning": {"ate_rmse": ate_rmse(dr.trajectory, ref),
-                               "crispness": crispness(dr.trajectory.poses, points, proj.origin)},
-            "pfslam": {},
-        }
-        print(f"  {cond:13s} dead reckoning ATE {entry['dead_reckoning']['ate_rmse']:.3f} m", flush=True)
-        for n in particles:
-            runs = []
-            for sd in seeds:
-                res, secs = run_one(plugins, cfg_name, ov + [f"particles={n}", f"seed={sd}"])
-                runs.append({"seed": sd, "ate_rmse": ate_rmse(res.trajectory, ref),
-                             "crispness": crispness(res.trajectory.poses, points, proj.origin),
-                             "wall_s": secs,
-                             "scans_per_s": res.metrics.get("timing", {}).get("scans_per_s")})
-                if sd == seeds[0]:
-                    save_png(out / f"{key}-{cond}-N{n}-seed{sd}.png", map_image(res.grid, res.trajectory, ref))
-                print(f"    N={n:<4d} seed {sd}: ATE {runs[-1]['ate_rmse']:.3f} m, hits_in_free "
-                      f"{runs[-1]['crispness']['hits_in_free']:.3f}  ({secs:.1f} s)", flush=True)
-            entry["pfslam"][str(n)] = {
-                "runs": runs,
-                "ate_rmse": summary([r["ate_rmse"] for r in runs]),
-                "hits_in_free": summary([r["crispness"]["hits_in_free"] for r in runs]),
-            }
-        result["conditions"][cond] = entry
-    return result
+def sweep_spec(logs: list[str], data: Path, seeds: list[int], particles: list[int],
+               conditions: list[str], breezy: bool) -> dict[str, Any]:
+    """The evaluation matrix as a ``pfslam sweep`` spec: one data set per log and condition."""
+    datasets = []
+    for key in logs:
+        cfg_name, rel = {**LOGS, **OTHER_LOGS}[key]
+        for cond in conditions:
+            odometry, corruption = CONDITIONS[cond]
+            datasets.append({"label": f"{key}/{cond}", "configs": [cfg_name], "corruption": corruption,
+                             "dataset": {"name": "carmen",
+                                         "params": {"path": str(data / rel), "odometry": odometry}}})
+    if breezy:
+        datasets.append({"label": "mines", "configs": [BREEZY[0]], "corruption": False,
+                         "dataset": {"name": "breezy", "params": {"path": str(data / BREEZY[1])}}})
+    return {"name": "eval-carmen", "datasets": datasets, "seeds": seeds,
+            "set": {"particles": particles, "output.map_png": False},
+            # the data set is fixed (corruption seed 0), the filter seed varies
+            "corruption": {"seeds": [0]}}
 
 
-def eval_breezy(plugins, data: Path, out: Path, seeds: list[int], particles: list[int]) -> dict[str, Any]:
-    cfg_name, rel = BREEZY
-    path_ov = [f"dataset.params.path={data / rel}"]
-    cfg, _ = load_cfg(cfg_name, path_ov)
-    seq = plugins.registry.build("dataset", cfg.dataset).load()
-    points, proj = scan_points(cfg, seq)
-    dr, _ = run_one(plugins, cfg_name, path_ov + DEAD_RECKONING + NOISELESS[cfg.motion.name])
-    save_png(out / "mines-odometry.png", map_image(dr.grid, dr.trajectory))
-    result: dict[str, Any] = {
-        "scans": int(len(seq.lidar.t)),
-        "odometry": {"crispness": crispness(dr.trajectory.poses, points, proj.origin),
-                     "path_length_m": dr.trajectory.path_length(), "png": "mines-odometry.png"},
-        "pfslam": {},
-    }
-    print(f"[mines] odometry-only map crispness {result['odometry']['crispness']}", flush=True)
+def _dead_reckoning(out: Path, row: dict[str, Any]) -> Trajectory:
+    return read_tum(out / "dead_reckoning" / row["dr_key"] / "trajectory.tum")
+
+
+def _pfslam_runs(rows, out: Path, points, proj, ref, png_prefix: str, particles: list[int],
+                 dr: Trajectory | None) -> dict[str, Any]:
+    res: dict[str, Any] = {}
     for n in particles:
         runs = []
-        for sd in seeds:
-            res, secs = run_one(plugins, cfg_name, path_ov + [f"particles={n}", f"seed={sd}"])
-            end_gap = float(np.hypot(*(res.trajectory.poses[-1, :2] - dr.trajectory.poses[-1, :2])))
-            runs.append({"seed": sd, "crispness": crispness(res.trajectory.poses, points, proj.origin),
-                         "end_offset_from_odometry_m": end_gap, "wall_s": secs})
-            if sd == seeds[0]:
-                save_png(out / f"mines-pfslam-N{n}-seed{sd}.png", map_image(res.grid, res.trajectory, dr.trajectory))
-            print(f"    N={n:<4d} seed {sd}: hits_in_free {runs[-1]['crispness']['hits_in_free']:.3f}  "
-                  f"({secs:.1f} s)", flush=True)
-        result["pfslam"][str(n)] = {"runs": runs,
-                                    "hits_in_free": summary([r["crispness"]["hits_in_free"] for r in runs])}
-    return result
+        for r in sorted((r for r in rows if r["particles"] == n), key=lambda r: r["seed"]):
+            if r["status"] != "ok":
+                raise SystemExit(f"{r['dataset']} N={n} seed {r['seed']}: {r['error']}")
+            _, traj, grid = load_run(r["run_dir"])
+            run = {"seed": int(r["seed"]), "crispness": crispness(traj.poses, points, proj.origin),
+                   "wall_s": r["run_s"], "scans_per_s": 1e3 / r["ms_per_scan"]}
+            if ref is not None:
+                run["ate_rmse"] = r["ate_aligned_rmse"]
+            else:
+                run["end_offset_from_odometry_m"] = float(np.hypot(*(traj.poses[-1, :2] - dr.poses[-1, :2])))
+            if not runs:
+                save_png(out / f"{png_prefix}-N{n}-seed{r['seed']}.png",
+                         map_image(grid, traj, ref if ref is not None else dr))
+            runs.append(run)
+        res[str(n)] = {"runs": runs, "hits_in_free": summary([r["crispness"]["hits_in_free"] for r in runs])}
+        if ref is not None:
+            res[str(n)]["ate_rmse"] = summary([r["ate_rmse"] for r in runs])
+    return res
+
+
+def analyse(plugins, rows, out: Path, logs, conditions, particles, data: Path) -> dict[str, Any]:
+    """Reference maps, crispness and the summaries, from the sweep's rows and run directories."""
+    results: dict[str, Any] = {"carmen": {}}
+    for key in logs:
+        cfg_name, rel = {**LOGS, **OTHER_LOGS}[key]
+        cfg, _ = cfgmod.load_config(REPO / "configs" / cfg_name, [f"dataset.params.path={data / rel}"])
+        seq = plugins.registry.build("dataset", cfg.dataset).load()
+        points, proj = scan_points(cfg, seq)
+        ref = seq.reference
+        save_png(out / f"{key}-reference.png", map_image(reference_map(plugins, cfg, seq), None, ref))
+        entry: dict[str, Any] = {"scans": int(len(seq.lidar.t)), "path_length_m": ref.path_length(),
+                                 "reference_map": {"crispness": crispness(ref.poses, points, proj.origin),
+                                                   "png": f"{key}-reference.png"}, "conditions": {}}
+        for cond in conditions:
+            rs = [r for r in rows if r["dataset"] == f"{key}/{cond}"]
+            dr = _dead_reckoning(out, rs[0])
+            entry["conditions"][cond] = {
+                "dead_reckoning": {"ate_rmse": rs[0]["dr_ate_aligned_rmse"],
+                                   "crispness": crispness(dr.poses, points, proj.origin)},
+                "pfslam": _pfslam_runs(rs, out, points, proj, ref, f"{key}-{cond}", particles, None),
+            }
+        results["carmen"][key] = entry
+    mines = [r for r in rows if r["dataset"] == "mines"]
+    if mines:
+        cfg, _ = cfgmod.load_config(REPO / "configs" / BREEZY[0], [f"dataset.params.path={data / BREEZY[1]}"])
+        seq = plugins.registry.build("dataset", cfg.dataset).load()
+        points, proj = scan_points(cfg, seq)
+        dr = _dead_reckoning(out, mines[0])
+        save_png(out / "mines-odometry.png", map_image(load_run(out / "dead_reckoning" / mines[0]["dr_key"])[2], dr))
+        results["breezy"] = {
+            "scans": int(len(seq.lidar.t)),
+            "odometry": {"crispness": crispness(dr.poses, points, proj.origin),
+                         "path_length_m": dr.path_length(), "png": "mines-odometry.png"},
+            "pfslam": _pfslam_runs(mines, out, points, proj, None, "mines-pfslam", particles, dr),
+        }
+    return results
 
 
 def print_table(results: dict[str, Any], particles: list[int]) -> None:
@@ -307,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--particles", default="30,100")
     ap.add_argument("--conditions", default=",".join(CONDITIONS))
     ap.add_argument("--no-breezy", action="store_true")
+    ap.add_argument("--workers", type=int, default=None, help="local Dask workers (default: one per core)")
+    ap.add_argument("--scheduler", default=None, help="a running Dask scheduler, tcp://HOST:PORT")
     a = ap.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
     particles = [int(n) for n in a.particles.split(",")]
@@ -319,18 +315,19 @@ def main(argv: list[str] | None = None) -> int:
         if k not in LOGS and k not in OTHER_LOGS:
             ap.error(f"unknown log {k!r}; choose from {', '.join([*LOGS, *OTHER_LOGS])}")
     a.out.mkdir(parents=True, exist_ok=True)
-    plugins = load_plugins()
-    results: dict[str, Any] = {"seeds": seeds, "particles": particles, "carmen": {}}
     t0 = time.perf_counter()
-    for key in logs:
-        results["carmen"][key] = eval_carmen_log(plugins, key, a.data, a.out, seeds, particles, conditions)
-        write_json(a.out / "eval_carmen.json", results)
-    if not a.no_breezy:
-        results["breezy"] = eval_breezy(plugins, a.data, a.out, seeds, particles)
+    spec = a.out / "spec.yaml"
+    write_text(spec, yaml.safe_dump(sweep_spec(logs, a.data.resolve(), seeds, particles, conditions,
+                                               not a.no_breezy), sort_keys=False))
+    res = run_sweep(spec, a.out, scheduler=a.scheduler, workers=a.workers)
+    results: dict[str, Any] = {"seeds": seeds, "particles": particles,
+                               **analyse(load_plugins(), res.rows, a.out, logs, conditions, particles,
+                                         a.data.resolve())}
     results["wall_s"] = time.perf_counter() - t0
     write_json(a.out / "eval_carmen.json", results)
     print_table(results, particles)
-    print(f"\nwrote {a.out / 'eval_carmen.json'} and PNGs ({results['wall_s']:.0f} s)")
+    print(f"\nwrote {a.out / 'eval_carmen.json'}, {a.out / 'results.csv'} and PNGs "
+          f"({results['wall_s']:.0f} s)")
     return 0
 
 
