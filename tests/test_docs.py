@@ -7,7 +7,7 @@ import re
 import yaml
 
 from pfslam import hookspecs
-from pfslam.components import ROLES
+from pfslam.components import ROLE_NAMES as ROLES
 
 from .conftest import REPO
 
@@ -67,4 +67,10 @@ def test_shipped_configs_extend_default_with_short_comments():
         if p.stem == "default":
             assert "extends" not in data
         else:
-            assert data.get("extends") == "default", f"{p.name}: expected 'extends: default'"
+            # a chain of shipped configs that ends at default.yaml
+            seen, parent = {p.stem}, data.get("extends")
+            while parent != "default":
+                assert parent in {q.stem for q in CONFIGS} and parent not in seen, \
+                    f"{p.name}: expected 'extends: default' or a shipped config that extends it"
+                seen.add(parent)
+                parent = yaml.safe_load((p.parent / f"{parent}.yaml").read_text()).get("extends")
