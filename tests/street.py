@@ -193,7 +193,7 @@ def street(tmp_path_factory):
     root = tmp_path_factory.mktemp("street")
     seq, traj = street_sequence(root)
     stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0, resolution=None), rng=np.random.default_rng(0))
     calls = []
     out = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2,
                        progress=lambda i, n: calls.append((i, n)))

@@ -150,7 +150,9 @@ class GroundPainter(Component):
         min_distance: float = Field(0.0, ge=0.0, description="ignore points nearer than this to the vehicle (m)")
         mode: Literal["average", "latest"] = Field("average", description="how a cell's colour is combined")
         resolution: float | None = Field(
-            None, gt=0.0, description="texture cell size (m); null = the geometry given to begin()")
+            0.25, gt=0.0, description="texture cell size (m): stereo points beyond a few metres "
+                                      "are too sparse for finer cells; null = the cells of the "
+                                      "geometry given to begin() (the occupancy grid's)")
         distance_weight: float = Field(
             0.0, ge=0.0, le=4.0, description="weigh each point by (1 m / distance to the vehicle)^this "
                                              "(near views are sharper); 0 = a plain mean")

@@ -190,3 +190,14 @@ def test_set_name_then_validates_against_the_new_component(plugins, tmp_path):
     again = cfgmod.override(resolved, ["observation.name=correlation"], src)
     assert again.observation.params == {}
     assert cfgmod.resolve(again, plugins.registry, src).observation.params["search_xy"] >= 1
+
+
+def test_python_defaults_agree_with_default_yaml():
+    """default.yaml states the defaults; the code's defaults are the same values."""
+    from pfslam.manager import load_plugins
+
+    reg = load_plugins(autoload=False).registry
+    from_yaml, src = cfgmod.load_config()
+    a = cfgmod.resolve(from_yaml, reg, src).model_dump()
+    b = cfgmod.resolve(cfgmod.RunConfig(), reg, "<code>").model_dump()
+    assert a == b

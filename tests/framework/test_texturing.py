@@ -93,7 +93,7 @@ def test_pass_metrics_against_the_true_texture(street):
 def test_every_and_cloud_range(street):
     seq, traj, out, _, _ = street
     stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0, resolution=None), rng=np.random.default_rng(0))
     o2 = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, every=2, cloud_max_range=10.0, voxel_size=0.5)
     assert [f.index for f in o2.frames] == [2, 4, 6]  # index 0 is outside the trajectory
     assert o2.metrics["cloud_max_range"] == 10.0
@@ -148,7 +148,7 @@ def test_no_frame_inside_the_trajectory(street, tmp_path):
     seq, traj, _, _, _ = street
     later = Trajectory(t=traj.t + 10**12, poses=traj.poses)
     stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(resolution=None), rng=np.random.default_rng(0))
     out = texture_pass(seq, later, TRUTH_GEO, stereo, painter)
     assert out.metrics["frames"] == 0 and out.metrics["frames_skipped_outside_trajectory"] == 7
     assert out.count.sum() == 0 and out.cloud_points.shape == (0, 3)
@@ -160,7 +160,7 @@ def test_missing_image_names_the_file(tmp_path):
     seq, traj = street_sequence(tmp_path, n_frames=2, extra_outside=False)
     seq.stereo.left[1].unlink()
     stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(resolution=None), rng=np.random.default_rng(0))
     for pipeline in (True, False):
         with pytest.raises(DataError, match=str(seq.stereo.left[1].name)):
             texture_pass(seq, traj, TRUTH_GEO, stereo, painter, pipeline=pipeline)
@@ -174,7 +174,7 @@ def test_a_stage_error_names_the_frame(tmp_path):
             raise DataError(None, "no usable disparity")
 
     stereo = Failing(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(resolution=None), rng=np.random.default_rng(0))
     with pytest.raises(DataError, match=f"{seq.stereo.left[0].name}.*no usable disparity"):
         texture_pass(seq, traj, TRUTH_GEO, stereo, painter)
 
@@ -186,7 +186,7 @@ def test_texture_writes_the_run_directory(street, tmp_path):
     seq, traj, out, _, _ = street
     occ = OccupancyGrid(TRUTH_GEO, np.zeros(TRUTH_GEO.shape, np.float32))
     stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0, resolution=None), rng=np.random.default_rng(0))
     r = texture(seq, traj, occ, stereo, painter, run_dir=tmp_path / "new", slam_metrics={"scans": 3},
                 voxel_size=0.2)
     assert r.run_dir == tmp_path / "new"
@@ -270,7 +270,7 @@ def test_the_declaration_decides_how_stage_finish_is_called(street, in_world):
             return super().stage_finish(frame, world_from_camera=world_from_camera)
 
     stereo = Recording(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0, resolution=None), rng=np.random.default_rng(0))
     o = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2)
     assert calls == [in_world] * 6
     np.testing.assert_array_equal(o.texture, out.texture)
@@ -342,7 +342,7 @@ def test_pass_on_the_simulator_matches_its_true_texture(plugins, tmp_path_factor
     seq = ds.load()
     assert seq.calibration.stereo.rectified is (not raw) and len(seq.stereo.t) >= 2
     stereo = plugins.registry.build("stereo", {"name": "sgbm"})
-    painter = plugins.registry.build("texture", {"name": "ground-painter"})
+    painter = plugins.registry.build("texture", {"name": "ground-painter", "params": {"resolution": None}})
     out = texture_pass(seq, seq.reference, seq.truth.texture_geometry, stereo, painter)
     m = out.metrics
     print(f"sim tiny ({'raw' if raw else 'rectified'} views): colour MAE {m['color_mae']:.1f} over "

@@ -14,6 +14,8 @@ GEO = GridGeometry(-5.0, -5.0, 0.5, (20, 24))  # x in [-5, 7), y in [-5, 5)
 
 
 def make(**params) -> GroundPainter:
+    """A painter on the cells of the geometry it is given (unless ``resolution`` says otherwise)."""
+    params.setdefault("resolution", None)
     return GroundPainter(GroundPainter.Params(**params), rng=np.random.default_rng(0))
 
 
@@ -279,7 +281,7 @@ def test_kernels_equal_the_numpy_reference(params, geo):
     """Same counts, colours and state as np.bincount, frame after frame, on both compaction paths."""
     rng = np.random.default_rng(5)
     kernel = make(**params)
-    ref = NumpyPainter(GroundPainter.Params(**params), rng=rng)
+    ref = NumpyPainter(GroundPainter.Params(**{"resolution": None, **params}), rng=rng)
     for p in (kernel, ref):
         p.begin(geo)
     for f in range(4):

@@ -15,7 +15,7 @@ from ..street import TRUTH_GEO, street  # noqa: F401
 def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
     seq, traj, out, _, _ = street
     stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0, resolution=None), rng=np.random.default_rng(0))
     seq_out = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2, pipeline=False)
     np.testing.assert_array_equal(seq_out.texture, out.texture)
     np.testing.assert_array_equal(seq_out.count, out.count)
@@ -88,7 +88,7 @@ def test_staged_and_compute_only_stereo_give_the_same_result(street):
     assert w.in_world and not b.in_world
     np.testing.assert_allclose(w.points, b.points @ (R @ b.camera_from_rectified).T + t, atol=1e-9)
     np.testing.assert_array_equal(w.colors, b.colors)
-    painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
+    painter = GroundPainter(GroundPainter.Params(max_distance=20.0, resolution=None), rng=np.random.default_rng(0))
     plain = texture_pass(seq, traj, TRUTH_GEO, _ComputeOnly(stereo), painter, voxel_size=0.2)
     np.testing.assert_array_equal(plain.texture, out.texture)
     np.testing.assert_array_equal(plain.cloud_points, out.cloud_points)
