@@ -204,7 +204,7 @@ def _abspath(p: str, base: Path) -> str:
     return os.path.abspath(q if q.is_absolute() else base / q)
 
 
-def _find_config(name: str, base: Path) -> Path:
+def find_spec_config(name: str, base: Path) -> Path:
     local = base / name
     return local if local.is_file() else cfgmod.find_config(name)
 
@@ -247,7 +247,7 @@ def plan(spec: Spec, source: str, registry, data: dict[str, dict[str, Any]]) -> 
             fingerprint = data.get(dcombo.get("path"), {}).get("fingerprint", "params")
             for cname in entry.configs or spec.configs:
                 if cname not in bases:
-                    cpath = _find_config(cname, base)
+                    cpath = find_spec_config(cname, base)
                     bases[cname] = (cfgmod.read_config_data(cpath), str(cpath))
                 cdata, csource = bases[cname]
                 for scombo in grid(set_values, f"{source}: set"):

@@ -64,7 +64,7 @@ from pfslam.geometry import ScanProjector
 from pfslam.manager import load_plugins
 from pfslam.render import map_image
 from pfslam.results import read_tum, save_png, write_json, write_text
-from pfslam.runner import load_run
+from pfslam.results import load_run
 from pfslam.sweep import run_sweep
 from pfslam.types import Sequence, Trajectory
 

@@ -166,7 +166,7 @@ def test_spec_errors_are_one_line_naming_the_key(tmp_path, text, expected):
 
 def test_shipped_specs_validate():
     """Every spec under tools/sweeps/ loads, and names configs that exist."""
-    from pfslam.sweep import _find_config
+    from pfslam.sweep import find_spec_config
 
     root = Path(__file__).resolve().parents[2] / "tools" / "sweeps"
     specs = sorted(root.glob("*.yaml"))
@@ -176,4 +176,4 @@ def test_shipped_specs_validate():
         names = set(spec.configs or []) | {c for d in spec.datasets for c in (d.configs or [])}
         assert names
         for name in names:
-            assert _find_config(name, p.parent).is_file()
+            assert find_spec_config(name, p.parent).is_file()
