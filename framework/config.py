@@ -198,18 +198,23 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                 keep = set_here.get(parts[0], {})
                 block["params"] = ({k: v for k, v in params.items() if k in keep}
                                    if isinstance(params, dict) else {})
-        node = data
-        for i, p in enumerate(parts[:-1]):
-            nxt = node.get(p)
-            if nxt is None:
-                nxt = node[p] = {}
-            if not isinstance(nxt, dict):
-                raise ConfigError(
-                    f"--set {ov!r}: {'.'.join(parts[: i + 1])} is a {type(nxt).__name__}, not a mapping"
-                )
-            node = nxt
-        node[parts[-1]] = value
+        set_path(data, parts, value, f"--set {ov!r}")
     return data
+
+
+def set_path(data: dict[str, Any], parts: list[str], value: Any, where: str) -> None:
+    """``data[parts[0]][parts[1]]... = value``, making the missing mappings on the way; a key on
+    the way that is not a mapping is an error naming ``where`` and the key path."""
+    node = data
+    for i, p in enumerate(parts[:-1]):
+        nxt = node.get(p)
+        if nxt is None:
+            nxt = node[p] = {}
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"{where}: {'.'.join(parts[: i + 1])} is a {type(nxt).__name__}, "
+                              "not a mapping")
+        node = nxt
+    node[parts[-1]] = value
 
 
 def validate_structure(data: dict[str, Any], source: str) -> RunConfig:

@@ -150,16 +150,7 @@ def _put(data: dict[str, Any], dotted: str, value: Any, where: str) -> None:
     parts = dotted.split(".")
     if not all(parts):
         raise ConfigError(f"{where}: {dotted!r}: empty key path")
-    node = data
-    for i, p in enumerate(parts[:-1]):
-        nxt = node.get(p)
-        if nxt is None:
-            nxt = node[p] = {}
-        if not isinstance(nxt, dict):
-            raise ConfigError(f"{where}: {'.'.join(parts[: i + 1])} is a {type(nxt).__name__}, "
-                              "not a mapping")
-        node = nxt
-    node[parts[-1]] = copy.deepcopy(value)
+    cfgmod.set_path(data, parts, copy.deepcopy(value), where)
 
 
 def digest(obj: Any, n: int = 16) -> str:
@@ -205,6 +196,7 @@ def _abspath(p: str, base: Path) -> str:
 
 
 def find_spec_config(name: str, base: Path) -> Path:
+    """A spec's config: a path relative to the spec's folder ``base``, or a shipped config."""
     local = base / name
     return local if local.is_file() else cfgmod.find_config(name)
 
