@@ -143,8 +143,9 @@ class Bag:
                             f"expected {want}")
         return t
 
-    def raw(self, topic: str) -> Iterator[tuple[int, memoryview | bytes]]:
-        """``(bag time ns, serialized message)`` of ``topic`` (see the fast decoders below)."""
+    def _read(self, topic: str) -> Iterator[tuple[Any, int, memoryview | bytes]]:
+        """``(connection, bag time ns, serialized message)`` of ``topic``; a message that cannot
+        be read is one DataError naming the topic and the message's index."""
         conns = [c for c in self.reader.connections if c.topic == topic]
         if not conns:
             return
@@ -152,14 +153,22 @@ class Bag:
         i = 0
         while True:
             try:
-                _, t, data = next(it)
+                con, t, data = next(it)
             except StopIteration:
                 return
             except Exception as e:
-                raise DataError(self.path, f"topic {topic!r}: cannot read message {i} (truncated or "
-                                f"corrupt bag?): {_reason(e)}") from None
-            yield t, data
+                raise self._unreadable(topic, i, e) from None
+            yield con, t, data
             i += 1
+
+    def _unreadable(self, topic: str, i: int, e: BaseException) -> DataError:
+        return DataError(self.path, f"topic {topic!r}: cannot read message {i} (truncated or "
+                         f"corrupt bag?): {_reason(e)}")
+
+    def raw(self, topic: str) -> Iterator[tuple[int, memoryview | bytes]]:
+        """``(bag time ns, serialized message)`` of ``topic`` (see the fast decoders below)."""
+        for _, t, data in self._read(topic):
+            yield t, data
 
     def decode(self, topic: str, i: int, data: bytes | memoryview, fast: Any) -> Any:
         """``fast(data, ros2)``, or rosbags' deserializer when the fast path cannot read it."""
@@ -170,27 +179,16 @@ class Bag:
             try:
                 return self.reader.deserialize(data, msgtype)
             except Exception as e:
-                raise DataError(self.path, f"topic {topic!r}: cannot read message {i} (truncated "
-                                f"or corrupt bag?): {_reason(e)}") from None
+                raise self._unreadable(topic, i, e) from None
 
     def messages(self, topic: str) -> Iterator[tuple[int, Any]]:
         """``(bag time ns, message)`` of ``topic`` in bag-time order."""
-        conns = [c for c in self.reader.connections if c.topic == topic]
-        if not conns:
-            return
-        it = self.reader.messages(connections=conns)
-        i = 0
-        while True:
+        for i, (con, t, data) in enumerate(self._read(topic)):
             try:
-                con, t, raw = next(it)
-                msg = self.reader.deserialize(raw, con.msgtype)
-            except StopIteration:
-                return
+                msg = self.reader.deserialize(data, con.msgtype)
             except Exception as e:
-                raise DataError(self.path, f"topic {topic!r}: cannot read message {i} (truncated or "
-                                f"corrupt bag?): {_reason(e)}") from None
+                raise self._unreadable(topic, i, e) from None
             yield t, msg
-            i += 1
 
 
 def _reason(e: BaseException) -> str:
