@@ -160,8 +160,7 @@ class PoseGraphLoopClosure(Component):
             0.005, gt=0.0,
             description="std of its relative yaw per metre driven (deg/m). Small: a loop's misfit "
                         "is then taken up by moving the poses, not by turning the trajectory "
-                        "about its start (0.05 turned the simulator's city loop by ~0.3 deg and "
-                        "doubled its unaligned ATE on seed 6, though the shape improved)")
+                        "about its start, which keeps the corrected path in the frame it started in")
         odom_floor_xy: float = Field(0.01, gt=0.0, description="smallest position std of an edge (m)")
         odom_floor_yaw_deg: float = Field(0.005, gt=0.0, description="smallest yaw std of an edge (deg)")
         anisotropy_floor: float | None = Field(

@@ -98,10 +98,7 @@ def test_exact_data_shows_the_known_forward_pull_of_the_default_map(plugins, tmp
     frees every cell of a ray up to its endpoint's, so beams grazing a wall clear the near side
     of the wall cells other beams hit; the walls the field is computed from sit a fraction of a
     cell behind the true surface, and with a forward field of view the pull adds up to a push
-    forward. Measured: +0.020 m per scan forward, -0.011 m left, +0.007 deg yaw. Not freeing the
-    last cell before each endpoint (Thrun's obstacle thickness) brought it to -0.004 m, but made
-    the filter worse on every config measured (sim-degraded, the kaist profile, carmen-aces), so
-    the mapper does not offer it. If the mapper changes, this test says so."""
+    forward, of 0.1 to 0.3 of a cell per scan. If the mapper changes, this test says so."""
     cfg, src = _cfg(tmp_path)
     res = matcher_bias(cfg, plugins, src)
     s = res.summary()
