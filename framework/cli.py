@@ -5,62 +5,15 @@ from __future__ import annotations
 
 import sys
 import time
-import traceback
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
-import click
 import typer
-from typer.core import TyperGroup
 
 from pfslam import __version__
-from pfslam.errors import ConfigError, PfslamError, RunInterrupted
+from pfslam.boundary import Boundary as _Boundary
+from pfslam.errors import ConfigError, PfslamError
 from pfslam.hookspecs import hookimpl
-
-
-def _passthrough() -> tuple[type[BaseException], ...]:
-    """Exceptions that click / typer turn into usage messages and exit codes themselves. Recent
-    typer releases carry their own copy of click (``typer._click``) whose exceptions are not the
-    ``click`` package's: both kinds must pass (else ``pfslam run --bogus`` reports a bug)."""
-    kinds: list[type[BaseException]] = [click.exceptions.Exit, typer.Exit, click.ClickException,
-                                        click.Abort]
-    if hasattr(typer, "Abort"):
-        kinds.append(typer.Abort)
-    try:
-        from typer._click import exceptions as vendored  # typer >= 0.2x
-    except ImportError:
-        return tuple(kinds)
-    kinds += [getattr(vendored, n) for n in ("ClickException", "Exit", "Abort") if hasattr(vendored, n)]
-    return tuple(kinds)
-
-
-_PASSTHROUGH = _passthrough()
-
-
-class _Boundary(TyperGroup):
-    """Turns PfslamError into one clear line (exit 2) and bugs into a traceback (exit 1)."""
-
-    def invoke(self, ctx: click.Context) -> Any:
-        try:
-            return super().invoke(ctx)
-        except _PASSTHROUGH:
-            raise
-        except RunInterrupted as e:
-            # Ctrl-C and SIGTERM alike: 128 + SIGINT, as a shell reports an interrupted command
-            typer.echo(f"interrupted: {str(e).removeprefix('interrupted').lstrip(' :;')}"
-                       if str(e) != "interrupted" else "interrupted", err=True)
-            raise typer.Exit(130) from None
-        except PfslamError as e:
-            for line in str(e).splitlines() or [type(e).__name__]:
-                typer.echo(f"error: {line}", err=True)
-            raise typer.Exit(2) from None
-        except KeyboardInterrupt:
-            typer.echo("interrupted", err=True)
-            raise typer.Exit(130) from None
-        except Exception:
-            typer.echo("pfslam: unexpected error (a bug; please report it with this traceback):", err=True)
-            traceback.print_exc()
-            raise typer.Exit(1) from None
 
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
@@ -83,6 +36,9 @@ OutOpt = Annotated[
     Optional[Path], typer.Option("--out", "-o", help="Run directory (default: a new one under runs/).")
 ]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or summary table.")]
+MaxMemOpt = Annotated[Optional[str], typer.Option(
+    "--max-memory", help="Refuse a grid or table larger than this (8GiB, 512MB, 50%); default "
+    "$PFSLAM_MAX_MEMORY or 75% of RAM.", show_default=False)]
 
 
 def _version(value: bool) -> None:
@@ -263,8 +219,16 @@ def cmd_run(
     force: Annotated[bool, typer.Option(
         "--force", help="Replace the run in --out (once the new run is complete).")] = False,
     quiet: QuietOpt = False,
+    max_memory: MaxMemOpt = None,
 ) -> None:
     """Run particle-filter SLAM: a trajectory, an occupancy map and metrics in a run directory."""
+    from pfslam.guards import memory_limit
+
+    with memory_limit(max_memory):
+        _run(config, set_, data, out, resume, checkpoint_every, force, quiet)
+
+
+def _run(config, set_, data, out, resume, checkpoint_every, force, quiet) -> None:
     from pfslam.config import load_config_for
     from pfslam.manager import load_plugins
     from pfslam.runner import resumable_config, run
@@ -298,8 +262,16 @@ def cmd_texture(
         "--trajectory", "-t", help="Reuse the trajectory and map of this finished run directory.")] = None,
     every: Annotated[int, typer.Option("--every", min=1, help="Use every k-th stereo frame.")] = 1,
     quiet: QuietOpt = False,
+    max_memory: MaxMemOpt = None,
 ) -> None:
     """SLAM + stereo texture: texture map, colored point cloud (.ply) and their metrics."""
+    from pfslam.guards import memory_limit
+
+    with memory_limit(max_memory):
+        _texture(config, set_, data, out, trajectory, every, quiet)
+
+
+def _texture(config, set_, data, out, trajectory, every, quiet) -> None:
     from pfslam import config as cfgmod
     from pfslam.config import load_config_for
     from pfslam.manager import load_plugins

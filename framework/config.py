@@ -15,6 +15,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
+from pfslam import yamlload
 from pfslam.errors import ConfigError
 from pfslam.registry import Registry, format_validation_error
 
@@ -77,14 +78,16 @@ class OutputSpec(_Strict):
 
 
 class CheckpointSpec(_Strict):
-    every: int = Field(0, ge=0, description="save the filter state every N scans; 0 disables")
+    every: int = Field(0, ge=0, strict=True, description="save the filter state every N scans; 0 disables")
 
 
 class _RunSettings(_Strict):
-    seed: int = Field(0, description="seed of every random number in the run")
-    particles: int = Field(100, ge=1, le=1_000_000, description="number of particles")
-    update_every: int = Field(1, ge=1, description="weight update on every k-th scan")
-    max_scans: int | None = Field(None, ge=1, description="stop after this many scans")
+    # strict: YAML's `true` is not the integer 1
+    seed: int = Field(0, ge=0, lt=2 ** 63, strict=True,
+                      description="seed of every random number in the run (0 .. 2^63-1)")
+    particles: int = Field(100, ge=1, le=1_000_000, strict=True, description="number of particles")
+    update_every: int = Field(1, ge=1, strict=True, description="weight update on every k-th scan")
+    max_scans: int | None = Field(None, ge=1, strict=True, description="stop after this many scans")
     map_pose: Literal["best", "mean"] = Field(
         "best", description="pose that updates the map and the trajectory: the most likely "
                             "particle, or the weighted mean of all particles")
@@ -145,17 +148,8 @@ def find_config(name_or_path: str | Path) -> Path:
 
 
 def read_yaml(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
-        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
-        raise ConfigError(f"{where}: invalid YAML: {problem}") from None
+    """A config file's mapping (read with :mod:`pfslam.yamlload`'s limits)."""
+    data = yamlload.read_file(path)
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -172,8 +166,10 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if not key.strip() or any(not p for p in parts):
         raise ConfigError(f"--set {text!r}: empty key path")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError:
+        value = yamlload.load_text(raw, f"--set {key.strip()}") if raw.strip() else None
+    except ConfigError as e:
+        if "invalid YAML" not in str(e):
+            raise  # an alias bomb or a duplicate key, not a plain string
         value = raw
     return parts, value
 
@@ -289,6 +285,22 @@ def dump_config(cfg: RunConfig) -> str:
     return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
 
 
+def _check_data_path(path: Path) -> None:
+    """``--data``: an existing file or directory (a FIFO or device would block a detector)."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise ConfigError(f"--data {path}: no such file or directory") from None
+    except OSError as e:
+        raise ConfigError(f"--data {path}: cannot read: {e.strerror or e}") from None
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        from pfslam.guards import check_regular
+
+        check_regular(path, "a data set file or directory", error=ConfigError)
+
+
 def load_config_for(config: str | Path | None, overrides: list[str] | None, data: Path | None,
                     plugins: Any) -> tuple[RunConfig, str]:
     """The config of ``pfslam run [CONFIG] [--data PATH] [--set ...]``, structure only.
@@ -300,6 +312,7 @@ def load_config_for(config: str | Path | None, overrides: list[str] | None, data
     """
     if data is None:
         return load_config(config, overrides or [])
+    _check_data_path(Path(data).expanduser())
     spec = plugins.call("pfslam_detect_dataset", path=Path(data).expanduser().resolve())
     if spec is None:
         names = ", ".join(plugins.registry.names("dataset"))

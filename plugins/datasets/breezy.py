@@ -36,6 +36,7 @@ FOG: the ``diffdrive-fog`` motion model then takes the yaw from the wheels.
 from __future__ import annotations
 
 import logging
+import zlib
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -93,6 +94,7 @@ class BreezyDataset(Component):
         lines: list[int] = []
         bad = BadLines(path, p.max_bad_lines)
         skipped: dict[str, int] = {}
+        lineno = 0
         with open_text(path) as f:
             try:
                 for lineno, text in enumerate(f, start=1):
@@ -113,10 +115,13 @@ class BreezyDataset(Component):
                     except ValueError:
                         bad.add(lineno, "non-integer time stamp, encoder count or range")
                         continue
+                    except OverflowError:
+                        bad.add(lineno, "a time stamp, encoder count or range beyond the int64 range")
+                        continue
                     rows.append(np.concatenate([[t, left, right], r]))
                     lines.append(lineno)
-            except (OSError, EOFError, UnicodeDecodeError) as e:
-                raise DataError(path, f"cannot read: {e}") from None
+            except (OSError, EOFError, UnicodeDecodeError, zlib.error) as e:
+                raise DataError(path, f"cannot read (corrupt or truncated?): {e}", lineno + 1) from None
         n_bad = bad.check()
         if n_bad:
             skipped["malformed line"] = n_bad

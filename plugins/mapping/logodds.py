@@ -22,6 +22,7 @@ from pydantic import Field, model_validator
 
 from pfslam.components import Component, Params as _Params
 from pfslam.errors import ConfigError, PluginError
+from pfslam.guards import check_allocation
 from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 
 from pfslam.plugins.mapping.kernels import (
@@ -131,8 +132,12 @@ class LogOddsMapper(Component):
         """Bytes held by the map (tile pool capacity + table + bitmap + known cells)."""
         return int(self.tiles.nbytes + self.table.nbytes + self.bitmap.nbytes + self.known.nbytes)
 
-    def _ensure_table(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int) -> None:
-        """Grow the tile table (and the bitmap) to cover tiles rt_min..rt_max x ct_min..ct_max."""
+    def _ensure_table(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int,
+                      scan_t: int | None = None, pose: np.ndarray | None = None) -> None:
+        """Grow the tile table (and the bitmap) to cover tiles rt_min..rt_max x ct_min..ct_max.
+
+        A table past the memory limit (:func:`pfslam.guards.check_allocation`) is refused before
+        it is allocated, naming the resolution and the scan that needed it (``scan_t``, ``pose``)."""
         rows, cols = self.table.shape
         if rows == 0:
             m = int(self.params.margin_tiles)
@@ -149,6 +154,13 @@ class LogOddsMapper(Component):
             new_c0 = ct_min - mc if ct_min < self.tc0 else self.tc0
             new_c1 = ct_max + mc if ct_max > cur_c1 else cur_c1
         nr, nc = new_r1 - new_r0 + 1, new_c1 - new_c0 + 1
+        cells = float(nr) * nc * self.tile * self.tile
+        extent = f"{nr * self.tile * self.resolution:.4g} x {nc * self.tile * self.resolution:.4g} m"
+        where = ("" if pose is None else
+                 f" (scan at t={scan_t} ns, pose x={pose[0]:.6g} m, y={pose[1]:.6g} m)")
+        check_allocation(4.0 * nr * nc + 2.0 * cells,  # the table, the bitmap and the known cells
+                         f"the map's tile table over {extent} ({cells:.3g} cells)",
+                         f"mapper.params.resolution={self.resolution:g}{where}")
         table = np.full((nr, nc), -1, dtype=np.int32)
         bitmap = np.zeros((nr * self.tile, nc * self.tile), dtype=np.uint8)
         known = np.zeros_like(bitmap)
@@ -193,7 +205,7 @@ class LogOddsMapper(Component):
             )
         s = self.shift
         rt0, rt1, ct0, ct1 = rmin >> s, rmax >> s, cmin >> s, cmax >> s
-        self._ensure_table(rt0, rt1, ct0, ct1)
+        self._ensure_table(rt0, rt1, ct0, ct1, scan.t, pose)
         i0, j0 = rt0 - self.tr0, ct0 - self.tc0
         miss = missing_tiles(self.table, i0, rt1 - self.tr0, j0, ct1 - self.tc0)
         self._ensure_pool(self.n_tiles + miss)
@@ -269,6 +281,8 @@ class LogOddsMapper(Component):
         n = tiles.shape[0]
         if tiles.shape[1:] != (tile, tile) or (table.size and int(table.max()) >= n):
             raise ConfigError(f"mapper {self.name!r}: inconsistent checkpoint state (tiles/table)")
+        check_allocation(2.0 * table.size * tile * tile, "the map's bitmaps restored from the checkpoint",
+                         f"mapper.params.resolution={self.resolution:g}")
         self.tr0, self.tc0 = int(origin[0]), int(origin[1])
         self.table = table
         self.tiles = np.ascontiguousarray(tiles)

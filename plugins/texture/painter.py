@@ -29,6 +29,7 @@ from pydantic import Field, model_validator
 
 from pfslam.components import Component, Params as BaseParams
 from pfslam.errors import PluginError
+from pfslam.guards import check_allocation
 from pfslam.types import GridGeometry
 
 
@@ -191,6 +192,11 @@ class GroundPainter(Component):
                      max(1, int(np.ceil((xmax - xmin) / res - 1e-9))))
             geometry = GridGeometry(geometry.x0, geometry.y0, float(res), shape)
         h, w = geometry.shape
+        per_cell = 4 + (12 + 4 * (self.params.distance_weight > 0) if self.params.mode == "average"
+                        else 3)
+        key = ("texture.params.resolution" + (f"={res:g}" if res is not None else
+                                              f" (the map's {geometry.resolution:g})"))
+        check_allocation(float(h) * w * per_cell, f"the texture grid of {h:,} x {w:,} cells", key)
         self.geometry = geometry
         self._count = np.zeros((h, w), dtype=np.int32)
         if self.params.mode == "average":

@@ -66,6 +66,7 @@ recognizes CARMEN files.
 
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -93,7 +94,7 @@ def sniff_carmen(path: Path, max_lines: int = 200) -> bool:
                 if not tok or tok[0].startswith("#"):
                     continue
                 return tok[0] in _SNIFF
-    except (OSError, EOFError, UnicodeDecodeError):
+    except (OSError, EOFError, UnicodeDecodeError, zlib.error):
         return False
     return False
 

@@ -7,6 +7,7 @@ import gzip
 import logging
 import math
 import re
+import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from pfslam.errors import DataError
+from pfslam.guards import open_regular
 
 log = logging.getLogger(__name__)
 
@@ -143,12 +145,8 @@ class CarmenLog:
 def open_text(path: Path):
     """Open a plain or gzipped text file (by the gzip magic, not the name)."""
     try:
-        with open(path, "rb") as f:
+        with open_regular(path, "rb", "a CARMEN log file") as f:  # a FIFO or device: refused
             magic = f.read(2)
-    except FileNotFoundError:
-        raise DataError(path, "no such file") from None
-    except IsADirectoryError:
-        raise DataError(path, "is a directory, expected a CARMEN log file") from None
     except OSError as e:
         raise DataError(path, f"cannot read: {e.strerror or e}") from None
     if magic == b"\x1f\x8b":
@@ -231,6 +229,7 @@ def parse_carmen(path: str | Path, *, max_bad_lines: int = 10) -> CarmenLog:
     n_raw = 0
     prev_laser: LaserMsg | None = None  # the laser message on the previous line
     prev_bad = False
+    lineno = 0
     with open_text(path) as f:
         try:
             for lineno, text in enumerate(f, start=1):
@@ -257,6 +256,10 @@ def parse_carmen(path: str | Path, *, max_bad_lines: int = 10) -> CarmenLog:
                                 n_raw += 1
                     elif name in LASER_KINDS:
                         msg = _parse_laser(name, tok, lineno)
+                        if (msg.ranges < 0.0).any():  # as the KAIST reader: never a lone bad line
+                            b = int(np.argmax(msg.ranges < 0.0))
+                            raise DataError(path, f"{name} beam {b}: negative range "
+                                            f"{float(msg.ranges[b]):g} m (ranges are >= 0)", lineno)
                         first = first_of_kind.get(name)
                         if first is None:
                             first_of_kind[name] = msg
@@ -294,8 +297,8 @@ def parse_carmen(path: str | Path, *, max_bad_lines: int = 10) -> CarmenLog:
                     bad.add(lineno, str(e))
                     this_bad = True
                 prev_laser, prev_bad = this_laser, this_bad
-        except (OSError, EOFError, UnicodeDecodeError) as e:  # e.g. a truncated or corrupt .gz
-            raise DataError(path, f"cannot read: {e}") from None
+        except (OSError, EOFError, UnicodeDecodeError, zlib.error) as e:  # a truncated or corrupt .gz
+            raise DataError(path, f"cannot read (corrupt or truncated?): {e}", lineno + 1) from None
     n_bad = bad.check()
     if n_bad:
         skipped["malformed line"] = n_bad

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from pfslam import hookimpl
+from pfslam.errors import DataError
 from pfslam.plugins.datasets.kaist.dataset import KaistDataset
 
 
@@ -50,9 +51,20 @@ def pfslam_register_components(registry) -> None:
     registry.add("dataset", KaistDataset)
 
 
+#: what a KAIST layout needs (stereo_images/ is optional)
+SENSOR_FILES = ("encoder.csv", "fog.csv", "lidar.csv")
+
+
 @hookimpl
 def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
     p = Path(path)
-    if (p / "sensor_data").is_dir() and (p / "param").is_dir():
+    has_sensors, has_param = (p / "sensor_data").is_dir(), (p / "param").is_dir()
+    if has_sensors and has_param:
         return {"name": "kaist", "params": {"path": str(p)}}
+    if has_param and (p / "param" / "EncoderParameter.txt").exists() or has_sensors:
+        # half a KAIST layout: say what is missing rather than "not recognized"
+        missing = (["param/"] if not has_param else
+                   [f"sensor_data/{n}" for n in SENSOR_FILES])
+        raise DataError(p, f"a KAIST layout without {', '.join(missing)} (it needs "
+                        f"sensor_data/{{{','.join(SENSOR_FILES)}}} and param/)")
     return None

@@ -18,12 +18,14 @@ numbers.
 from __future__ import annotations
 
 import math
+import os
 import re
 from pathlib import Path
 
 import numpy as np
 
 from pfslam.errors import DataError
+from pfslam.guards import open_regular
 from pfslam.results import atomic_open, write_text
 from pfslam.types import (
     Calibration,
@@ -68,12 +70,11 @@ def matrix_to_rpy(R: np.ndarray) -> tuple[float, float, float]:
 
 
 def _read_bytes(path: Path) -> bytes:
+    if not os.path.lexists(path):
+        raise DataError(path, "missing file")
     try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(path, "missing file") from None
-    except IsADirectoryError:
-        raise DataError(path, "is a directory, expected a file") from None
+        with open_regular(path, "rb") as f:  # a FIFO or device: refused, never opened
+            return f.read()
     except OSError as e:
         raise DataError(path, f"cannot read: {e.strerror or e}") from None
 

@@ -14,6 +14,7 @@ from pydantic import Field
 
 from pfslam.components import Component, Params as ComponentParams
 from pfslam.errors import DataError
+from pfslam.plugins.datasets.kaist import checks
 from pfslam.plugins.datasets.kaist.layout import load_layout
 from pfslam.types import NS_PER_S, LidarStream, Sequence, StereoStream
 
@@ -32,6 +33,12 @@ class KaistDataset(Component):
                                "seconds of the log")
         duration_s: float | None = Field(None, gt=0.0, description="keep this many seconds of "
                                          "lidar scans after start_s; default: to the end")
+        max_gap_s: float | None = Field(
+            checks.MAX_GAP_S, gt=0.0, description="plausibility: encoder.csv and fog.csv must "
+            "cover the lidar's time span without a gap longer than this (s); null: off")
+        max_speed: float | None = Field(
+            checks.MAX_SPEED, gt=0.0, description="plausibility: no wheel count may imply a speed "
+            "above this between two encoder rows (m/s; a corrupt count jumps); null: off")
         cache: bool = Field(True, description="keep a binary cache of the parsed CSVs in "
                             "sensor_data/.pfslam-cache (skipped when read-only)")
 
@@ -41,7 +48,8 @@ class KaistDataset(Component):
     def load(self) -> Sequence:
         p = self.params
         root = Path(p.path).expanduser()
-        seq = load_layout(root, stereo=p.stereo, cache=p.cache)
+        seq = load_layout(root, stereo=p.stereo, cache=p.cache, max_gap_s=p.max_gap_s,
+                          max_speed=p.max_speed)
         if p.start_s > 0.0 or p.duration_s is not None:
             _crop(seq, root, p.start_s, p.duration_s)
         return seq

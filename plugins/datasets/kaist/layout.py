@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pfslam.errors import DataError
+from pfslam.plugins.datasets.kaist import checks
 from pfslam.plugins.datasets.kaist.calib import STEREO_FILES, read_calibration, write_calibration
 from pfslam.plugins.datasets.kaist.reader import read_encoder, read_fog, read_lidar
 from pfslam.plugins.datasets.kaist.stereo import list_stereo
@@ -12,8 +13,12 @@ from pfslam.plugins.datasets.kaist.writer import write_encoder, write_fog, write
 from pfslam.types import Sequence
 
 
-def load_layout(root: Path, *, stereo: bool = True, cache: bool = True) -> Sequence:
-    """Calibration + encoder, FOG, lidar (+ stereo pairs) of a KAIST layout; no ground truth."""
+def load_layout(root: Path, *, stereo: bool = True, cache: bool = True,
+                max_gap_s: float | None = checks.MAX_GAP_S,
+                max_speed: float | None = checks.MAX_SPEED) -> Sequence:
+    """Calibration + encoder, FOG, lidar (+ stereo pairs) of a KAIST layout; no ground truth.
+
+    ``max_gap_s`` and ``max_speed`` are the plausibility checks of :mod:`.checks` (None: off)."""
     root = Path(root)
     if not root.is_dir():
         raise DataError(root, "not a directory (expected a KAIST layout with sensor_data/ and param/)")
@@ -31,6 +36,8 @@ def load_layout(root: Path, *, stereo: bool = True, cache: bool = True) -> Seque
         if int(s.t[-1]) < lo or int(s.t[0]) > hi:
             raise DataError(sd / name, f"time stamps [{int(s.t[0])}, {int(s.t[-1])}] do not overlap "
                             f"lidar.csv's [{lo}, {hi}]")
+        checks.check_coverage(sd / name, s.t, lidar, max_gap_s)
+    checks.check_speed(sd / "encoder.csv", encoder, calib.encoder, max_speed)
     pairs = list_stereo(root, skipped=skipped) if stereo else None
     if pairs is not None and calib.stereo is None:
         raise DataError(root / "param", f"stereo_images/ has image pairs but the stereo calibration "

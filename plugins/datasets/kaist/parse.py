@@ -45,6 +45,7 @@ import numpy as np
 from numba import njit
 
 from pfslam.errors import DataError
+from pfslam.guards import open_regular
 
 _OK, _E_COLS, _E_EMPTY, _E_NOT_INT, _E_NON_NUMERIC, _E_NONFINITE, _E_INT_RANGE, _NEED_ROOM = range(8)
 _POW10 = np.array([10.0 ** i for i in range(23)])
@@ -330,14 +331,9 @@ class _Mapped:
 
     def __init__(self, path: Path):
         self.path = path
-        try:
-            self._f = open(path, "rb")
-        except FileNotFoundError:
-            raise DataError(path, "missing file") from None
-        except IsADirectoryError:
-            raise DataError(path, "is a directory, expected a CSV file") from None
-        except OSError as e:
-            raise DataError(path, f"cannot read: {e.strerror or e}") from None
+        if not os.path.lexists(path):
+            raise DataError(path, "missing file")
+        self._f = open_regular(path, "rb", "a CSV file")  # a FIFO or device: refused, never opened
         self._mm = None
         size = os.fstat(self._f.fileno()).st_size
         if size == 0:

@@ -30,6 +30,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pfslam import results
+from pfslam.guards import check_allocation
 from pfslam.plugins.datasets.kaist.calib import write_calibration
 from pfslam.plugins.datasets.kaist.stereo import write_stereo_pair
 from pfslam.plugins.datasets.kaist.writer import write_encoder, write_fog, write_lidar
@@ -240,6 +241,15 @@ def generate(out: Path, params: GenParams, *, progress: bool | None = None,
     return rep
 
 
+def _check_truth_grids(world, p: GenParams) -> None:
+    """Refuse truth grids past the memory limit before anything is simulated."""
+    for key, res, per_cell in (("truth_resolution", p.truth_resolution, 3),  # occupancy, png, mask
+                               ("texture_resolution", p.texture_resolution, 8)):  # RGB, work, mask
+        rows, cols = world.grid_geometry(res).shape
+        check_allocation(float(rows) * cols * per_cell, f"the simulator's true grid of {rows:,} x "
+                         f"{cols:,} cells", f"dataset.params.{key}={res:g}")
+
+
 def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report:
     preset = PRESETS[p.preset]
     noise = sim_sensors.resolve_noise(p.noise, sim_sensors.NoiseTerms(**p.noise_terms))
@@ -249,6 +259,7 @@ def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report
         # ---------------------------------------------------------------- world + route
         steps.start("world", 1)
         world = build_world(preset.world, p.seed)
+        _check_truth_grids(world, p)
         scene = Scene(world)
         motion = make_motion(world, preset, p.seed, p.duration_s)
         dur = motion.duration
