@@ -246,7 +246,8 @@ def read_config_data(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any
     if not isinstance(parent, str) or not parent.strip():
         raise ConfigError(f"{path}: extends: expected the name or path of a config, got {parent!r}")
     here = path.resolve()
-    local = [c for c in (path.parent / parent, path.parent / f"{parent}.yaml") if c.is_file()]
+    # exists(), not is_file(): a FIFO or directory named there is refused by read_yaml, not skipped
+    local = [c for c in (path.parent / parent, path.parent / f"{parent}.yaml") if c.exists()]
     try:
         target = local[0] if local else find_config(parent)
     except ConfigError as e:

@@ -105,7 +105,7 @@ class Spec(_Strict):
 
 def load_spec(path: str | Path) -> tuple[Spec, str]:
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise ConfigError(f"{p}: no such sweep spec")
     data = cfgmod.read_yaml(p)
     try:

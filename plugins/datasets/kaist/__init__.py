@@ -61,7 +61,7 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
     has_sensors, has_param = (p / "sensor_data").is_dir(), (p / "param").is_dir()
     if has_sensors and has_param:
         return {"name": "kaist", "params": {"path": str(p)}}
-    if has_param and (p / "param" / "EncoderParameter.txt").exists() or has_sensors:
+    if has_param or has_sensors:
         # half a KAIST layout: say what is missing rather than "not recognized"
         missing = (["param/"] if not has_param else
                    [f"sensor_data/{n}" for n in SENSOR_FILES])
