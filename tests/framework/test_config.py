@@ -40,7 +40,7 @@ def test_wrong_type_and_unknown_key_name_key_path(tmp_path):
     with pytest.raises(ConfigError) as e:
         cfgmod.load_config(p)
     lines = str(e.value).splitlines()
-    assert f"{p}: particles: Input should be a valid integer, unable to parse string as an integer" in lines
+    assert f"{p}: particles: Input should be a valid integer" in lines  # strict: no string parsing
     assert f"{p}: mapper.parms: unknown key" in lines
 
 

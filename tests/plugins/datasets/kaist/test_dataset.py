@@ -135,7 +135,8 @@ def test_detect_dataset(kaist_plugins, tmp_path):
     assert spec == {"name": "kaist", "params": {"path": str(tmp_path / "drive")}}
     assert kaist_plugins.hook.pfslam_detect_dataset(path=tmp_path) is None
     (tmp_path / "half" / "sensor_data").mkdir(parents=True)
-    assert kaist.pfslam_detect_dataset(tmp_path / "half") is None
+    with pytest.raises(DataError, match=r"half: a KAIST layout without param/"):  # says what lacks
+        kaist.pfslam_detect_dataset(tmp_path / "half")
     # the detected spec builds a dataset that loads the layout
     seq = kaist_plugins.registry.build("dataset", spec).load()
     assert seq.name == "drive"
@@ -145,5 +146,7 @@ def test_real_param_dir_is_not_a_layout(shared_data):
     d = shared_data / "ece276a_pr2_kaist"
     if not d.is_dir():
         pytest.skip(f"{d} not present")
-    # param/ only (no sensor_data/): not claimed
-    assert kaist.pfslam_detect_dataset(d) is None
+    # param/ only (no sensor_data/): half a layout, and the error names the missing files
+    with pytest.raises(DataError, match=r"without sensor_data/encoder.csv, sensor_data/fog.csv, "
+                                        r"sensor_data/lidar.csv"):
+        kaist.pfslam_detect_dataset(d)
