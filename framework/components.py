@@ -59,6 +59,11 @@ class Component:
     #: loop_closure: ``False`` marks a back end that never changes the trajectory: the runner
     #: then skips it and keeps the filter's map.
     closes: ClassVar[bool] = True
+    #: mapper: ``True`` marks a mapper that keeps a map per particle (Rao-Blackwellized): the
+    #: filter then calls :meth:`update_particles` instead of ``update``, the observation model's
+    #: :meth:`update_per_particle` with :meth:`view_of`, and :meth:`resampled` on the mapper;
+    #: the run's trajectory is :meth:`particle_path`.
+    per_particle: ClassVar[bool] = False
 
     def __init__(self, params: BaseModel, *, rng: np.random.Generator):
         self.params = params
@@ -73,7 +78,7 @@ class Component:
         """Restore what :meth:`state_dict` returned."""
         return None
 
-    # motion and observation: per-particle state follows the particles
+    # motion, observation and a per-particle mapper: per-particle state follows the particles
     def resampled(self, indices: np.ndarray) -> None:
         """After resampling: new particle ``i`` is old particle ``indices[i]``."""
         return None
@@ -83,6 +88,30 @@ class Component:
         """After each observation update: the ``(N, 3)`` poses before and after the observation
         model refined them (equal where it does not move poses). Only called on a component
         that overrides it (the filter then keeps a copy of the poses before the update)."""
+        return None
+
+    # observation: score each particle against its own map (a per-particle mapper's)
+    def update_per_particle(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan,
+                            view_of: Callable[..., MapView]) -> None:
+        """Like ``update``, but particle ``i`` is scored against ``view_of(i, box)``: its own
+        map's bitmap over the world box ``(x0, y0, x1, y1)`` (``box=None``: all of it), which
+        is ``empty`` before that map holds a scan. Called only when the mapper is
+        :attr:`per_particle`; a model that does not override it cannot run with such a mapper."""
+        return None
+
+    # mapper with per_particle = True
+    def update_particles(self, poses: np.ndarray, scan: Scan, best: int) -> None:
+        """Integrate ``scan`` into each particle's map from its own ``(N, 3)`` pose and record
+        the poses as this scan's row of the particles' ancestry; particle ``best`` is the one
+        whose map ``grid()`` returns and whose path :meth:`particle_path` reads."""
+        return None
+
+    def view_of(self, i: int, box: tuple[float, float, float, float] | None = None) -> MapView | None:
+        """Particle ``i``'s occupancy bitmap over a world box (see :meth:`update_per_particle`)."""
+        return None
+
+    def particle_path(self) -> np.ndarray | None:
+        """``(scans, 3)``: the best particle's whole path, read back from the ancestry."""
         return None
 
 
@@ -399,9 +428,10 @@ ROLES: tuple[Role, ...] = (
     Role("dataset", Dataset, "sim"),
     Role("motion", MotionModel, "diffdrive-fog", _STATE + ("resampled", "corrected"), True),
     Role("observation", ObservationModel, "correlation",
-         _STATE + ("resampled", "weights_particles"), True),
+         _STATE + ("resampled", "weights_particles", "update_per_particle"), True),
     Role("resampler", Resampler, "systematic", _STATE, True),
-    Role("mapper", Mapper, "logodds", _STATE, True),
+    Role("mapper", Mapper, "logodds",
+         _STATE + ("per_particle", "update_particles", "view_of", "resampled", "particle_path"), True),
     Role("stereo", StereoMatcher, "sgbm"),
     Role("texture", TexturePainter, "ground-painter"),
     Role("loop_closure", LoopCloser, "none", ("closes",)),

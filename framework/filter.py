@@ -112,6 +112,13 @@ class Filter:
         self.weighs = bool(comps.observation.weights_particles)
         # the poses before the update are kept only for a motion model that learns from them
         self.follows = overrides(comps.motion, "corrected")
+        # a mapper with a map per particle: each particle is weighted against its own map
+        self.per_particle = bool(comps.mapper.per_particle)
+        if self.per_particle and self.weighs and not overrides(comps.observation, "update_per_particle"):
+            raise PluginError(
+                f"observation {comps.observation.name!r} (plugin {plugin_of(comps.observation)!r}) "
+                f"cannot score per-particle maps, which mapper {comps.mapper.name!r} keeps: it "
+                "does not implement update_per_particle (the correlation model does)")
 
     # ------------------------------------------------------------------ one scan
     def step(self) -> StepInfo:
@@ -129,8 +136,10 @@ class Filter:
         resampled = False
         obs_scan = scan.for_observation() if self.weighs else scan
         if self.weighs and k % self.cfg.update_every == 0 and obs_scan.points.shape[0] > 0:
-            view = c.mapper.view()
-            if not view.empty:
+            if self.per_particle:
+                if k > 0:  # the maps are empty before the first scan is integrated
+                    self._update_per_particle(obs_scan, k)
+            elif not (view := c.mapper.view()).empty:
                 before = p.poses.copy() if self.follows else None
                 c.observation.update(p.poses, p.log_weights, obs_scan, view)
                 _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
@@ -145,10 +154,11 @@ class Filter:
         self.neff_sum += neff
         # the pose that builds the map: the most likely particle (chosen before resampling
         # equalizes the weights) or the weighted mean of the particles
+        best_i = int(np.argmax(w))
         if self.cfg.map_pose == "mean":
             best = weighted_mean_pose(p.poses, w)
         else:
-            best = p.poses[int(np.argmax(w))].copy()
+            best = p.poses[best_i].copy()
         if len(p) > 1 and c.resampler.should_resample(w):
             idx = np.asarray(c.resampler.indices(w))
             if idx.shape != (len(p),) or idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= len(p):
@@ -160,10 +170,18 @@ class Filter:
             # components that keep per-particle state (a motion model's calibration) follow
             c.motion.resampled(idx)
             c.observation.resampled(idx)
+            if self.per_particle:
+                c.mapper.resampled(idx)
+                # the best particle's first copy (or the copy of the heaviest survivor)
+                hits = np.flatnonzero(idx == best_i)
+                best_i = int(hits[0]) if hits.size else int(np.argmax(w[idx]))
             resampled = True
             self.resamples += 1
         t4 = time.perf_counter()
-        c.mapper.update(best, scan)
+        if self.per_particle:
+            c.mapper.update_particles(p.poses, scan, best_i)
+        else:
+            c.mapper.update(best, scan)
         t5 = time.perf_counter()
         self.traj[k] = best
         self.k = k + 1
@@ -178,7 +196,31 @@ class Filter:
         return StepInfo(k=k, n_scans=self.n, t=int(self.times[k]), pose=best, neff=neff,
                         resampled=resampled)
 
+    def _update_per_particle(self, obs_scan, k: int) -> None:
+        """The observation update against each particle's own map (a per-particle mapper)."""
+        c, p = self.c, self.particles
+        before = p.poses.copy() if self.follows else None
+        c.observation.update_per_particle(p.poses, p.log_weights, obs_scan, c.mapper.view_of)
+        _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
+        _check_finite(p.poses, "poses", c.observation, "observation", k)
+        if before is not None:
+            c.motion.corrected(before, p.poses)
+        p.normalize()
+        self.updates += 1
+
     def trajectory(self) -> Trajectory:
+        """The run's trajectory: the online estimate, or with a per-particle mapper the best
+        particle's whole path from its ancestry."""
+        if self.per_particle:
+            path = np.asarray(self.c.mapper.particle_path(), dtype=np.float64)
+            if path.shape != (self.k, 3):
+                raise PluginError(f"mapper {self.c.mapper.name!r}: particle_path() has shape "
+                                  f"{path.shape}, expected ({self.k}, 3)")
+            return Trajectory(t=self.times[: self.k].copy(), poses=path.copy())
+        return self.online_trajectory()
+
+    def online_trajectory(self) -> Trajectory:
+        """The pose estimated at each scan as it was processed (best or mean particle)."""
         return Trajectory(t=self.times[: self.k].copy(), poses=self.traj[: self.k].copy())
 
     # ------------------------------------------------------------------ checkpoints

@@ -21,6 +21,13 @@ particles spread over ±0.3 m / 0.6 deg have a standard deviation of about 20 hi
 temperature 5 turns that into a log-weight spread of about 4: the good particles dominate, but
 several survive each resampling.
 
+Per-particle maps (a mapper with ``per_particle``, e.g. ``rbpf``): :meth:`update_per_particle`
+scores each particle against a crop of its own map around its scan (the scan's endpoints under
+the particle's pose, widened by the search window and by the arc the yaw search sweeps), so the
+cost does not grow with the map. This is the scan-matched proposal of a Rao-Blackwellized
+filter: each particle moves to its best offset in its own map (with ``refine_min_gain`` small),
+and is weighted by the best score around that match.
+
 The view's bitmap is read as bytes of 0 or 1 (``MapView``'s contract); bool bitmaps are viewed
 as bytes and other dtypes converted (``!= 0``) per call.
 """
@@ -164,6 +171,41 @@ class CorrelationObservation(Component):
         best = self.score(poses, scan, view)
         apply_best(poses, log_weights, best, self.yaw_offsets, float(view.geometry.resolution),
                    self.inv_temperature, bool(self.params.refine), int(self.params.refine_min_gain))
+
+
+    def update_per_particle(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan,
+                            view_of) -> None:
+        """:meth:`update` with particle ``i`` scored against ``view_of(i, box)``, a crop of its
+        own map that holds every candidate cell of its scan. A particle whose map is empty is
+        left alone."""
+        n_pts = scan.points.shape[0]
+        if n_pts == 0 or poses.shape[0] == 0:
+            return
+        pts = np.ascontiguousarray(scan.points, dtype=np.float64)
+        radius = float(np.sqrt(np.max(np.sum(pts * pts, axis=1))))
+        half_yaw = float(np.max(np.abs(self.yaw_offsets)))
+        p = self.params
+        refine, gain = bool(p.refine), int(p.refine_min_gain)
+        # a one-cell crop tells the maps' resolution (and whether they hold anything yet)
+        probe = view_of(0, (float(poses[0, 0]), float(poses[0, 1])) * 2)
+        if probe.empty:
+            return
+        res = float(probe.geometry.resolution)
+        # the search moves a point by up to `search` cells (plus the 8-byte word the kernel
+        # reads at once) and the yaw search by up to the chord of its arc
+        m = (self.search + 9) * res + radius * 2.0 * math.sin(0.5 * half_yaw) + res
+        for i in range(poses.shape[0]):
+            x, y, yaw = poses[i]
+            c, s = math.cos(yaw), math.sin(yaw)
+            wx = c * pts[:, 0] - s * pts[:, 1] + x
+            wy = s * pts[:, 0] + c * pts[:, 1] + y
+            view = view_of(i, (float(wx.min()) - m, float(wy.min()) - m,
+                               float(wx.max()) + m, float(wy.max()) + m))
+            if view.empty:
+                continue
+            best = self.score(poses[i:i + 1], scan, view)
+            apply_best(poses[i:i + 1], log_weights[i:i + 1], best, self.yaw_offsets, res,
+                       self.inv_temperature, refine, gain)
 
 
 class NoObservation(Component):

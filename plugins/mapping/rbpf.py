@@ -1,0 +1,380 @@
+"""Rao-Blackwellized mapper: a log-odds map per particle, on copy-on-write tiles.
+
+Every particle carries its own map, so a wrong hypothesis is judged against (and dies with) its
+own map instead of corrupting the one map all particles share. Memory grows with the *distinct*
+tiles: the maps live in one pool of ``tile_size``² tiles, each particle holds a tile table of
+indices into it, and resampling only copies tables (a tile then has several holders: its
+reference count). A particle's first write to a tile it shares copies the tile; a tile no
+particle holds any more returns to a free list. The kernels are in :mod:`.rbpf_kernels`.
+
+The particles' history is a table of parents: the poses of all particles at every scan and, per
+scan, the index each particle had at the previous one. The best particle's whole path is read
+back from it (:meth:`RbpfMapper.particle_path`); ``trajectory.tum`` is that path. This keeps
+``N x 28`` bytes per scan (3 float64 and an int32 per particle).
+
+The filter drives it through the mapper's per-particle members (``per_particle``,
+``update_particles``, ``view_of``, ``resampled``, ``particle_path``); the observation model scores
+each particle against :meth:`RbpfMapper.view_of` (a crop of that particle's occupancy around its
+scan). :meth:`update` / :meth:`view` / :meth:`grid` (the single-map contract, used by a loop
+closure's rebuild and by outputs) act on the best particle's map.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from pfslam.components import Component, Params as _Params
+from pfslam.errors import ConfigError, PluginError
+from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
+
+from pfslam.plugins.mapping.kernels import scan_cells
+from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
+                                                 retable, tiles_needed)
+
+_STATE_VERSION = 1
+
+
+class RbpfMapper(Component):
+    """One log-odds map per particle on reference-counted copy-on-write tiles, with ancestry."""
+
+    name: ClassVar[str] = "rbpf"
+    summary: ClassVar[str] = "a log-odds map per particle on shared copy-on-write tiles (RBPF)"
+    per_particle: ClassVar[bool] = True
+
+    class Params(_Params):
+        resolution: float = Field(0.05, gt=0.0, le=10.0, description="cell size in metres")
+        l_occ: float = Field(0.85, gt=0.0, description="log-odds added to a beam's end cell")
+        l_free: float = Field(-0.4, lt=0.0, description="log-odds added to each cell a beam passes")
+        clip_min: float = Field(-2.0, lt=0.0, description="lower clamp of the log-odds")
+        clip_max: float = Field(3.5, gt=0.0, description="upper clamp of the log-odds")
+        occupied_threshold: float = Field(
+            0.0, ge=0.0, description="a cell is occupied when its log-odds exceed this")
+        mark_free_for_no_return: bool = Field(
+            True, description="trace the no-return beams (scan.free) as free space")
+        tile_size: int = Field(
+            32, description="cells per tile side, a power of two in 8..512: the unit of sharing "
+                            "(a first write to a shared tile copies tile_size² x 5 bytes)")
+        margin_tiles: int = Field(
+            8, ge=1, le=1024,
+            description="when the tables grow, they grow by at least this many tiles on that side "
+                        "(and by a quarter of their size)")
+
+        @model_validator(mode="after")
+        def _check(self):
+            t = self.tile_size
+            if t < 8 or t > 512 or t & (t - 1):
+                raise ValueError(f"tile_size must be a power of two in 8..512 (got {t})")
+            if self.clip_min >= self.clip_max:
+                raise ValueError("clip_min must be below clip_max")
+            if self.occupied_threshold >= self.clip_max:
+                raise ValueError("occupied_threshold must be below clip_max, or nothing is occupied")
+            return self
+
+    def __init__(self, params: Params, *, rng: np.random.Generator):
+        super().__init__(params, rng=rng)
+        p = self.params
+        self.resolution = float(p.resolution)
+        self.tile = int(p.tile_size)
+        self.shift = self.tile.bit_length() - 1
+        self._thr = float(p.occupied_threshold)
+        self._reset(1)
+
+    # ------------------------------------------------------------------ storage
+
+    def _reset(self, n: int) -> None:
+        t = self.tile
+        self.n = n
+        self.tr0 = 0
+        self.tc0 = 0
+        self.tables = np.full((n, 0, 0), -1, dtype=np.int32)
+        self.tiles = np.zeros((0, t, t), dtype=np.float32)
+        self.occ = np.zeros((0, t, t), dtype=np.uint8)
+        self.refcount = np.zeros(0, dtype=np.int32)
+        self.free = np.zeros(0, dtype=np.int32)
+        self.meta = np.zeros(4, dtype=np.int64)  # [high, n_free, live, copies]
+        self.best = 0
+        self.n_updates = 0  # scans integrated into any map
+        self.k = 0  # rows of the ancestry (scans of update_particles)
+        self.peak_live = 0
+        self._hist_poses = np.zeros((0, n, 3), dtype=np.float64)
+        self._hist_parents = np.zeros((0, n), dtype=np.int32)
+        self._pending = None  # parents of the next recorded scan (set by resampled)
+        self._cells = np.zeros((0, 2), dtype=np.int64)
+        self._no_free = np.zeros((0, 2), dtype=np.float64)
+
+    @property
+    def live_tiles(self) -> int:
+        """Distinct tiles held by at least one particle."""
+        return int(self.meta[LIVE])
+
+    def table_tiles(self) -> int:
+        """Tile references over all particles (what N separate maps would hold)."""
+        return int(np.count_nonzero(self.tables >= 0))
+
+    def nbytes(self) -> int:
+        """Bytes held: tile pool capacity (log-odds + occupancy), tables, counts, ancestry."""
+        return int(self.tiles.nbytes + self.occ.nbytes + self.tables.nbytes + self.refcount.nbytes
+                   + self.free.nbytes + self._hist_poses.nbytes + self._hist_parents.nbytes)
+
+    def memory(self) -> dict[str, Any]:
+        """Sharing figures for metrics: distinct tiles against N x tiles per particle."""
+        refs = self.table_tiles()
+        return {"particles": self.n, "distinct_tiles": self.live_tiles, "table_tiles": refs,
+                "sharing": refs / max(self.live_tiles, 1), "peak_distinct_tiles": self.peak_live,
+                "tile_copies": int(self.meta[COPIES]), "pool_slots": int(self.tiles.shape[0]),
+                "mbytes": self.nbytes() / 1e6}
+
+    def _ensure_tables(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int) -> None:
+        _, rows, cols = self.tables.shape
+        if rows == 0:
+            m = int(self.params.margin_tiles)
+            r0, r1, c0, c1 = rt_min - m, rt_max + m, ct_min - m, ct_max + m
+        else:
+            cr1, cc1 = self.tr0 + rows - 1, self.tc0 + cols - 1
+            if rt_min >= self.tr0 and rt_max <= cr1 and ct_min >= self.tc0 and ct_max <= cc1:
+                return
+            mr = max(int(self.params.margin_tiles), rows // 4)
+            mc = max(int(self.params.margin_tiles), cols // 4)
+            r0 = rt_min - mr if rt_min < self.tr0 else self.tr0
+            r1 = rt_max + mr if rt_max > cr1 else cr1
+            c0 = ct_min - mc if ct_min < self.tc0 else self.tc0
+            c1 = ct_max + mc if ct_max > cc1 else cc1
+        tables = np.full((self.n, r1 - r0 + 1, c1 - c0 + 1), -1, dtype=np.int32)
+        if rows:
+            i, j = self.tr0 - r0, self.tc0 - c0
+            tables[:, i:i + rows, j:j + cols] = self.tables
+        self.tables = tables
+        self.tr0, self.tc0 = r0, c0
+
+    def _ensure_pool(self, needed: int) -> None:
+        """Room for ``needed`` more tiles (free list plus never-used slots)."""
+        cap = self.tiles.shape[0]
+        avail = int(self.meta[N_FREE]) + cap - int(self.meta[HIGH])
+        if needed <= avail:
+            return
+        new_cap = max(cap + needed - avail, cap + cap // 2, 64)
+        t = self.tile
+        tiles = np.zeros((new_cap, t, t), dtype=np.float32)
+        occ = np.zeros((new_cap, t, t), dtype=np.uint8)
+        tiles[:cap] = self.tiles
+        occ[:cap] = self.occ
+        refcount = np.zeros(new_cap, dtype=np.int32)
+        refcount[:cap] = self.refcount
+        free = np.zeros(new_cap, dtype=np.int32)
+        free[:cap] = self.free
+        self.tiles, self.occ, self.refcount, self.free = tiles, occ, refcount, free
+
+    def _set_particles(self, n: int) -> None:
+        """The first per-particle call fixes the particle count (all start from particle 0's map)."""
+        if n == self.n:
+            return
+        if self.k > 0 and self.n != 1:
+            raise PluginError(f"mapper {self.name!r}: {n} particles, but the maps hold {self.n}")
+        counts = np.zeros(self.n, dtype=np.int64)
+        counts[0] = n
+        retable(self.tables, counts, self.refcount, self.free, self.meta)
+        self.tables = np.ascontiguousarray(self.tables[np.zeros(n, dtype=np.int64)])
+        hist = self._hist_poses.shape[0]
+        self._hist_poses = np.repeat(self._hist_poses[:, :1], n, axis=1)
+        self._hist_parents = np.zeros((hist, n), dtype=np.int32)
+        self.n = n
+        self.best = 0
+
+    # ------------------------------------------------------------------ writing
+
+    def _scan_arrays(self, scan: Scan) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
+        points = np.ascontiguousarray(scan.points, dtype=np.float64).reshape(-1, 2)
+        free = scan.free
+        use_free = bool(self.params.mark_free_for_no_return) and free is not None and len(free) > 0
+        free = np.ascontiguousarray(free, dtype=np.float64).reshape(-1, 2) if use_free else self._no_free
+        n_cells = 1 + points.shape[0] + free.shape[0]
+        if self._cells.shape[0] < n_cells:
+            self._cells = np.zeros((max(n_cells, 2 * self._cells.shape[0]), 2), dtype=np.int64)
+        origin = np.ascontiguousarray(scan.origin, dtype=np.float64).reshape(2)
+        return points, free, use_free, origin
+
+    def _integrate(self, i: int, pose: np.ndarray, arrays: tuple, t: int) -> None:
+        """Particle ``i``'s map integrates the scan (``arrays`` from :meth:`_scan_arrays`)."""
+        points, free, use_free, origin = arrays
+        pose = np.ascontiguousarray(pose, dtype=np.float64).reshape(3)
+        n, rmin, rmax, cmin, cmax = scan_cells(pose, points, origin, free, use_free,
+                                               self.resolution, self._cells)
+        if n < 0:
+            raise PluginError(f"mapper {self.name!r}: non-finite or out-of-range pose/scan at "
+                              f"t={t} (particle {i}, pose {pose.tolist()})")
+        s = self.shift
+        rt0, rt1, ct0, ct1 = rmin >> s, rmax >> s, cmin >> s, cmax >> s
+        self._ensure_tables(rt0, rt1, ct0, ct1)
+        table = self.tables[i]
+        i0, j0 = rt0 - self.tr0, ct0 - self.tc0
+        self._ensure_pool(tiles_needed(table, self.refcount, i0, rt1 - self.tr0, j0, ct1 - self.tc0))
+        p = self.params
+        integrate_cow(self.tiles, self.occ, table, self.refcount, self.free, self.meta, self._cells,
+                      points.shape[0], free.shape[0], self.tr0, self.tc0, s, float(p.l_occ),
+                      float(p.l_free), float(p.clip_min), float(p.clip_max), self._thr)
+        self.n_updates += 1
+
+    def update_particles(self, poses: np.ndarray, scan: Scan, best: int) -> None:
+        """Integrate ``scan`` into every particle's map from its own pose; record the poses (and
+        the parents set by :meth:`resampled`) as this scan's row of the ancestry; ``best`` is the
+        particle whose map :meth:`grid` returns and whose path :meth:`particle_path` reads."""
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        self._set_particles(poses.shape[0])
+        arrays = self._scan_arrays(scan)
+        for i in range(self.n):
+            self._integrate(i, poses[i], arrays, scan.t)
+        k = self.k
+        if self._hist_poses.shape[0] <= k:
+            cap = max(64, 2 * k)
+            hp = np.zeros((cap, self.n, 3), dtype=np.float64)
+            hq = np.zeros((cap, self.n), dtype=np.int32)
+            hp[:k] = self._hist_poses[:k]
+            hq[:k] = self._hist_parents[:k]
+            self._hist_poses, self._hist_parents = hp, hq
+        self._hist_poses[k] = poses
+        self._hist_parents[k] = (np.arange(self.n, dtype=np.int32) if self._pending is None
+                                 else self._pending)
+        self._pending = None
+        if not 0 <= best < self.n:
+            raise PluginError(f"mapper {self.name!r}: best particle {best} not in [0, {self.n})")
+        self.best = int(best)
+        self.k = k + 1
+        self.peak_live = max(self.peak_live, self.live_tiles)
+
+    def resampled(self, indices: np.ndarray) -> None:
+        """New particle ``i`` takes old particle ``indices[i]``'s map (its tiles gain holders)."""
+        idx = np.asarray(indices, dtype=np.int64)
+        self._set_particles(idx.shape[0])
+        counts = np.bincount(idx, minlength=self.n).astype(np.int64)
+        retable(self.tables, counts, self.refcount, self.free, self.meta)
+        self.tables = np.ascontiguousarray(self.tables[idx])
+        prev = (np.arange(self.n, dtype=np.int32) if self._pending is None else self._pending)
+        self._pending = np.ascontiguousarray(prev[idx], dtype=np.int32)
+
+    def update(self, pose: np.ndarray, scan: Scan) -> None:
+        """The single-map contract: integrate into the best particle's map only (a loop
+        closure's rebuild uses a fresh mapper with one particle)."""
+        self._integrate(self.best, pose, self._scan_arrays(scan), scan.t)
+
+    # ------------------------------------------------------------------ reading
+
+    def particle_path(self) -> np.ndarray:
+        """``(scans, 3)`` poses of the best particle's ancestors, scan by scan."""
+        k = self.k
+        out = np.zeros((k, 3), dtype=np.float64)
+        i = self.best
+        for s in range(k - 1, -1, -1):
+            out[s] = self._hist_poses[s, i]
+            i = int(self._hist_parents[s, i])
+        return out
+
+    def view_of(self, i: int, box: tuple[float, float, float, float] | None = None) -> MapView:
+        """Particle ``i``'s occupancy bitmap over the world box ``(x0, y0, x1, y1)`` (whole
+        cells, the box's cells included), or over the tables' whole area. A fresh array."""
+        t, r = self.tile, self.resolution
+        _, rows, cols = self.tables.shape
+        if rows == 0 or self.n_updates == 0:
+            return MapView(GridGeometry(0.0, 0.0, r, (1, 1)), np.zeros((1, 1), np.uint8), empty=True)
+        if box is None:
+            r0, c0, h, w = 0, 0, rows * t, cols * t
+        else:
+            c0 = math.floor(box[0] / r) - self.tc0 * t
+            r0 = math.floor(box[1] / r) - self.tr0 * t
+            w = max(1, math.floor(box[2] / r) - self.tc0 * t - c0 + 1)
+            h = max(1, math.floor(box[3] / r) - self.tr0 * t - r0 + 1)
+        out = np.empty((h, w), dtype=np.uint8)
+        crop(self.occ, self.tables[i], self.shift, r0, c0, out)
+        geom = GridGeometry(x0=(self.tc0 * t + c0) * r, y0=(self.tr0 * t + r0) * r, resolution=r,
+                            shape=(h, w))
+        return MapView(geometry=geom, occupied=out, empty=False)
+
+    def view(self) -> MapView:
+        """The best particle's whole bitmap (a fresh array)."""
+        return self.view_of(self.best)
+
+    def grid(self) -> OccupancyGrid:
+        """The best particle's log-odds map over the bounding box of its tiles."""
+        t, r = self.tile, self.resolution
+        table = self.tables[self.best] if self.tables.shape[1] else np.full((0, 0), -1, np.int32)
+        used = table >= 0
+        if not used.any():
+            return OccupancyGrid(GridGeometry(0.0, 0.0, r, (t, t)), np.zeros((t, t), np.float32))
+        rows = np.flatnonzero(used.any(axis=1))
+        cols = np.flatnonzero(used.any(axis=0))
+        i0, i1, j0, j1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        sub = table[i0:i1, j0:j1]
+        out = np.zeros(((i1 - i0) * t, (j1 - j0) * t), dtype=np.float32)
+        blocks = out.reshape(i1 - i0, t, j1 - j0, t)
+        ti, tj = np.nonzero(sub >= 0)
+        blocks[ti, :, tj, :] = self.tiles[sub[ti, tj]]
+        geom = GridGeometry(x0=(self.tc0 + j0) * t * r, y0=(self.tr0 + i0) * t * r,
+                            resolution=r, shape=out.shape)
+        return OccupancyGrid(geom, out)
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def state_dict(self) -> dict[str, Any]:
+        high = int(self.meta[HIGH])
+        k = self.k
+        return {
+            "version": np.array(_STATE_VERSION, dtype=np.int64),
+            "resolution": np.array(self.resolution, dtype=np.float64),
+            "tile_size": np.array(self.tile, dtype=np.int64),
+            "origin": np.array([self.tr0, self.tc0], dtype=np.int64),
+            "tables": self.tables.copy(),
+            "tiles": self.tiles[:high].copy(),
+            "refcount": self.refcount[:high].copy(),
+            "free": self.free[:int(self.meta[N_FREE])].copy(),
+            "meta": self.meta.copy(),
+            "hist_poses": self._hist_poses[:k].copy(),
+            "hist_parents": self._hist_parents[:k].copy(),
+            "pending": (np.zeros(0, np.int32) if self._pending is None else self._pending.copy()),
+            "counters": np.array([k, self.best, self.peak_live, self.n_updates], dtype=np.int64),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        try:
+            version = int(state["version"])
+            res = float(state["resolution"])
+            tile = int(state["tile_size"])
+            origin = np.asarray(state["origin"], dtype=np.int64)
+            tables = np.array(state["tables"], dtype=np.int32)
+            tiles = np.array(state["tiles"], dtype=np.float32)
+            refcount = np.array(state["refcount"], dtype=np.int32)
+            free = np.array(state["free"], dtype=np.int32)
+            meta = np.array(state["meta"], dtype=np.int64)
+            hist_poses = np.array(state["hist_poses"], dtype=np.float64)
+            hist_parents = np.array(state["hist_parents"], dtype=np.int32)
+            pending = np.array(state["pending"], dtype=np.int32)
+            k, best, peak, n_updates = (int(v) for v in np.asarray(state["counters"]))
+        except KeyError as e:
+            raise ConfigError(f"mapper {self.name!r}: checkpoint state lacks {e.args[0]!r}") from None
+        if version != _STATE_VERSION:
+            raise ConfigError(f"mapper {self.name!r}: checkpoint state version {version}, "
+                              f"expected {_STATE_VERSION}")
+        if res != self.resolution or tile != self.tile:
+            raise ConfigError(f"mapper.params: checkpoint has resolution {res}, tile_size {tile}; "
+                              f"the config has resolution {self.resolution}, tile_size {self.tile}")
+        high = tiles.shape[0]
+        n = tables.shape[0]
+        if (tiles.shape[1:] != (tile, tile) or refcount.shape != (high,) or meta.shape != (4,)
+                or int(meta[HIGH]) != high or free.shape != (int(meta[N_FREE]),)
+                or (tables.size and int(tables.max()) >= high) or hist_poses.shape != (k, n, 3)
+                or hist_parents.shape != (k, n) or pending.shape not in ((0,), (n,))):
+            raise ConfigError(f"mapper {self.name!r}: inconsistent checkpoint state (pool/tables)")
+        self._reset(n)
+        self.tr0, self.tc0 = int(origin[0]), int(origin[1])
+        self.tables = np.ascontiguousarray(tables)
+        self._ensure_pool(high)
+        self.tiles[:high] = tiles
+        self.occ[:high] = tiles.astype(np.float64) > self._thr
+        self.refcount[:high] = refcount
+        self.free[:free.shape[0]] = free
+        self.meta[:] = meta
+        self._hist_poses, self._hist_parents = hist_poses, hist_parents
+        self._pending = pending if pending.shape[0] else None
+        self.k, self.best, self.peak_live, self.n_updates = k, best, peak, n_updates

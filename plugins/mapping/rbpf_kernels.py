@@ -1,0 +1,188 @@
+"""Numba kernels of the Rao-Blackwellized mapper: per-particle maps on copy-on-write tiles.
+
+Every particle has a tile table (``tables[i]``, all particles' tables cover the same tile
+rectangle: ``tables[i, tr - tr0, tc - tc0]``) of indices into one pool of ``T x T`` tiles
+(``T = 1 << shift``): float32 log-odds ``tiles`` and their uint8 occupancy ``occ`` (1 where the
+log-odds exceed the threshold), kept equal cell by cell. ``refcount[t]`` is the number of
+particle tables that hold tile ``t``. A tile is shared after resampling (two copies of a particle
+hold the same tiles) and copied on the first write by a particle that does not own it alone
+(``refcount > 1``); a tile no table holds is pushed on the free list.
+
+``meta`` is an int64 array ``[high, n_free, live, copies]``: pool slots ever used (slots
+``>= high`` were never handed out), the length of the free list (``free[:n_free]``), tiles held
+by at least one table, and tiles copied on write so far.
+
+Cells are global integer indices as in :mod:`.kernels` (``gr = floor(y / res)``,
+``gc = floor(x / res)``), and rays follow :func:`.kernels.integrate`'s rule exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+HIGH, N_FREE, LIVE, COPIES = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def tiles_needed(table, refcount, rt0, rt1, ct0, ct1):
+    """Upper bound of the pool slots one scan can take from a table: the tiles in table rows
+    ``rt0..rt1``, columns ``ct0..ct1`` (inclusive) that are missing or shared."""
+    n = 0
+    for i in range(rt0, rt1 + 1):
+        for j in range(ct0, ct1 + 1):
+            t = table[i, j]
+            if t < 0 or refcount[t] > 1:
+                n += 1
+    return n
+
+
+@njit(cache=True)
+def _own_tile(tiles, occ, table, refcount, free, meta, tr, tc):
+    """Pool index of table entry ``(tr, tc)`` that this table owns alone: a missing tile is
+    allocated (zeroed), a shared one copied (its reference count drops by one)."""
+    t = table[tr, tc]
+    if t >= 0 and refcount[t] == 1:
+        return t
+    if meta[N_FREE] > 0:
+        meta[N_FREE] -= 1
+        nt = free[meta[N_FREE]]
+    else:
+        nt = np.int32(meta[HIGH])
+        meta[HIGH] += 1
+    if t < 0:
+        tiles[nt] = 0.0
+        occ[nt] = 0
+    else:
+        tiles[nt] = tiles[t]
+        occ[nt] = occ[t]
+        refcount[t] -= 1
+        meta[COPIES] += 1
+    refcount[nt] = 1
+    meta[LIVE] += 1
+    table[tr, tc] = nt
+    return nt
+
+
+@njit(cache=True)
+def integrate_cow(tiles, occ, table, refcount, free, meta, cells, n_pts, n_free, tr0, tc0, shift,
+                  l_occ, l_free, lmin, lmax, thr):
+    """Integrate one scan (cells from :func:`.kernels.scan_cells`) into one particle's table.
+
+    The same updates as :func:`.kernels.integrate` (hit rays free up to the endpoint, no-return
+    rays free including their end, then every endpoint ``l_occ``; clipped to ``[lmin, lmax]``),
+    written to tiles the table owns: a missing or shared tile is allocated or copied when the
+    scan first touches it. The caller guarantees that the table covers the scan and that the pool
+    has a free slot for every tile :func:`tiles_needed` counts.
+    """
+    tsize = np.int64(1) << shift
+    mask = tsize - 1
+    sr0 = cells[0, 0]
+    sc0 = cells[0, 1]
+    n_rays = n_pts + n_free
+    for q in range(n_rays + n_pts):
+        if q < n_rays:
+            r = sr0
+            c = sc0
+            dr = cells[1 + q, 0] - r
+            dc = cells[1 + q, 1] - c
+            inc = l_free
+        else:
+            r = cells[1 + q - n_rays, 0]
+            c = cells[1 + q - n_rays, 1]
+            dr = 0
+            dc = 0
+            inc = l_occ
+        step_r = 1 if dr > 0 else -1
+        step_c = 1 if dc > 0 else -1
+        ar = abs(dr)
+        ac = abs(dc)
+        row_major = ar >= ac
+        big = ar if row_major else ac
+        small = ac if row_major else ar
+        n_steps = big if q < n_pts else big + 1
+        e = -big
+        for _ in range(n_steps):
+            tr = (r >> shift) - tr0
+            tc = (c >> shift) - tc0
+            t = table[tr, tc]
+            if t < 0 or refcount[t] > 1:
+                t = _own_tile(tiles, occ, table, refcount, free, meta, tr, tc)
+            lr = r & mask
+            lc = c & mask
+            v = min(max(np.float64(tiles[t, lr, lc]) + inc, lmin), lmax)
+            tiles[t, lr, lc] = v
+            occ[t, lr, lc] = np.uint8(1) if np.float64(tiles[t, lr, lc]) > thr else np.uint8(0)
+            e += 2 * small
+            minor = e >= 0
+            if minor:
+                e -= 2 * big
+            if row_major:
+                r += step_r
+                if minor:
+                    c += step_c
+            else:
+                c += step_c
+                if minor:
+                    r += step_r
+
+
+@njit(cache=True)
+def retable(tables, counts, refcount, free, meta):
+    """Reference counts after resampling: old particle ``j`` is now held ``counts[j]`` times.
+
+    Each tile of particle ``j`` gains ``counts[j] - 1`` holders. The gains are applied before
+    the losses, so that a count reaching zero is final: that tile goes on the free list. The
+    caller then sets ``tables = tables[indices]``. ``free`` has room for every pool slot.
+    """
+    n, rows, cols = tables.shape
+    for j in range(n):
+        if counts[j] > 1:
+            g = counts[j] - 1
+            for a in range(rows):
+                for b in range(cols):
+                    t = tables[j, a, b]
+                    if t >= 0:
+                        refcount[t] += g
+    for j in range(n):
+        if counts[j] == 0:
+            for a in range(rows):
+                for b in range(cols):
+                    t = tables[j, a, b]
+                    if t >= 0:
+                        refcount[t] -= 1
+                        if refcount[t] == 0:
+                            free[meta[N_FREE]] = t
+                            meta[N_FREE] += 1
+                            meta[LIVE] -= 1
+
+
+@njit(cache=True)
+def crop(occ, table, shift, r0, c0, out):
+    """``out[a, b]`` = the occupancy of table-relative cell ``(r0 + a, c0 + b)`` (0 where the
+    tile is missing or the cell lies outside the table), copied tile row by tile row."""
+    tsize = np.int64(1) << shift
+    mask = tsize - 1
+    h, w = out.shape
+    rows, cols = table.shape
+    for a in range(h):
+        r = r0 + a
+        tr = r >> shift
+        inside_r = r >= 0 and tr < rows
+        lr = r & mask
+        b = 0
+        while b < w:
+            c = c0 + b
+            tc = c >> shift
+            lc = c & mask
+            run = min(tsize - lc, w - b)
+            t = -1
+            if inside_r and c >= 0 and tc < cols:
+                t = table[tr, tc]
+            if t >= 0:
+                for q in range(run):
+                    out[a, b + q] = occ[t, lr, lc + q]
+            else:
+                for q in range(run):
+                    out[a, b + q] = 0
+            b += run
