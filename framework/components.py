@@ -114,6 +114,10 @@ class Component:
         """``(scans, 3)``: the best particle's whole path, read back from the ancestry."""
         return None
 
+    def memory(self) -> dict[str, Any]:
+        """JSON-able memory figures (``metrics.json``'s ``mapper_memory``, per-particle mappers)."""
+        return {}
+
 
 def overrides(obj: object, member: str) -> bool:
     """Whether ``obj``'s class overrides the optional ``member`` of :class:`Component`."""
@@ -431,7 +435,8 @@ ROLES: tuple[Role, ...] = (
          _STATE + ("resampled", "weights_particles", "update_per_particle"), True),
     Role("resampler", Resampler, "systematic", _STATE, True),
     Role("mapper", Mapper, "logodds",
-         _STATE + ("per_particle", "update_particles", "view_of", "resampled", "particle_path"), True),
+         _STATE + ("per_particle", "update_particles", "view_of", "resampled", "particle_path",
+                   "memory"), True),
     Role("stereo", StereoMatcher, "sgbm"),
     Role("texture", TexturePainter, "ground-painter"),
     Role("loop_closure", LoopCloser, "none", ("closes",)),

@@ -25,6 +25,7 @@ from pfslam.types import (NS_PER_S, GridGeometry, GroundTruth, OccupancyGrid, Ru
 
 CHECKPOINT = "checkpoint.npz"
 FILTER_TRAJECTORY = "trajectory_filter.tum"  # before loop closure (written only with one)
+ONLINE_TRAJECTORY = "trajectory_online.tum"  # scan by scan, with a per-particle mapper only
 
 
 @contextmanager
@@ -385,6 +386,8 @@ def write_run(result: RunResult) -> None:
     write_trajectory_csv(run_dir / "trajectory.csv", result.trajectory)
     if result.filter_trajectory is not None:
         write_tum(run_dir / FILTER_TRAJECTORY, result.filter_trajectory)
+    if result.online_trajectory is not None:
+        write_tum(run_dir / ONLINE_TRAJECTORY, result.online_trajectory)
     grid = result.grid
     save_npy(run_dir / "map.npy", grid.log_odds)
     write_json(run_dir / "map.json", {"geometry": grid.geometry.to_dict(),

@@ -234,12 +234,18 @@ class Run:
             if closed is not None:
                 metrics["accuracy_filter"] = evaluation.trajectory_accuracy(closed.filter_trajectory,
                                                                             seq.reference)
+        online = filt.online_trajectory() if filt.per_particle else None
+        if online is not None:
+            metrics["mapper_memory"] = dict(filt.c.mapper.memory())
+            if seq.reference is not None:
+                metrics["accuracy_online"] = evaluation.trajectory_accuracy(online, seq.reference)
         if seq.truth is not None and seq.truth.occupancy is not None:
             metrics["map_accuracy"] = evaluation.map_accuracy(grid, seq.truth.occupancy,
                                                               seq.truth.occupancy_geometry)
         return RunResult(run_dir=self.run_dir, trajectory=traj, grid=grid, metrics=metrics,
                          sequence=seq, config=cfg,
-                         filter_trajectory=None if closed is None else closed.filter_trajectory)
+                         filter_trajectory=None if closed is None else closed.filter_trajectory,
+                         online_trajectory=online)
 
     # ------------------------------------------------------------------ interrupts
     def _interrupted(self) -> str:

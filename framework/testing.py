@@ -247,6 +247,33 @@ def check_mapper(cls: type, params: dict[str, Any] | None = None) -> None:
     m2 = build("mapper", cls, params)
     m2.load_state_dict(state)
     assert np.array_equal(m2.grid().log_odds, g.log_odds), f"{cls.name}: state_dict round trip differs"
+    if getattr(cls, "per_particle", False):
+        check_per_particle_mapper(cls, params)
+
+
+def check_per_particle_mapper(cls: type, params: dict[str, Any] | None = None) -> None:
+    """The members of a mapper with ``per_particle = True``: each particle's map is its own
+    (a write to one after resampling leaves its copies alone), views crop a particle's map,
+    and ``particle_path`` follows the resampled ancestry."""
+    m = build("mapper", cls, params)
+    poses = np.array([[0.0, -8.0, 0.3], [0.5, -8.0, 0.3], [0.0, -7.5, 0.2]])
+    m.update_particles(poses, box_scan(poses[0]), 0)
+    m.resampled(np.array([1, 1, 2]))  # particles 0 and 1 now hold particle 1's map
+    v0, v1 = m.view_of(0).occupied.copy(), m.view_of(1).occupied.copy()
+    assert np.array_equal(v0, v1), f"{cls.name}: two copies of one particle differ after resampling"
+    moved = np.array([[0.0, -8.0, 0.3], [4.0, -2.0, 1.5], [0.0, -7.5, 0.2]])
+    m.update_particles(moved, box_scan(moved[1]), 1)
+    assert not np.array_equal(m.view_of(1).occupied, v1), f"{cls.name}: a write changed nothing"
+    assert not np.array_equal(m.view_of(0).occupied, m.view_of(1).occupied), \
+        f"{cls.name}: a write to particle 1 also changed particle 0"
+    box = (-5.0, -12.0, 5.0, -4.0)
+    crop = m.view_of(2, box)
+    g = crop.geometry
+    assert g.x0 <= box[0] and g.y0 <= box[1] and g.x0 + g.shape[1] * g.resolution >= box[2] \
+        and g.y0 + g.shape[0] * g.resolution >= box[3], f"{cls.name}: view_of(i, box) misses the box"
+    path = np.asarray(m.particle_path())
+    assert path.shape == (2, 3), f"{cls.name}: particle_path() shape {path.shape}, expected (2, 3)"
+    assert np.allclose(path, [poses[1], moved[1]]), f"{cls.name}: particle_path() ignores the ancestry"
 
 
 def check_dataset(obj: Any) -> Sequence:

@@ -389,6 +389,9 @@ class RunResult:
     config: Any  # the resolved pfslam.config.RunConfig
     # the filter's own trajectory when a loop closure corrected ``trajectory`` (else None)
     filter_trajectory: Trajectory | None = None
+    # the estimate scan by scan when ``trajectory`` is read back from a per-particle mapper's
+    # ancestry (the best particle's whole path); else None
+    online_trajectory: Trajectory | None = None
 
 
 # --------------------------------------------------------------------------- texture pass

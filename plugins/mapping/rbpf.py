@@ -255,10 +255,21 @@ class RbpfMapper(Component):
         prev = (np.arange(self.n, dtype=np.int32) if self._pending is None else self._pending)
         self._pending = np.ascontiguousarray(prev[idx], dtype=np.int32)
 
+    def update_one(self, i: int, pose: np.ndarray, scan: Scan) -> None:
+        """Integrate ``scan`` into particle ``i``'s map only (no ancestry row)."""
+        if not 0 <= i < self.n:
+            raise PluginError(f"mapper {self.name!r}: particle {i} not in [0, {self.n})")
+        self._integrate(i, pose, self._scan_arrays(scan), scan.t)
+
     def update(self, pose: np.ndarray, scan: Scan) -> None:
         """The single-map contract: integrate into the best particle's map only (a loop
         closure's rebuild uses a fresh mapper with one particle)."""
-        self._integrate(self.best, pose, self._scan_arrays(scan), scan.t)
+        self.update_one(self.best, pose, scan)
+
+    def release(self) -> None:
+        """Drop every particle's map: all tiles return to the free list (their counts to 0)."""
+        retable(self.tables, np.zeros(self.n, dtype=np.int64), self.refcount, self.free, self.meta)
+        self.tables[:] = -1
 
     # ------------------------------------------------------------------ reading
 
@@ -298,8 +309,12 @@ class RbpfMapper(Component):
 
     def grid(self) -> OccupancyGrid:
         """The best particle's log-odds map over the bounding box of its tiles."""
+        return self.grid_of(self.best)
+
+    def grid_of(self, i: int) -> OccupancyGrid:
+        """Particle ``i``'s log-odds map over the bounding box of its tiles."""
         t, r = self.tile, self.resolution
-        table = self.tables[self.best] if self.tables.shape[1] else np.full((0, 0), -1, np.int32)
+        table = self.tables[i] if self.tables.shape[1] else np.full((0, 0), -1, np.int32)
         used = table >= 0
         if not used.any():
             return OccupancyGrid(GridGeometry(0.0, 0.0, r, (t, t)), np.zeros((t, t), np.float32))
