@@ -7,13 +7,10 @@
 extends: carmen-intel
 particles: 30
 map_pose: best
-# each particle keeps its own map, so a particle spread onto a wrong wall dies with its map:
-# the odometry noise can follow the log's real errors
-motion: {name: odometry, params: {alpha1: 0.1, alpha2: 0.002, alpha3: 0.05, alpha4: 0.02}}
 # the scan-matched proposal: a whole-cell (0.05 m) x ±0.2 m, ±6 deg (1 deg steps) search in the
 # particle's own map; the particle moves to its best offset for a gain of one hit and is weighted
-# by that score
+# by that score (temperature 10: a particle 10 hits better gets e x the weight)
 observation:
   name: correlation
-  params: {search_xy: 4, search_yaw_deg: 6.0, yaw_steps: 13, refine_min_gain: 1, temperature: 5.0}
+  params: {search_xy: 4, search_yaw_deg: 6.0, yaw_steps: 13, refine_min_gain: 1, temperature: 10.0}
 mapper: {name: rbpf, params: {resolution: 0.05, l_free: -0.1, tile_size: 32}}
