@@ -520,15 +520,23 @@ def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray) -> Non
 
 
 def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupancy: OccupancyGrid | None,
-                          trajectory: Trajectory | None, *, truth: GroundTruth | None = None) -> dict[str, Any]:
+                          trajectory: Trajectory | None, *, truth: GroundTruth | None = None,
+                          reference: Trajectory | None = None) -> dict[str, Any]:
     """Write texture.png / texture_trajectory.png / texture.npy / texture_count.npy / cloud.ply /
     cloud_topdown.png / texture.json into ``run_dir``; return the texture metrics.
+
+    texture.png and cloud_topdown.png are figures (:mod:`pfslam.figures`: metres, legend of the
+    ``trajectory`` and the ``reference``, scale bar, north arrow); texture_trajectory.png is the
+    texture at one pixel per cell (:func:`texture_image`) with the trajectory drawn in.
     """
+    from pfslam import figures
+
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     step = image_step(outputs.geometry.shape)
     img = texture_image(outputs, occupancy, step)
-    save_png(run_dir / "texture.png", img)
+    figures.save(run_dir / "texture.png", figures.raster_figure(
+        img, outputs.geometry, step, estimate=trajectory, reference=reference, title="texture map"))
     if trajectory is not None and len(trajectory) >= 2:
         from pfslam.render import draw_path
 
@@ -539,8 +547,11 @@ def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupanc
     save_npy(run_dir / "texture.npy", outputs.texture)
     save_npy(run_dir / "texture_count.npy", outputs.count)
     write_cloud(run_dir / "cloud.ply", outputs.cloud_points, outputs.cloud_colors)
-    top, _ = cloud_topdown(outputs.cloud_points, outputs.cloud_colors, outputs.voxel_size)
-    save_png(run_dir / "cloud_topdown.png", top)
+    top, top_geo = cloud_topdown(outputs.cloud_points, outputs.cloud_colors, outputs.voxel_size)
+    # the pixels that no point reaches are black in the raw top view: drawn light gray
+    figures.save(run_dir / "cloud_topdown.png", figures.raster_figure(
+        top, top_geo, estimate=trajectory, reference=reference, title="point cloud, top view",
+        empty_rgb=(0, 0, 0)))
     metrics = dict(outputs.metrics)
     from pfslam.evaluation import texture_metrics
 

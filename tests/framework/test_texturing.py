@@ -118,7 +118,8 @@ def test_write_outputs(street, tmp_path):
             "sgbm_s", "total_s"} <= set(m)
     assert m["color_mae"] == pytest.approx(out.metrics["color_mae"])
     np.testing.assert_array_equal(np.load(tmp_path / "texture.npy"), out.texture)
-    img = cv2.imread(str(tmp_path / "texture.png"))[:, :, ::-1]
+    # the raw texture image (one pixel per cell) that the figures are drawn from
+    img = texture_image(out, occ, image_step(out.geometry.shape))
     assert img.shape == (*TRUTH_GEO.shape, 3)
     # north up: image row 0 is the grid's top row
     painted = out.count[::-1] > 0
@@ -129,6 +130,10 @@ def test_write_outputs(street, tmp_path):
     assert np.all(img[rest] == 128)  # unknown -> mid gray
     traj_img = cv2.imread(str(tmp_path / "texture_trajectory.png"))[:, :, ::-1]
     assert np.sum(np.all(traj_img != img, axis=-1)) > 50  # the path was drawn
+    # texture.png is a figure a person reads: about 1,000+ pixels a side, the estimate drawn in
+    fig = cv2.imread(str(tmp_path / "texture.png"))[:, :, ::-1]
+    assert min(fig.shape[:2]) >= 500 and max(fig.shape[:2]) >= 1000
+    assert np.all(np.abs(fig.astype(int) - (220, 40, 40)) <= 30, axis=-1).sum() > 200
     meta = json.loads((tmp_path / "texture.json").read_text())
     assert len(meta["frames"]) == 6 and meta["metrics"]["texture_geometry"]["resolution"] == 0.1
 
@@ -140,8 +145,10 @@ def test_write_outputs(street, tmp_path):
     np.testing.assert_allclose(np.asarray(pc.points), out.cloud_points, atol=1e-6)
     np.testing.assert_allclose(np.asarray(pc.colors) * 255.0, out.cloud_colors, atol=0.51)
     assert (tmp_path / "cloud.ply").read_bytes()[:64].find(b"binary_little_endian") > 0
-    top = cv2.imread(str(tmp_path / "cloud_topdown.png"))
-    assert top is not None and top.shape[0] > 10 and top.shape[1] > 10 and top.max() > 0
+    top = cv2.imread(str(tmp_path / "cloud_topdown.png"))[:, :, ::-1]
+    assert min(top.shape[:2]) >= 500
+    # where no point falls the figure is light gray, not black: most of it is light
+    assert np.mean(np.all(top < 40, axis=-1)) < 0.2 and np.mean(top.mean(axis=-1) > 200) > 0.3
 
 
 def test_no_frame_inside_the_trajectory(street, tmp_path):
