@@ -83,6 +83,16 @@ OutOpt = Annotated[
     Optional[Path], typer.Option("--out", "-o", help="Run directory (default: a new one under runs/).")
 ]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or summary table.")]
+ViewerOpt = Annotated[bool, typer.Option("--viewer", help="Show it live in rerun.", rich_help_panel="Viewer")]
+RrdOpt = Annotated[Optional[Path], typer.Option("--save-rrd", help="Write a rerun recording.", rich_help_panel="Viewer")]
+
+
+def _recorder(plugins, viewer: bool, rrd: Path | None, texturing: bool = False):
+    """The viewer plugin's observer for --viewer / --save-rrd (none without either)."""
+    mod = plugins.pm.get_plugin("pfslam.plugins.viewer") if viewer or rrd else None
+    if (viewer or rrd) and mod is None:
+        raise ConfigError("--viewer / --save-rrd need rerun-sdk: pip install 'pfslam[viewer]'")
+    return mod and mod.Recorder(spawn=viewer, rrd=rrd, texturing=texturing)
 
 
 def _version(value: bool) -> None:
@@ -174,8 +184,7 @@ class ProgressBar:
 
     @hookimpl
     def pfslam_run_start(self, info) -> None:
-        from rich.progress import (Progress)
-
+        from rich.progress import Progress
         self.progress = Progress(*progress_columns(), transient=False, expand=True)
         self.progress.start()
         self.task = self.progress.add_task(f"SLAM {info.sequence.name}", total=info.n_scans,
@@ -263,6 +272,7 @@ def cmd_run(
     force: Annotated[bool, typer.Option(
         "--force", help="Replace the run in --out (once the new run is complete).")] = False,
     quiet: QuietOpt = False,
+    viewer: ViewerOpt = False, save_rrd: RrdOpt = None,
 ) -> None:
     """Run particle-filter SLAM: a trajectory, an occupancy map and metrics in a run directory."""
     from pfslam.config import load_config_for
@@ -280,9 +290,9 @@ def cmd_run(
         cfg, source = resumable_config(resume)
     else:
         cfg, source = load_config_for(config, overrides, data, plugins)
-    observers = () if quiet else (ProgressBar(),)
+    rec = _recorder(plugins, viewer, save_rrd)
     result = run(cfg, source=source, plugins=plugins, out_dir=out, resume=resume, force=force,
-                 observers=observers)
+                 observers=(() if quiet else (ProgressBar(),)) + ((rec,) if rec else ()))
     if not quiet:
         _summary(result)
     else:
@@ -298,6 +308,7 @@ def cmd_texture(
         "--trajectory", "-t", help="Reuse the trajectory and map of this finished run directory.")] = None,
     every: Annotated[int, typer.Option("--every", min=1, help="Use every k-th stereo frame.")] = 1,
     quiet: QuietOpt = False,
+    viewer: ViewerOpt = False, save_rrd: RrdOpt = None,
 ) -> None:
     """SLAM + stereo texture: texture map, colored point cloud (.ply) and their metrics."""
     from pfslam import config as cfgmod
@@ -308,6 +319,7 @@ def cmd_texture(
     from pfslam.runner import run
 
     plugins = load_plugins()
+    rec = _recorder(plugins, viewer, save_rrd, texturing=True)  # recording on through the pass
     if trajectory is not None:
         cfg, traj, grid = load_run(trajectory)
         cfg = cfgmod.override(cfg, list(set_ or []), str(trajectory / "config.yaml"))
@@ -320,7 +332,7 @@ def cmd_texture(
         slam_metrics: dict[str, Any] = {}
     else:
         cfg, source = load_config_for(config, list(set_ or []), data, plugins)
-        observers = () if quiet else (ProgressBar(),)
+        observers = (() if quiet else (ProgressBar(),)) + ((rec,) if rec else ())
         res = run(cfg, source=source, plugins=plugins, out_dir=out, observers=observers)
         cfg, traj, grid, seq, run_dir = res.config, res.trajectory, res.grid, res.sequence, res.run_dir
         comps = build_components(cfg, plugins, source, roles=("stereo", "texture"))
@@ -345,7 +357,7 @@ def cmd_texture(
             prog.update(task, completed=i + 1, total=n)
     try:
         tex_metrics = texture(seq, traj, grid, comps["stereo"], comps["texture"], run_dir=run_dir,
-                              slam_metrics=slam_metrics, every=every, progress=progress_cb).metrics
+                              slam_metrics=slam_metrics, every=every, progress=progress_cb, observer=rec).metrics
     finally:
         if prog is not None:
             prog.stop()

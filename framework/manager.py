@@ -33,6 +33,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "pfslam.plugins.mapping",
     "pfslam.plugins.texture",
     "pfslam.plugins.loopclosure",
+    "pfslam.plugins.viewer",  # skipped without rerun-sdk (the [viewer] extra)
 )
 
 

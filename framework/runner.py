@@ -167,7 +167,7 @@ class Run:
                           data=self.data_fingerprint)
             self.filt.restore(self.resume_state["state"])
         self.info = RunInfo(config=self.cfg, run_dir=self.run_dir, sequence=seq,
-                            n_scans=self.filt.n, start_scan=self.filt.k)
+                            n_scans=self.filt.n, start_scan=self.filt.k, filter=self.filt)
         self.plugins.call("pfslam_run_start", info=self.info)
 
     def loop(self) -> None:

@@ -33,6 +33,8 @@ class FrameWork:
     ``finish`` reuses its buffers: it runs for one frame at a time, in frame order.
     """
 
+    observer: Any = None  # texture_pass's observer: shown each frame's world points
+
     def __init__(self, sequence: Sequence, stereo: Any, painter: Any, voxel_size: float,
                  max_cloud_voxels: int | None, cloud_max_range: float | None):
         from pfslam.plugins.texture.cloud import WorldPoints, drive_cloud
@@ -82,6 +84,8 @@ class FrameWork:
         c4 = time.thread_time()
         self.cloud.add(world, cols, keep)
         c5 = time.thread_time()
+        if self.observer is not None:
+            self.observer.texture_frame(int(k), int(self.st.t[k]), pose, world, cols)
         return FrameStats(
             index=int(k), t=int(self.st.t[k]), valid_fraction=float(res.valid_fraction),
             points=int(world.shape[0]),
@@ -95,7 +99,7 @@ def texture_pass(sequence: Sequence, trajectory: Trajectory, geometry: GridGeome
                  cloud_max_range: float | None = None, max_frames: int | None = None,
                  max_cloud_voxels: int | None = 4_000_000, progress: Callable[[int, int], None] | None = None,
                  pipeline: bool = True, match_threads: int | None = None,
-                 opencv_threads: int | None = None) -> TextureOutputs:
+                 opencv_threads: int | None = None, observer: Any = None) -> TextureOutputs:
     """Texture map + coloured cloud of ``sequence``'s stereo frames along ``trajectory``.
 
     Frames outside the trajectory's time span are skipped (counted in ``metrics``), never painted
@@ -103,6 +107,8 @@ def texture_pass(sequence: Sequence, trajectory: Trajectory, geometry: GridGeome
     The cloud keeps at most about ``max_cloud_voxels`` voxels (~100 bytes each): beyond, its voxel
     size doubles (reported as ``metrics["voxel_size"]`` and ``"cloud_coarsened"``). ``pipeline``,
     ``match_threads`` and ``opencv_threads``: see :func:`pfslam.plugins.texture.executor.run_pipelined`.
+    ``observer`` (e.g. the viewer plugin's recorder) gets ``texture_start(sequence, n)`` and then
+    ``texture_frame(k, t, pose, world_points, colors)`` for each frame, in frame order.
     """
     st, rig = sequence.stereo, sequence.calibration.stereo
     if st is None or len(st.t) == 0:
@@ -123,6 +129,9 @@ def texture_pass(sequence: Sequence, trajectory: Trajectory, geometry: GridGeome
     poses = trajectory.interpolate(st.t[idx]) if n else np.zeros((0, 3))
     painter.begin(geometry)
     work = FrameWork(sequence, stereo, painter, voxel_size, max_cloud_voxels, cloud_max_range)
+    if observer is not None:
+        observer.texture_start(sequence, n)
+        work.observer = observer
     cloud = work.cloud
     frames: list[FrameStats] = []
     last_done = time.perf_counter()
@@ -179,15 +188,22 @@ def texture(sequence: Sequence, trajectory: Trajectory, grid: OccupancyGrid, ste
 
     ``options`` are :func:`texture_pass`'s keywords. With ``run_dir`` the texture files are written
     there (:func:`pfslam.results.write_texture_outputs`) and the metrics go into its
-    ``metrics.json`` under ``texture`` (a new file starts from ``slam_metrics``).
+    ``metrics.json`` under ``texture`` (a new file starts from ``slam_metrics``). An ``observer``
+    option gets ``texture_end(outputs, run_dir)`` once the files are written (``run_dir`` None: none).
     """
     outputs = texture_pass(sequence, trajectory, grid.geometry, stereo, painter, **options)
+    observer = options.get("observer")
     if run_dir is None:
+        if observer is not None:
+            observer.texture_end(outputs, None)
         return TextureRun(outputs, dict(outputs.metrics), None)
     run_dir = Path(run_dir)
-    metrics = results.write_texture_outputs(run_dir, outputs, grid, trajectory, truth=sequence.truth)
+    metrics = results.write_texture_outputs(run_dir, outputs, grid, trajectory, truth=sequence.truth,
+                                            reference=sequence.reference)
     path = run_dir / "metrics.json"
     run_metrics = json.loads(path.read_text()) if path.exists() else dict(slam_metrics or {})
     run_metrics["texture"] = metrics
     results.write_json(path, run_metrics)
+    if observer is not None:
+        observer.texture_end(outputs, run_dir)
     return TextureRun(outputs, metrics, run_dir)

@@ -365,6 +365,9 @@ class RunInfo:
     sequence: Sequence
     n_scans: int
     start_scan: int = 0
+    # the run's pfslam.filter.Filter, for observers that show the particles or the map (read it,
+    # never change it: the run's result must not depend on its observers)
+    filter: Any = None
 
 
 @dataclass
