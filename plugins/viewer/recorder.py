@@ -36,6 +36,19 @@ MAX_FRAME_POINTS = 5_000  # one stereo frame's points shown
 EST_RGB, REF_RGB, SCAN_RGB, PARTICLE_RGB = (220, 40, 40), (30, 90, 220), (0, 150, 60), (250, 160, 0)
 
 
+# log-odds -> gray through a table at 1/128 of a unit (at most half a gray level from
+# pfslam.render.occupancy_gray, several times faster than its exp over every cell)
+_LO_RANGE, _LO_STEP = 10.0, 1.0 / 128.0
+_GRAY = np.round(255.0 * (1.0 - 1.0 / (1.0 + np.exp(-np.arange(-_LO_RANGE, _LO_RANGE + _LO_STEP / 2,
+                                                                 _LO_STEP))))).astype(np.uint8)
+
+
+def occupancy_gray(log_odds: np.ndarray) -> np.ndarray:
+    """Free white, occupied black, unknown mid gray (rows as stored)."""
+    i = np.clip((log_odds + _LO_RANGE) * (1.0 / _LO_STEP) + 0.5, 0, _GRAY.shape[0] - 1).astype(np.intp)
+    return _GRAY[i]
+
+
 def _thin(a: np.ndarray, most: int) -> np.ndarray:
     k = int(np.ceil(len(a) / most)) if len(a) > most else 1
     return a[::k]
@@ -47,15 +60,15 @@ class Recorder:
     ``map_every``: scans between two sends of the buffered scans, and at least that many scans
     and ``map_seconds`` of wall time between two map images (the map is the expensive part: a
     dense copy of the grid and an image of it); ``scan_every``: scans between two logged scans
-    and particle sets (every other scan by default: the endpoints are projected again here, which
-    costs as much as the filter's own projection);
+    and particle sets (every 5th by default, 20 Hz for a 100 Hz lidar: the endpoints are projected
+    again here, which costs as much as the filter's own projection);
     ``frame_every``: stereo frames between two camera images. ``texturing``: a texture pass
     follows the run, whose ``texture_end`` closes the recording (else the run's end does).
     """
 
     def __init__(self, *, spawn: bool = False, rrd: str | Path | None = None, map_every: int = 50,
                  map_seconds: float = 1.0,
-                 scan_every: int = 2, frame_every: int = 10, texturing: bool = False,
+                 scan_every: int = 5, frame_every: int = 10, texturing: bool = False,
                  application_id: str = "pfslam"):
         import rerun as rr
 
@@ -125,8 +138,6 @@ class Recorder:
 
     def grid(self, grid: Any, static: bool = False) -> None:
         """The occupancy grid as an image (free white, occupied black, unknown gray)."""
-        from pfslam.render import occupancy_gray
-
         self.raster("world/map", occupancy_gray(grid.log_odds), grid.geometry, north_first=False,
                     static=static)
 

@@ -56,8 +56,8 @@ def test_a_run_recording_reads_back_with_every_entity(recorded):
     d, rrd = recorded
     assert rrd.stat().st_size > 10_000 and not list(d.glob(".*.tmp"))
     r = rows(rrd)
-    # a row every other scan (the default rate) for the per-scan entities; the map a few times
-    logged = len(range(0, SCANS, 2)) + (SCANS % 2 == 0)  # and the last scan
+    # a row every 5th scan (the default rate) and the last for the per-scan entities; the map a few times
+    logged = len(range(0, SCANS, 5)) + ((SCANS - 1) % 5 != 0)
     assert r["/world/scan"] == logged and r["/world/particles"] == logged and r["/world/pose"] == logged
     assert 1 <= r["/world/map"] <= SCANS // 50 + 2 and r["/world/trajectory"] == r["/world/map"]
     assert r["/world/reference"] == -1 and r["/world"] == -1
@@ -83,7 +83,7 @@ def test_viewer_spawns_rerun(monkeypatch, tmp_path):
     pfslam("run", "default", "-q", "--out", str(tmp_path / "run"), "--set", "dataset.params.preset=tiny",
            "--set", "max_scans=20", "--viewer")
     assert spawned == [{"connect": False}]
-    assert rows(tmp_path / "grpc.rrd")["/world/scan"] == 11  # scans 0, 2, ..., 18 and 19
+    assert rows(tmp_path / "grpc.rrd")["/world/scan"] == 5  # scans 0, 5, 10, 15 and 19
     with pytest.raises(ValueError, match="spawn=True or an rrd"):
         Recorder()
 
@@ -127,3 +127,15 @@ def test_plugin_is_absent_without_rerun(monkeypatch, tmp_path):
     monkeypatch.syspath_prepend(str(tmp_path))
     with pytest.raises(ModuleNotFoundError, match="a_module_nobody_installed"):
         load_plugins(builtins=("broken_builtin",), autoload=False)
+
+
+def test_the_map_image_matches_the_map_png_gray():
+    from pfslam.plugins.viewer.recorder import occupancy_gray
+    from pfslam.render import occupancy_gray as exact
+
+    lo = np.random.default_rng(0).normal(0.0, 4.0, (300, 200)).astype(np.float32)
+    lo[:5], lo[5:10], lo[10:15] = 60.0, -60.0, 0.0
+    fast = occupancy_gray(lo)
+    assert fast.dtype == np.uint8 and fast.shape == lo.shape
+    assert np.abs(fast.astype(int) - exact(lo)).max() <= 1
+    assert np.all(fast[:5] == 0) and np.all(fast[5:10] == 255) and np.all(fast[10:15] == 128)
