@@ -39,6 +39,16 @@ QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar o
 MaxMemOpt = Annotated[Optional[str], typer.Option(
     "--max-memory", help="Refuse a grid or table larger than this (8GiB, 512MB, 50%); default "
     "$PFSLAM_MAX_MEMORY or 75% of RAM.", show_default=False)]
+ViewerOpt = Annotated[bool, typer.Option("--viewer", help="Show it live in rerun.", rich_help_panel="Viewer")]
+RrdOpt = Annotated[Optional[Path], typer.Option("--save-rrd", help="Write a rerun recording.", rich_help_panel="Viewer")]
+
+
+def _recorder(plugins, viewer: bool, rrd: Path | None, texturing: bool = False):
+    """The viewer plugin's observer for --viewer / --save-rrd (none without either)."""
+    mod = plugins.pm.get_plugin("pfslam.plugins.viewer") if viewer or rrd else None
+    if (viewer or rrd) and mod is None:
+        raise ConfigError("--viewer / --save-rrd need rerun-sdk: pip install 'pfslam[viewer]'")
+    return mod and mod.Recorder(spawn=viewer, rrd=rrd, texturing=texturing)
 
 
 def _version(value: bool) -> None:
@@ -130,8 +140,7 @@ class ProgressBar:
 
     @hookimpl
     def pfslam_run_start(self, info) -> None:
-        from rich.progress import (Progress)
-
+        from rich.progress import Progress
         self.progress = Progress(*progress_columns(), transient=False, expand=True)
         self.progress.start()
         self.task = self.progress.add_task(f"SLAM {info.sequence.name}", total=info.n_scans,
@@ -220,15 +229,16 @@ def cmd_run(
         "--force", help="Replace the run in --out (once the new run is complete).")] = False,
     quiet: QuietOpt = False,
     max_memory: MaxMemOpt = None,
+    viewer: ViewerOpt = False, save_rrd: RrdOpt = None,
 ) -> None:
     """Run particle-filter SLAM: a trajectory, an occupancy map and metrics in a run directory."""
     from pfslam.guards import memory_limit
 
     with memory_limit(max_memory):
-        _run(config, set_, data, out, resume, checkpoint_every, force, quiet)
+        _run(config, set_, data, out, resume, checkpoint_every, force, quiet, viewer, save_rrd)
 
 
-def _run(config, set_, data, out, resume, checkpoint_every, force, quiet) -> None:
+def _run(config, set_, data, out, resume, checkpoint_every, force, quiet, viewer, save_rrd) -> None:
     from pfslam.config import load_config_for
     from pfslam.manager import load_plugins
     from pfslam.runner import resumable_config, run
@@ -244,9 +254,9 @@ def _run(config, set_, data, out, resume, checkpoint_every, force, quiet) -> Non
         cfg, source = resumable_config(resume)
     else:
         cfg, source = load_config_for(config, overrides, data, plugins)
-    observers = () if quiet else (ProgressBar(),)
+    rec = _recorder(plugins, viewer, save_rrd)
     result = run(cfg, source=source, plugins=plugins, out_dir=out, resume=resume, force=force,
-                 observers=observers)
+                 observers=(() if quiet else (ProgressBar(),)) + ((rec,) if rec else ()))
     if not quiet:
         _summary(result)
     else:
@@ -263,15 +273,16 @@ def cmd_texture(
     every: Annotated[int, typer.Option("--every", min=1, help="Use every k-th stereo frame.")] = 1,
     quiet: QuietOpt = False,
     max_memory: MaxMemOpt = None,
+    viewer: ViewerOpt = False, save_rrd: RrdOpt = None,
 ) -> None:
     """SLAM + stereo texture: texture map, colored point cloud (.ply) and their metrics."""
     from pfslam.guards import memory_limit
 
     with memory_limit(max_memory):
-        _texture(config, set_, data, out, trajectory, every, quiet)
+        _texture(config, set_, data, out, trajectory, every, quiet, viewer, save_rrd)
 
 
-def _texture(config, set_, data, out, trajectory, every, quiet) -> None:
+def _texture(config, set_, data, out, trajectory, every, quiet, viewer, save_rrd) -> None:
     from pfslam import config as cfgmod
     from pfslam.config import load_config_for
     from pfslam.manager import load_plugins
@@ -280,6 +291,7 @@ def _texture(config, set_, data, out, trajectory, every, quiet) -> None:
     from pfslam.runner import run
 
     plugins = load_plugins()
+    rec = _recorder(plugins, viewer, save_rrd, texturing=True)  # recording on through the pass
     if trajectory is not None:
         cfg, traj, grid = load_run(trajectory)
         cfg = cfgmod.override(cfg, list(set_ or []), str(trajectory / "config.yaml"))
@@ -292,7 +304,7 @@ def _texture(config, set_, data, out, trajectory, every, quiet) -> None:
         slam_metrics: dict[str, Any] = {}
     else:
         cfg, source = load_config_for(config, list(set_ or []), data, plugins)
-        observers = () if quiet else (ProgressBar(),)
+        observers = (() if quiet else (ProgressBar(),)) + ((rec,) if rec else ())
         res = run(cfg, source=source, plugins=plugins, out_dir=out, observers=observers)
         cfg, traj, grid, seq, run_dir = res.config, res.trajectory, res.grid, res.sequence, res.run_dir
         comps = build_components(cfg, plugins, source, roles=("stereo", "texture"))
@@ -317,7 +329,7 @@ def _texture(config, set_, data, out, trajectory, every, quiet) -> None:
             prog.update(task, completed=i + 1, total=n)
     try:
         tex_metrics = texture(seq, traj, grid, comps["stereo"], comps["texture"], run_dir=run_dir,
-                              slam_metrics=slam_metrics, every=every, progress=progress_cb).metrics
+                              slam_metrics=slam_metrics, every=every, progress=progress_cb, observer=rec).metrics
     finally:
         if prog is not None:
             prog.stop()
