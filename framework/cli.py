@@ -16,6 +16,7 @@ from typer.core import TyperGroup
 from pfslam import __version__
 from pfslam.errors import ConfigError, PfslamError, RunInterrupted
 from pfslam.hookspecs import hookimpl
+from pfslam.lazycommands import PluginCommands
 
 
 def _passthrough() -> tuple[type[BaseException], ...]:
@@ -92,10 +93,11 @@ def _version(value: bool) -> None:
 
 
 def make_app(plugins=None) -> typer.Typer:
-    """The typer app with the built-in commands and every plugin's ``pfslam_add_commands``."""
+    """The typer app with the built-in commands and every plugin's ``pfslam_add_commands`` (asked
+    for them when first needed: see ``PluginCommands``; ``plugins``: the loaded plugins to ask)."""
     app = typer.Typer(
         name="pfslam",
-        cls=_Boundary,
+        cls=type("PfslamGroup", (PluginCommands, _Boundary), {"_pfslam_plugins": plugins}),
         context_settings=CONTEXT,
         rich_markup_mode="rich",
         no_args_is_help=True,
@@ -124,16 +126,6 @@ def make_app(plugins=None) -> typer.Typer:
     cfg_app.command("show", context_settings=CONTEXT)(cmd_config_show)
     app.add_typer(cfg_app, name="config")
 
-    try:
-        if plugins is None:
-            from pfslam.manager import load_plugins
-
-            plugins = load_plugins()
-        plugins.call("pfslam_add_commands", app=app)
-    except PfslamError:
-        # a broken plugin must not take the whole CLI down (--help, --version, eval still work);
-        # every command that loads the plugins reports the error itself, once
-        pass
     return app
 
 
@@ -559,7 +551,7 @@ def params_yaml(entry) -> str:
 
     lines = [f"# {entry.role} {entry.name!r} (plugin {entry.plugin}): {entry.summary}",
              "name: " + entry.name, "params:"]
-    fields = entry.cls.Params.model_fields
+    fields = entry.params.model_fields
     if not fields:
         lines[-1] = "params: {}"
     for fname, f in fields.items():

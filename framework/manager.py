@@ -9,13 +9,15 @@ import importlib
 import os
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
-from typing import Any, Iterable
+from typing import TYPE_CHECKING, Any, Iterable
 
 import pluggy
 
 from pfslam import hookspecs
 from pfslam.errors import PfslamError, PluginError
-from pfslam.registry import Registry
+
+if TYPE_CHECKING:  # pfslam.registry imports numpy and pydantic: only when components are needed
+    from pfslam.registry import Registry
 
 ENTRY_POINT_GROUP = "pfslam"
 DISABLE_AUTOLOAD_ENV = "PFSLAM_DISABLE_PLUGIN_AUTOLOAD"
@@ -41,8 +43,16 @@ class Plugins:
     """A loaded plugin manager and the component registry its plugins filled."""
 
     pm: pluggy.PluginManager
-    registry: Registry
+    _registry: Registry | None = None  # filled on first use when load_plugins(components=False)
     versions: dict[str, str] = field(default_factory=dict)  # plugin name -> version
+
+    @property
+    def registry(self) -> Registry:
+        """The components the plugins registered (``pfslam_register_components`` runs on first
+        use if ``load_plugins`` was told not to fill it)."""
+        if self._registry is None:
+            self._registry = _fill_registry(self.pm, self.versions)
+        return self._registry
 
     @property
     def hook(self):
@@ -90,12 +100,15 @@ def load_plugins(
     extra: Iterable[object] = (),
     autoload: bool | None = None,
     block: Iterable[str] = (),
+    components: bool = True,
 ) -> Plugins:
     """Build a plugin manager, register plugins and fill a fresh registry.
 
     ``extra`` are plugin objects (modules or instances) registered after the built-ins, as a test
     would. ``autoload=None`` loads the entry-point group unless ``PFSLAM_DISABLE_PLUGIN_AUTOLOAD``
     is set. ``block`` (and ``PFSLAM_BLOCK_PLUGINS``) name plugins not to load.
+    ``components=False`` defers ``pfslam_register_components`` to the first use of ``registry``
+    (the CLI's app needs only ``pfslam_add_commands``, and --help must stay fast).
     """
     from pfslam import __version__
 
@@ -148,6 +161,16 @@ def load_plugins(
         known = ", ".join(sorted(n for n in dir(hookspecs) if n.startswith("pfslam_")))
         raise PluginError(f"{e}; pfslam's hooks are: {known}") from None
 
+    plugins = Plugins(pm=pm, versions=versions)
+    if components:
+        plugins.registry  # noqa: B018  (registration errors surface here, from load_plugins)
+    return plugins
+
+
+def _fill_registry(pm: pluggy.PluginManager, versions: dict[str, str]) -> Registry:
+    """A fresh registry filled by every plugin's ``pfslam_register_components``."""
+    from pfslam.registry import Registry
+
     registry = Registry()
     for impl in pm.hook.pfslam_register_components.get_hookimpls():  # registration order
         registry._set_plugin(impl.plugin_name, versions.get(impl.plugin_name, ""))
@@ -159,7 +182,7 @@ def load_plugins(
             raise PluginError(f"plugin {impl.plugin_name!r} failed in hook pfslam_register_components: "
                               f"{type(e).__name__}: {e}") from e
     registry._set_plugin("<unknown>", "")
-    return Plugins(pm=pm, registry=registry, versions=versions)
+    return registry
 
 
 def _accepts(impl: pluggy.HookImpl, arg: str) -> bool:

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import difflib
+import importlib
 import re
-from dataclasses import dataclass
 from typing import Any, Iterator
 
 import numpy as np
@@ -14,21 +14,70 @@ from pfslam.components import OPTIONAL_MEMBERS, PROTOCOLS, ROLE_NAMES, Component
 from pfslam.errors import ConfigError, PluginError
 
 
-@dataclass(frozen=True)
 class Entry:
-    role: str
-    name: str
-    cls: type
-    plugin: str  # the plugin (module or distribution) that registered it
-    version: str
+    """One registered component. A built-in registers a *lazy* entry (``"module:Class"``): its
+    module, which may import numba, scipy or OpenCV, is imported the first time ``cls`` (or, when
+    no ``params`` model was given, ``params`` / ``summary``) is needed, so that listing the CLI's
+    commands or building one component never imports every plugin's kernels."""
+
+    __slots__ = ("role", "name", "plugin", "version", "_cls", "_target", "_params", "_summary")
+
+    def __init__(self, role: str, name: str, cls: type | str, plugin: str, version: str, *,
+                 params: type | None = None, summary: str | None = None) -> None:
+        self.role, self.name, self.plugin, self.version = role, name, plugin, version
+        self._cls = cls if isinstance(cls, type) else None
+        self._target = None if isinstance(cls, type) else cls
+        self._params, self._summary = params, summary
+
+    def __repr__(self) -> str:
+        what = self._cls.__name__ if self._cls is not None else repr(self._target)
+        return f"Entry({self.role!r}, {self.name!r}, {what}, plugin={self.plugin!r})"
+
+    @property
+    def loaded(self) -> bool:
+        """True once the component's class has been imported."""
+        return self._cls is not None
+
+    @property
+    def cls(self) -> type:
+        """The component class (imported now if the entry is lazy, and checked as ``add`` checks
+        a class: a ``Component`` with this name and, if one was given, this Params model)."""
+        if self._cls is None:
+            self._cls = _load_lazy(self)
+        return self._cls
+
+    @property
+    def params(self) -> type[BaseModel]:
+        """The component's pydantic Params model."""
+        return self._params if self._params is not None else self.cls.Params
 
     @property
     def summary(self) -> str:
+        if self._summary is not None and self._cls is None:
+            return self._summary
         s = getattr(self.cls, "summary", "")
         if s:
             return s
         doc = (self.cls.__doc__ or "").strip()
         return doc.splitlines()[0] if doc else ""
+
+
+def _load_lazy(entry: Entry) -> type:
+    """Import ``module:Class`` of a lazy entry and check it as ``Registry.add`` checks a class."""
+    modname, _, clsname = str(entry._target).partition(":")
+    try:
+        cls = getattr(importlib.import_module(modname), clsname)
+    except (ImportError, AttributeError) as e:
+        raise PluginError(f"plugin {entry.plugin!r}: {entry.role} {entry.name!r} refers to "
+                          f"{entry._target!r}, which does not import: {type(e).__name__}: {e}") from e
+    _check_class(cls, entry.role, entry.plugin)
+    if getattr(cls, "name", None) != entry.name:
+        raise PluginError(f"plugin {entry.plugin!r}: {entry._target!r} is named "
+                          f"{getattr(cls, 'name', None)!r}, but was registered as {entry.name!r}")
+    if entry._params is not None and cls.Params is not entry._params:
+        raise PluginError(f"plugin {entry.plugin!r}: {entry.role} {entry.name!r}: the Params model "
+                          f"registered is not {entry._target}.Params")
+    return cls
 
 
 def _key(part: object) -> str:
@@ -69,6 +118,31 @@ def _check_overrides(cls: type, role: str, plugin: str) -> None:
             )
 
 
+def _check_params(params: Any, role: str, name: str, plugin: str) -> None:
+    if not (isinstance(params, type) and issubclass(params, BaseModel)):
+        raise PluginError(f"plugin {plugin!r}: {role} {name!r} has no pydantic `Params` model")
+    if params.model_config.get("extra") != "forbid":
+        raise PluginError(
+            f"plugin {plugin!r}: {role} {name!r}: Params must set extra='forbid' "
+            "so that typos in a config are errors"
+        )
+
+
+def _check_class(cls: Any, role: str, plugin: str) -> None:
+    """What every registered class must be: a named ``Component`` with a strict Params model."""
+    if not (isinstance(cls, type) and issubclass(cls, Component)):
+        raise PluginError(
+            f"plugin {plugin!r} registers {getattr(cls, '__name__', cls)!r} as a "
+            f"{role}, but it does not subclass pfslam.components.Component (the base that "
+            "supplies every role's optional members)"
+        )
+    _check_overrides(cls, role, plugin)
+    name = getattr(cls, "name", "")
+    if not isinstance(name, str) or not name:
+        raise PluginError(f"plugin {plugin!r}: {cls!r} has no `name` (a non-empty ClassVar[str])")
+    _check_params(getattr(cls, "Params", None), role, name, plugin)
+
+
 class Registry:
     def __init__(self) -> None:
         self._entries: dict[str, dict[str, Entry]] = {role: {} for role in ROLE_NAMES}
@@ -79,41 +153,40 @@ class Registry:
     def _set_plugin(self, plugin: str, version: str) -> None:
         self._current_plugin, self._current_version = plugin, version
 
-    def add(self, role: str, cls: type) -> None:
+    def add(self, role: str, cls: type | str, *, name: str | None = None,
+            params: type | None = None, summary: str | None = None) -> None:
+        """Register ``cls`` (a ``Component`` subclass) under ``role``.
+
+        ``cls`` may also be a lazy reference ``"package.module:ClassName"`` with its ``name``:
+        the module is imported only when the component is built, validated or described. Give
+        ``params`` (its Params model, from a module that imports cheaply) so that validating a
+        config does not import the module either; ``summary`` is the one line ``pfslam plugins``
+        shows until the class is loaded."""
         if role not in self._entries:
             raise PluginError(
                 f"plugin {self._current_plugin!r} registers {getattr(cls, '__name__', cls)!r} "
                 f"under unknown role {role!r}; roles are: {', '.join(self._entries)}"
             )
-        if not (isinstance(cls, type) and issubclass(cls, Component)):
-            raise PluginError(
-                f"plugin {self._current_plugin!r} registers {getattr(cls, '__name__', cls)!r} as a "
-                f"{role}, but it does not subclass pfslam.components.Component (the base that "
-                "supplies every role's optional members)"
-            )
-        _check_overrides(cls, role, self._current_plugin)
-        name = getattr(cls, "name", "")
-        if not isinstance(name, str) or not name:
-            raise PluginError(
-                f"plugin {self._current_plugin!r}: {cls!r} has no `name` (a non-empty ClassVar[str])"
-            )
-        params = getattr(cls, "Params", None)
-        if not (isinstance(params, type) and issubclass(params, BaseModel)):
-            raise PluginError(
-                f"plugin {self._current_plugin!r}: {role} {name!r} has no pydantic `Params` model"
-            )
-        if params.model_config.get("extra") != "forbid":
-            raise PluginError(
-                f"plugin {self._current_plugin!r}: {role} {name!r}: Params must set extra='forbid' "
-                "so that typos in a config are errors"
-            )
+        if isinstance(cls, str):
+            if not re.fullmatch(r"[\w.]+:\w+", cls) or not isinstance(name, str) or not name:
+                raise PluginError(
+                    f"plugin {self._current_plugin!r}: a lazy {role} is registered as "
+                    f"'package.module:ClassName' with its name=; got {cls!r}, name={name!r}"
+                )
+            if params is not None:
+                _check_params(params, role, name, self._current_plugin)
+        else:
+            _check_class(cls, role, self._current_plugin)
+            name = cls.name
+            params = None
         old = self._entries[role].get(name)
         if old is not None:
             raise PluginError(
                 f"duplicate {role} name {name!r}: registered by plugin {old.plugin!r} "
                 f"and again by plugin {self._current_plugin!r}"
             )
-        self._entries[role][name] = Entry(role, name, cls, self._current_plugin, self._current_version)
+        self._entries[role][name] = Entry(role, name, cls, self._current_plugin, self._current_version,
+                                          params=params, summary=summary)
 
     # ------------------------------------------------------------------ queries
 
@@ -146,7 +219,7 @@ class Registry:
         """Validate ``values`` against the component's Params; errors name the key path."""
         entry = self.get(role, name, source=source)
         try:
-            return entry.cls.Params.model_validate(values or {})
+            return entry.params.model_validate(values or {})
         except ValidationError as e:
             raise ConfigError(format_validation_error(e, key or f"{role}.params", source)) from None
 

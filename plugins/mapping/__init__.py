@@ -1,11 +1,26 @@
 """Built-in mapper: ``logodds`` (tiled log-odds occupancy grid that grows with the drive)."""
 
-from pfslam import hookimpl
-from pfslam.plugins.mapping.logodds import LogOddsMapper
+from __future__ import annotations
 
-__all__ = ["LogOddsMapper"]
+from pfslam import hookimpl
+
+# Registration is lazy ("module:Class"): a component's module (and its numba kernels) is imported
+# only when that component is built, validated or described.
+_CLASSES = {
+    "LogOddsMapper": "pfslam.plugins.mapping.logodds",
+}
+__all__ = sorted(_CLASSES)
 
 
 @hookimpl
-def pfslam_register_components(registry):
-    registry.add("mapper", LogOddsMapper)
+def pfslam_register_components(registry) -> None:
+    registry.add("mapper", "pfslam.plugins.mapping.logodds:LogOddsMapper", name="logodds")
+
+
+def __getattr__(name: str):
+    """The component classes, imported on first use (importing this package stays cheap)."""
+    if name in _CLASSES:
+        import importlib
+
+        return getattr(importlib.import_module(_CLASSES[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -3,13 +3,26 @@
 from __future__ import annotations
 
 from pfslam import hookimpl
-from pfslam.plugins.motion.diffdrive import DiffDriveFog
-from pfslam.plugins.motion.odometry import OdometryMotion
 
-__all__ = ["DiffDriveFog", "OdometryMotion"]
+# Registration is lazy ("module:Class"): a component's module (and its numba kernels) is imported
+# only when that component is built, validated or described.
+_CLASSES = {
+    "DiffDriveFog": "pfslam.plugins.motion.diffdrive",
+    "OdometryMotion": "pfslam.plugins.motion.odometry",
+}
+__all__ = sorted(_CLASSES)
 
 
 @hookimpl
 def pfslam_register_components(registry) -> None:
-    registry.add("motion", DiffDriveFog)
-    registry.add("motion", OdometryMotion)
+    registry.add("motion", "pfslam.plugins.motion.diffdrive:DiffDriveFog", name="diffdrive-fog")
+    registry.add("motion", "pfslam.plugins.motion.odometry:OdometryMotion", name="odometry")
+
+
+def __getattr__(name: str):
+    """The component classes, imported on first use (importing this package stays cheap)."""
+    if name in _CLASSES:
+        import importlib
+
+        return getattr(importlib.import_module(_CLASSES[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

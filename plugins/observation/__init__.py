@@ -1,15 +1,31 @@
 """Built-in observation models: ``correlation`` (laser scan-to-map correlation),
 ``likelihood-field`` (sub-cell scan matching on a likelihood field) and ``none``."""
 
-from pfslam import hookimpl
-from pfslam.plugins.observation.correlation import CorrelationObservation, NoObservation
-from pfslam.plugins.observation.field import LikelihoodFieldObservation
+from __future__ import annotations
 
-__all__ = ["CorrelationObservation", "LikelihoodFieldObservation", "NoObservation"]
+from pfslam import hookimpl
+
+# Registration is lazy ("module:Class"): a component's module (and its numba kernels) is imported
+# only when that component is built, validated or described.
+_CLASSES = {
+    "CorrelationObservation": "pfslam.plugins.observation.correlation",
+    "LikelihoodFieldObservation": "pfslam.plugins.observation.field",
+    "NoObservation": "pfslam.plugins.observation.correlation",
+}
+__all__ = sorted(_CLASSES)
 
 
 @hookimpl
-def pfslam_register_components(registry):
-    registry.add("observation", CorrelationObservation)
-    registry.add("observation", LikelihoodFieldObservation)
-    registry.add("observation", NoObservation)
+def pfslam_register_components(registry) -> None:
+    registry.add("observation", "pfslam.plugins.observation.correlation:CorrelationObservation", name="correlation")
+    registry.add("observation", "pfslam.plugins.observation.field:LikelihoodFieldObservation", name="likelihood-field")
+    registry.add("observation", "pfslam.plugins.observation.correlation:NoObservation", name="none")
+
+
+def __getattr__(name: str):
+    """The component classes, imported on first use (importing this package stays cheap)."""
+    if name in _CLASSES:
+        import importlib
+
+        return getattr(importlib.import_module(_CLASSES[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

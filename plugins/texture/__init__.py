@@ -3,13 +3,26 @@
 from __future__ import annotations
 
 from pfslam import hookimpl
-from pfslam.plugins.texture.painter import GroundPainter
-from pfslam.plugins.texture.sgbm import SgbmStereo
 
-__all__ = ["GroundPainter", "SgbmStereo"]
+# Registration is lazy ("module:Class"): a component's module (and its numba kernels) is imported
+# only when that component is built, validated or described.
+_CLASSES = {
+    "GroundPainter": "pfslam.plugins.texture.painter",
+    "SgbmStereo": "pfslam.plugins.texture.sgbm",
+}
+__all__ = sorted(_CLASSES)
 
 
 @hookimpl
 def pfslam_register_components(registry) -> None:
-    registry.add("stereo", SgbmStereo)
-    registry.add("texture", GroundPainter)
+    registry.add("stereo", "pfslam.plugins.texture.sgbm:SgbmStereo", name="sgbm")
+    registry.add("texture", "pfslam.plugins.texture.painter:GroundPainter", name="ground-painter")
+
+
+def __getattr__(name: str):
+    """The component classes, imported on first use (importing this package stays cheap)."""
+    if name in _CLASSES:
+        import importlib
+
+        return getattr(importlib.import_module(_CLASSES[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -70,9 +70,6 @@ from pathlib import Path
 from typing import Any
 
 from pfslam import hookimpl
-from pfslam.errors import DataError
-from pfslam.plugins.datasets.carmen.dataset import CarmenDataset
-from pfslam.plugins.datasets.carmen.parse import open_text
 
 _SNIFF = {"FLASER", "RLASER", "ROBOTLASER1", "ODOM", "PARAM"}
 _SUFFIXES = (".log", ".log.gz", ".clf", ".clf.gz", ".gfs", ".gfs.gz")
@@ -80,6 +77,9 @@ _SUFFIXES = (".log", ".log.gz", ".clf", ".clf.gz", ".gfs", ".gfs.gz")
 
 def sniff_carmen(path: Path, max_lines: int = 200) -> bool:
     """True if the first non-comment lines of ``path`` are CARMEN messages."""
+    from pfslam.errors import DataError
+    from pfslam.plugins.datasets.carmen.parse import open_text
+
     try:
         f = open_text(path)
     except DataError:
@@ -100,7 +100,7 @@ def sniff_carmen(path: Path, max_lines: int = 200) -> bool:
 
 @hookimpl
 def pfslam_register_components(registry) -> None:
-    registry.add("dataset", CarmenDataset)
+    registry.add("dataset", "pfslam.plugins.datasets.carmen.dataset:CarmenDataset", name="carmen")
 
 
 @hookimpl
@@ -112,3 +112,12 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
         return None
     # the shipped config's sensor settings (2D lidar: no height band; indoor cells)
     return {"name": "carmen", "params": {"path": str(path)}, "config": "carmen-intel"}
+
+
+def __getattr__(name: str):
+    """``CarmenDataset``, imported on first use (importing this package stays cheap)."""
+    if name == "CarmenDataset":
+        from pfslam.plugins.datasets.carmen.dataset import CarmenDataset
+
+        return CarmenDataset
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

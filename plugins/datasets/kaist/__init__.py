@@ -42,12 +42,11 @@ from pathlib import Path
 from typing import Any
 
 from pfslam import hookimpl
-from pfslam.plugins.datasets.kaist.dataset import KaistDataset
 
 
 @hookimpl
 def pfslam_register_components(registry) -> None:
-    registry.add("dataset", KaistDataset)
+    registry.add("dataset", "pfslam.plugins.datasets.kaist.dataset:KaistDataset", name="kaist")
 
 
 @hookimpl
@@ -56,3 +55,12 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
     if (p / "sensor_data").is_dir() and (p / "param").is_dir():
         return {"name": "kaist", "params": {"path": str(p)}}
     return None
+
+
+def __getattr__(name: str):
+    """``KaistDataset``, imported on first use (importing this package stays cheap)."""
+    if name == "KaistDataset":
+        from pfslam.plugins.datasets.kaist.dataset import KaistDataset
+
+        return KaistDataset
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

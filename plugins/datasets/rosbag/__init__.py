@@ -16,9 +16,7 @@ from pfslam import hookimpl
 
 @hookimpl
 def pfslam_register_components(registry) -> None:
-    from pfslam.plugins.datasets.rosbag.dataset import RosbagDataset
-
-    registry.add("dataset", RosbagDataset)
+    registry.add("dataset", "pfslam.plugins.datasets.rosbag.dataset:RosbagDataset", name="rosbag")
 
 
 @hookimpl

@@ -42,12 +42,11 @@ from pathlib import Path
 from typing import Any
 
 from pfslam import hookimpl
-from pfslam.plugins.datasets.sim.dataset import SimDataset
 
 
 @hookimpl
 def pfslam_register_components(registry) -> None:
-    registry.add("dataset", SimDataset)
+    registry.add("dataset", "pfslam.plugins.datasets.sim.dataset:SimDataset", name="sim")
 
 
 @hookimpl
@@ -60,6 +59,17 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
 
 @hookimpl
 def pfslam_add_commands(app) -> None:
-    from pfslam.plugins.datasets.sim.cli import add_simulate
+    # the command's module imports the simulator: load it only when `pfslam simulate` runs
+    from pfslam.lazycommands import add_lazy_command
 
-    add_simulate(app)
+    add_lazy_command(app, "simulate", "pfslam.plugins.datasets.sim.cli:add_simulate",
+                     help="Simulate a drive and write it in the KAIST / ECE276A layout with its ground truth.")
+
+
+def __getattr__(name: str):
+    """``SimDataset``, imported on first use (importing this package stays cheap)."""
+    if name == "SimDataset":
+        from pfslam.plugins.datasets.sim.dataset import SimDataset
+
+        return SimDataset
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

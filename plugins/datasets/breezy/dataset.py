@@ -42,7 +42,6 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field
 
-from pfslam import hookimpl
 from pfslam.components import Component, Params as BaseParams
 from pfslam.errors import DataError
 from pfslam.plugins.datasets.carmen.parse import BadLines, open_text
@@ -174,19 +173,3 @@ def sniff_breezy(path: Path, n_tokens: int = FIRST_RANGE_TOKEN + 682 + 1) -> boo
     except (OSError, EOFError, UnicodeDecodeError):
         return False
     return False
-
-
-@hookimpl
-def pfslam_register_components(registry) -> None:
-    registry.add("dataset", BreezyDataset)
-
-
-@hookimpl
-def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
-    path = Path(path)
-    if not path.is_file() or not path.name.lower().endswith(".dat"):
-        return None
-    if not sniff_breezy(path):
-        return None
-    # the shipped config's sensor settings (2D lidar: no height band; indoor cells)
-    return {"name": "breezy", "params": {"path": str(path)}, "config": "breezy-mines"}
