@@ -5,6 +5,7 @@
     python tools/bench.py --config sim-degraded --set dataset.params.preset=tiny
     python tools/bench.py --end-to-end default --end-to-end sim-degraded --e2e-set dataset.params.preset=tiny
     python tools/bench.py --no-sweep --end-to-end "carmen-intel particles=30" --end-to-end kaist-length
+    python tools/bench.py --no-sweep --no-startup --drive-km 0 --all-configs --json e2e.json
 
 N sweep. ``pfslam.filter.Filter`` runs on a config's data (default: ``configs/default.yaml`` on
 the simulator's ``tiny`` preset, KAIST-like: 286 beams at 100 Hz, a weight update on every scan),
@@ -44,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from benchlib.city import map_memory, startup
-from benchlib.endtoend import end_to_end, parse_row
+from benchlib.endtoend import ALL_CONFIGS, end_to_end, parse_row
 from benchlib.filterbench import STAGES, fit, load_case, time_filter
 from benchlib.reference import reference_comparison
 
@@ -72,6 +73,9 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--end-to-end", metavar="'CONFIG [KEY=VALUE ...]'", action="append", default=[],
                     help="also run CONFIG (with these overrides) through pfslam.runner.run (no "
                          "outputs); repeatable, one table row each")
+    ap.add_argument("--all-configs", action="store_true",
+                    help="an --end-to-end row for every shipped config (the set in "
+                         "benchlib/endtoend.py ALL_CONFIGS; docs/benchmarks.md)")
     ap.add_argument("--e2e-set", action="append", default=[], metavar="KEY=VALUE",
                     help="override for every --end-to-end config, repeatable")
     return ap.parse_args(argv)
@@ -142,7 +146,7 @@ def print_reference(ref: dict[str, Any]) -> None:
 def print_end_to_end(rows: list[dict[str, Any]]) -> None:
     print("\nend to end (pfslam.runner.run, one process per config; ms per scan by stage):")
     print(f"{'config':<24} {'scans':>6} {'N':>5} " + " ".join(f"{s[:7]:>7}" for s in STAGES)
-          + f" {'scans/s':>8} {'load s':>7} {'loop s':>7} {'lc s':>6} {'RSS MB':>7}")
+          + f" {'scans/s':>8} {'load s':>7} {'loop s':>7} {'lc s':>6} {'cpu s':>7} {'RSS MB':>7}")
     for r in rows:
         name = r["config"] + (" *" if r.get("overrides") else "")
         if "error" in r:
@@ -154,7 +158,7 @@ def print_end_to_end(rows: list[dict[str, Any]]) -> None:
               + " ".join(f"{ms[s]:7.3f}" for s in STAGES)
               + f" {t['scans_per_s']:8.0f} {t['load_s']:7.2f} {t['loop_s']:7.2f}"
               + (f" {t['loop_closure_s']:6.2f}" if "loop_closure_s" in t else f" {'-':>6}")
-              + f" {r['peak_rss_MB']:7.0f}")
+              + f" {r.get('cpu_s', float('nan')):7.1f} {r['peak_rss_MB']:7.0f}")
     for r in rows:
         if r.get("overrides"):
             print(f"(* {r['config']}: {' '.join(r['overrides'])})")
@@ -196,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             mem = map_memory(lambda: reg.build("mapper", mapper_spec, np.random.default_rng(0)),
                              drive_km)
     rows = []
-    for text in args.end_to_end:
+    for text in (list(ALL_CONFIGS) if args.all_configs else []) + args.end_to_end:
         config, row_sets = parse_row(text)
         rows.append(end_to_end(config, row_sets + args.e2e_set, args.threads))
 

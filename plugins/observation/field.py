@@ -117,6 +117,13 @@ class LikelihoodFieldObservation(Component):
         refresh_every: int = Field(
             10, ge=1, description="recompute the field after this many updates",
         )
+        incremental_field: bool = Field(
+            True,
+            description="at a refresh, recompute the field only in the tiles within 3 sigma of a "
+                        "cell whose occupancy changed or near the crop's moved edges (the same "
+                        "field as a whole recomputation, much faster with refresh_every: 1; for "
+                        "sigma up to two cells, a wider field is recomputed whole)",
+        )
         margin: float = Field(
             10.0, ge=0.0, description="extra metres of field computed around what the scans need",
         )

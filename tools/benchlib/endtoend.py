@@ -40,20 +40,38 @@ def measure(config: str, overrides: list[str]) -> dict[str, Any]:
     from pfslam.config import load_config
     from pfslam.runner import run
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cfg, source = load_config(config, overrides)
     result = run(cfg, source=source, write=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     m = result.metrics
     out = {"config": config, "overrides": overrides, "source": source, "dataset": m["dataset"],
            "scans": m["scans"], "particles": m["particles"], "observation": cfg.observation.name,
-           "loop_closure": cfg.loop_closure.name, "wall_s": wall, "timing": m["timing"],
+           "loop_closure": cfg.loop_closure.name, "wall_s": wall, "cpu_s": cpu,
+           "load_average": os.getloadavg()[0], "timing": m["timing"],
            "weight_updates": m["weight_updates"], "resamples": m["resamples"],
            "peak_rss_MB": peak_rss_mb()}
     acc = m.get("accuracy", {}).get("ate", {})
     if "rmse" in acc:
         out["ate_rmse_m"] = acc["rmse"]
     return out
+
+
+# ``bench.py --all-configs``: one row per shipped config (the long simulator drives capped at
+# 2,000 scans so that the set runs in minutes; CARMEN's Intel log also at 30 particles, the
+# particle count GMapping is compared at). ``rosbag`` is not in it: it needs a bag of your own
+# (``pfslam convert`` writes one from any data set).
+ALL_CONFIGS: tuple[str, ...] = (
+    "default max_scans=2000",
+    "sim-degraded max_scans=2000",
+    "dead-reckoning max_scans=2000",
+    "kaist-length max_scans=2000",
+    "carmen-intel",
+    "carmen-intel particles=30",
+    "carmen-aces",
+    "carmen-fr079",
+    "breezy-mines",
+)
 
 
 def parse_row(text: str) -> tuple[str, list[str]]:
