@@ -20,7 +20,8 @@ part of a wall then does not pull the pose back toward the wall's mapped end, at
 
 Field cache. The field is computed on a crop of the bitmap that covers every particle's scan with
 a margin, and recomputed every ``refresh_every`` updates (the map changes little in a few scans)
-or when a particle's scan would leave the crop.
+or when a particle's scan would leave the crop. A recomputation redoes only the tiles near cells
+whose occupancy changed and near the crop's moved edges (``incremental_field``): the same field.
 
 The matching itself is :class:`.scanmatch.FieldMatcher` (shared with the ``pose-graph`` loop
 closure); this model adds each particle's score, over ``temperature``, to its log-weight.

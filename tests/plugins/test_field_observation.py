@@ -329,10 +329,16 @@ def test_the_field_is_recomputed_every_refresh_every_updates_at_the_map_edge(mon
     calls = []
     real = field_mod.cv2.distanceTransform
     monkeypatch.setattr(field_mod.cv2, "distanceTransform", lambda *a: calls.append(1) or real(*a))
-    obs = make(refresh_every=10)
+    obs = make(refresh_every=10, incremental_field=False)  # one whole transform per refresh
     for _ in range(25):
         obs.update(true[None].copy(), np.zeros(1), sc, view)
     assert len(calls) == 3
+    # refreshed incrementally, an unchanged map needs no transform after the first
+    calls.clear()
+    obs = make(refresh_every=10)
+    for _ in range(25):
+        obs.update(true[None].copy(), np.zeros(1), sc, view)
+    assert len(calls) == 1
 
 
 def _wall_beyond_its_mapped_end():
