@@ -26,8 +26,6 @@ import typer  # noqa: E402
 
 from pfslam.hookspecs import hookimpl  # noqa: E402
 
-from pfslam.plugins.viewer.recorder import Recorder  # noqa: E402
-
 
 def cmd_view(
     run_dir: Annotated[Path, typer.Argument(help="A finished run directory.")],
@@ -40,6 +38,7 @@ def cmd_view(
 
     The trajectory, reference, map and scans, and the texture, cloud and mesh when the directory
     holds them."""
+    from pfslam.plugins.viewer.recorder import Recorder
     from pfslam.plugins.viewer.replay import replay
 
     rec = Recorder(spawn=save_rrd is None, rrd=save_rrd)
@@ -53,6 +52,15 @@ def cmd_view(
 @hookimpl
 def pfslam_add_commands(app: typer.Typer) -> None:
     app.command("view", context_settings={"help_option_names": ["-h", "--help"]})(cmd_view)
+
+
+def __getattr__(name: str):
+    """``Recorder``, imported on first use (listing the CLI's commands stays cheap)."""
+    if name == "Recorder":
+        from pfslam.plugins.viewer.recorder import Recorder
+
+        return Recorder
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["Recorder", "cmd_view", "pfslam_add_commands"]

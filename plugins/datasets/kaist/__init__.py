@@ -43,12 +43,11 @@ from typing import Any
 
 from pfslam import hookimpl
 from pfslam.errors import DataError
-from pfslam.plugins.datasets.kaist.dataset import KaistDataset
 
 
 @hookimpl
 def pfslam_register_components(registry) -> None:
-    registry.add("dataset", KaistDataset)
+    registry.add("dataset", "pfslam.plugins.datasets.kaist.dataset:KaistDataset", name="kaist")
 
 
 #: what a KAIST layout needs (stereo_images/ is optional)
@@ -68,3 +67,12 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
         raise DataError(p, f"a KAIST layout without {', '.join(missing)} (it needs "
                         f"sensor_data/{{{','.join(SENSOR_FILES)}}} and param/)")
     return None
+
+
+def __getattr__(name: str):
+    """``KaistDataset``, imported on first use (importing this package stays cheap)."""
+    if name == "KaistDataset":
+        from pfslam.plugins.datasets.kaist.dataset import KaistDataset
+
+        return KaistDataset
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
