@@ -313,7 +313,7 @@ def cmd_texture(
         cfg = cfgmod.override(cfg, list(set_ or []), str(trajectory / "config.yaml"))
         source = str(trajectory / "config.yaml")
         cfg = cfgmod.resolve(cfg, plugins.registry, source)
-        comps = build_components(cfg, plugins, source, roles=("dataset", "stereo", "texture"))
+        comps = build_components(cfg, plugins, source, roles=("dataset", "stereo", "texture", "surface"))
         seq = comps["dataset"].load()
         run_dir = Path(out) if out is not None else trajectory
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -323,7 +323,7 @@ def cmd_texture(
         observers = () if quiet else (ProgressBar(),)
         res = run(cfg, source=source, plugins=plugins, out_dir=out, observers=observers)
         cfg, traj, grid, seq, run_dir = res.config, res.trajectory, res.grid, res.sequence, res.run_dir
-        comps = build_components(cfg, plugins, source, roles=("stereo", "texture"))
+        comps = build_components(cfg, plugins, source, roles=("stereo", "texture", "surface"))
         slam_metrics = res.metrics
     if seq.stereo is None or len(seq.stereo.t) == 0:
         raise PfslamError(f"{seq.name}: the data set has no stereo images to texture")
@@ -345,7 +345,8 @@ def cmd_texture(
             prog.update(task, completed=i + 1, total=n)
     try:
         tex_metrics = texture(seq, traj, grid, comps["stereo"], comps["texture"], run_dir=run_dir,
-                              slam_metrics=slam_metrics, every=every, progress=progress_cb).metrics
+                              slam_metrics=slam_metrics, every=every, progress=progress_cb,
+                              surface=comps["surface"]).metrics
     finally:
         if prog is not None:
             prog.stop()
@@ -359,7 +360,13 @@ def cmd_texture(
     labels = {"frames": "stereo frames", "points": "stereo points", "voxel_size": "cloud voxel (m)",
               "painted_cells": "painted cells", "color_mae": "colour error vs truth (MAE, 0-255)",
               "painted_fraction": "ground painted (fraction)", "match_threads": "matching threads",
-              "sgbm_s": "stereo matching (s, summed over frames)", "total_s": "wall time (s)"}
+              "sgbm_s": "stereo matching (s, summed over frames)", "total_s": "wall time (s)",
+              "sky_points_fraction": "sky-coloured cloud points (fraction)",
+              "mesh_triangles": "mesh triangles",
+              "mesh_accuracy_median": "mesh accuracy vs truth (median, m)",
+              "mesh_accuracy_p90": "mesh accuracy vs truth (90th pct, m)",
+              "mesh_completeness": "mesh completeness vs truth (fraction)",
+              "mesh_color_mae": "mesh ground colour error (MAE, 0-255)"}
     for k, label in labels.items():
         if k in tex_metrics and tex_metrics[k] is not None:
             v = tex_metrics[k]

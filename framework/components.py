@@ -352,6 +352,42 @@ class TexturePainter(Protocol):
         ...
 
 
+# --------------------------------------------------------------------------- surface
+
+
+@dataclass
+class SurfaceMesh:
+    """A coloured triangle mesh in the world frame (what a surface component makes)."""
+
+    vertices: np.ndarray  # (V, 3) float64
+    triangles: np.ndarray  # (T, 3) int32 vertex indices
+    colors: np.ndarray  # (V, 3) uint8 RGB
+    stats: dict[str, Any] | None = None  # JSON-able numbers for texture.json
+
+
+@runtime_checkable
+class SurfaceBuilder(Protocol):
+    """Builds a surface mesh from the texture pass's stereo frames."""
+
+    name: ClassVar[str]
+
+    def begin(self) -> None:
+        """Start an empty surface (the pass calls it before its first frame)."""
+        ...
+
+    def add_frame(self, points_world: np.ndarray, colors: np.ndarray, world_from_camera: np.ndarray,
+                  intrinsics: tuple[float, float, float, float], size: tuple[int, int]) -> None:
+        """Fuse one frame's ``(P, 3)`` world points and uint8 RGB colours, measured by a pinhole
+        camera (``(fx, fy, cx, cy)`` px, ``size = (width, height)``) at the 4x4
+        ``world_from_camera`` (camera x right, y down, z forward). The arrays are valid during the
+        call only."""
+        ...
+
+    def result(self) -> SurfaceMesh | None:
+        """The mesh of the frames fused (``None``: this component makes none)."""
+        ...
+
+
 # --------------------------------------------------------------------------- loop closure
 
 
@@ -405,6 +441,7 @@ ROLES: tuple[Role, ...] = (
     Role("stereo", StereoMatcher, "sgbm"),
     Role("texture", TexturePainter, "ground-painter"),
     Role("loop_closure", LoopCloser, "none", ("closes",)),
+    Role("surface", SurfaceBuilder, "tsdf"),
 )
 
 ROLE_NAMES: tuple[str, ...] = tuple(r.name for r in ROLES)

@@ -419,3 +419,151 @@ def texture_metrics(texture: np.ndarray, count: np.ndarray, geometry: GridGeomet
         "painted_fraction": float(np.count_nonzero(painted & drv)) / n_drv if n_drv else None,
         "drivable_cells": n_drv,
     }
+
+
+# --------------------------------------------------------------------------- 3D surface
+
+#: the simulator's sky colours (RGB 0..255): a gradient from the horizon to the zenith
+SKY_HORIZON = np.array([199.0, 214.0, 235.0])
+SKY_ZENITH = np.array([107.0, 153.0, 217.0])
+
+
+def sky_fraction(colors: np.ndarray, tolerance: float = 20.0) -> float | None:
+    """Share of ``(M, 3)`` uint8 RGB colours within ``tolerance`` (0..255) of the simulator's sky
+    gradient (the segment from :data:`SKY_HORIZON` to :data:`SKY_ZENITH`): stereo points matched
+    in the sky, which belong to no surface. ``None`` for no colours."""
+    c = np.asarray(colors, dtype=np.float64).reshape(-1, 3)
+    if c.shape[0] == 0:
+        return None
+    seg = SKY_ZENITH - SKY_HORIZON
+    s = np.clip((c - SKY_HORIZON) @ seg / float(seg @ seg), 0.0, 1.0)
+    d = np.linalg.norm(c - (SKY_HORIZON + s[:, None] * seg), axis=1)
+    return float(np.count_nonzero(d <= tolerance)) / c.shape[0]
+
+
+def _raycasting_scene(vertices: np.ndarray, triangles: np.ndarray):
+    from pfslam.o3d import open3d
+
+    o3d = open3d()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)))
+    return scene, o3d
+
+
+def _distances(scene, o3d, points: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
+    out = np.empty(points.shape[0], np.float32)
+    for a in range(0, points.shape[0], chunk):
+        q = o3d.core.Tensor(np.ascontiguousarray(points[a:a + chunk], dtype=np.float32))
+        out[a:a + chunk] = scene.compute_distance(q).numpy()
+    return out
+
+
+def true_surface_samples(truth: Any, centres: np.ndarray, radius: float, spacing: float) -> np.ndarray:
+    """Points on the true facades and ground within ``radius`` (xy) of a camera centre: the ground
+    (the plane z = 0, outside the footprints of the boxes standing on it) on a ``spacing`` grid,
+    the scored walls at one point per ``spacing^2`` (stratified, fixed seed)."""
+    lo, hi = centres[:, :2].min(axis=0) - radius, centres[:, :2].max(axis=0) + radius
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0], spacing) + spacing / 2,
+                         np.arange(lo[1], hi[1], spacing) + spacing / 2)
+    ground = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+    fp = truth.footprints
+    covered = np.zeros(ground.shape[0], bool)
+    for xa, ya, xb, yb in fp[(fp[:, 2] >= lo[0]) & (fp[:, 0] <= hi[0]) & (fp[:, 3] >= lo[1]) & (fp[:, 1] <= hi[1])]:
+        covered |= (ground[:, 0] > xa) & (ground[:, 0] < xb) & (ground[:, 1] > ya) & (ground[:, 1] < yb)
+    ground = ground[~covered]
+    v = np.asarray(truth.vertices, np.float64)
+    tri = np.asarray(truth.triangles, np.int64)[truth.scored & ~truth.ground]
+    a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
+    cen = (a + b + c) / 3.0
+    near = (cen[:, 0] >= lo[0] - 50) & (cen[:, 0] <= hi[0] + 50) & (cen[:, 1] >= lo[1] - 50) & (cen[:, 1] <= hi[1] + 50)
+    a, b, c = a[near], b[near], c[near]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    n = np.maximum(np.rint(area / spacing ** 2).astype(np.int64), 0)
+    rng = np.random.default_rng(0)
+    idx = np.repeat(np.arange(a.shape[0]), n)
+    r1, r2 = rng.random(idx.shape[0]), rng.random(idx.shape[0])
+    flip = r1 + r2 > 1.0
+    r1[flip], r2[flip] = 1.0 - r1[flip], 1.0 - r2[flip]
+    walls = a[idx] + r1[:, None] * (b[idx] - a[idx]) + r2[:, None] * (c[idx] - a[idx])
+    pts = np.concatenate([ground, walls])
+    d2 = np.full(pts.shape[0], np.inf)
+    for cc in centres[:, :2]:
+        d2 = np.minimum(d2, np.sum((pts[:, :2] - cc) ** 2, axis=1))
+    return pts[d2 <= radius * radius]
+
+
+def seen_by_cameras(points: np.ndarray, cams: np.ndarray, intrinsics: tuple[float, float, float, float],
+                    size: tuple[int, int], scene, o3d, radius: float) -> np.ndarray:
+    """Which ``points`` some camera ``cams`` (F, 12: rotation row-major + centre) sees: within
+    ``radius``, inside its image and not hidden behind a true surface (``scene``)."""
+    fx, fy, cx, cy = intrinsics
+    w, h = size
+    seen = np.zeros(points.shape[0], bool)
+    for cam in cams:
+        R, c = cam[:9].reshape(3, 3), cam[9:]
+        rel = points - c
+        dist = np.linalg.norm(rel, axis=1)
+        q = rel @ R  # camera coordinates (R^T p for each row)
+        ok = ~seen & (dist <= radius) & (q[:, 2] > 0.1)
+        u = fx * q[:, 0] / np.where(ok, q[:, 2], 1.0) + cx
+        v = fy * q[:, 1] / np.where(ok, q[:, 2], 1.0) + cy
+        ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        i = np.flatnonzero(ok)
+        if i.size == 0:
+            continue
+        rays = np.empty((i.size, 6), np.float32)
+        rays[:, :3] = c
+        rays[:, 3:] = rel[i] / dist[i, None]
+        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        seen[i[t >= dist[i] - 0.05]] = True
+    return seen
+
+
+def surface_metrics(mesh: Any, truth: Any, cams: np.ndarray, intrinsics: tuple[float, float, float, float],
+                    size: tuple[int, int], *, cloud: np.ndarray | None = None,
+                    texture_truth: GroundTruth | None = None, radius: float = 20.0,
+                    tolerance: float = 0.2, spacing: float = 0.4) -> dict[str, Any]:
+    """Scores of a surface ``mesh`` (:class:`pfslam.components.SurfaceMesh`) against the true world
+    ``truth`` (:class:`pfslam.plugins.surface.truth.TrueSurface`).
+
+    * ``mesh_accuracy_median`` / ``_p90``: distance (m) from the mesh vertices to the true surfaces;
+    * ``mesh_completeness``: share of the true facade and ground points (``spacing`` apart) that a
+      camera of ``cams`` saw within ``radius`` m and that lie within ``tolerance`` m of the mesh;
+    * ``mesh_color_mae``: mean absolute RGB error (0..255) of the vertices on the ground (within
+      5 cm of z = 0) against the true ground texture;
+    * ``cloud_accuracy_median`` and ``cloud_floating_fraction`` (share of the cloud points more
+      than 0.5 m from every true surface), when ``cloud`` is given.
+    """
+    out: dict[str, Any] = {}
+    tscene, o3d = _raycasting_scene(truth.vertices, truth.triangles)
+    v = np.asarray(mesh.vertices, np.float64)
+    if cloud is not None and len(cloud):
+        dc = _distances(tscene, o3d, np.asarray(cloud))
+        out["cloud_accuracy_median"] = float(np.median(dc))
+        out["cloud_floating_fraction"] = float(np.mean(dc > 0.5))
+    if v.shape[0] == 0 or len(mesh.triangles) == 0:
+        out.update(mesh_accuracy_median=None, mesh_accuracy_p90=None, mesh_completeness=0.0)
+        return out
+    d = _distances(tscene, o3d, v)
+    out["mesh_accuracy_median"] = float(np.median(d))
+    out["mesh_accuracy_p90"] = float(np.percentile(d, 90))
+    samples = true_surface_samples(truth, cams[:, 9:], radius, spacing)
+    seen = seen_by_cameras(samples, cams, intrinsics, size, tscene, o3d, radius)
+    mscene, _ = _raycasting_scene(v, mesh.triangles)
+    ds = _distances(mscene, o3d, samples[seen])
+    out["mesh_completeness"] = float(np.mean(ds <= tolerance)) if ds.size else None
+    out["completeness_samples"] = int(ds.size)
+    g = np.flatnonzero(np.abs(v[:, 2]) <= 0.05)
+    if texture_truth is not None and texture_truth.texture is not None and g.size:
+        geo = texture_truth.texture_geometry
+        col = np.floor((v[g, 0] - geo.x0) / geo.resolution).astype(np.int64)
+        row = np.floor((v[g, 1] - geo.y0) / geo.resolution).astype(np.int64)
+        ok = (row >= 0) & (row < geo.shape[0]) & (col >= 0) & (col < geo.shape[1])
+        if texture_truth.drivable is not None:
+            ok[ok] &= np.asarray(texture_truth.drivable)[row[ok], col[ok]]
+        if np.any(ok):
+            tt = np.asarray(texture_truth.texture)[:, row[ok], col[ok]].T.astype(np.int16)
+            out["mesh_color_mae"] = float(np.abs(mesh.colors[g[ok]].astype(np.int16) - tt).mean())
+            out["mesh_color_vertices"] = int(np.count_nonzero(ok))
+    return out

@@ -32,6 +32,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "pfslam.plugins.resampling",
     "pfslam.plugins.mapping",
     "pfslam.plugins.texture",
+    "pfslam.plugins.surface",
     "pfslam.plugins.loopclosure",
 )
 

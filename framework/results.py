@@ -496,7 +496,8 @@ def cloud_topdown(points: np.ndarray, colors: np.ndarray, resolution: float,
     return np.ascontiguousarray(img.reshape(shape[0], shape[1], 3)[::-1]), geo
 
 
-def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray) -> None:
+def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray,
+                normals: np.ndarray | None = None) -> None:
     """Binary PLY (or any Open3D format by extension) written atomically (temp name + rename)."""
     from pfslam.o3d import open3d
 
@@ -514,9 +515,34 @@ def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray) -> Non
     pc = o3d.geometry.PointCloud()
     pc.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64))
     pc.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64) / 255.0)
+    if normals is not None and len(normals) == len(points):
+        pc.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
     with atomic_path(path, suffix=path.suffix) as tmp:  # Open3D picks the format by suffix
         if not o3d.io.write_point_cloud(str(tmp), pc, write_ascii=False, compressed=False):
             raise OSError(f"{path}: Open3D could not write the point cloud")
+
+
+def write_mesh(path: str | Path, vertices: np.ndarray, triangles: np.ndarray, colors: np.ndarray) -> None:
+    """A coloured triangle mesh as binary PLY (vertex normals included), written atomically."""
+    from pfslam.o3d import open3d
+
+    o3d = open3d()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, dtype=np.float64)),
+                                  o3d.utility.Vector3iVector(np.asarray(triangles, dtype=np.int32)))
+    m.vertex_colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64) / 255.0)
+    if len(triangles) == 0:  # Open3D refuses to write an empty mesh
+        header = ("ply\nformat binary_little_endian 1.0\nelement vertex 0\n"
+                  + "".join(f"property double {a}\n" for a in "xyz")
+                  + "element face 0\nproperty list uchar int vertex_indices\nend_header\n")
+        with atomic_open(path, "wb") as f:
+            f.write(header.encode("ascii"))
+        return
+    m.compute_vertex_normals()
+    with atomic_path(path, suffix=path.suffix) as tmp:
+        if not o3d.io.write_triangle_mesh(str(tmp), m, write_ascii=False, compressed=False):
+            raise OSError(f"{path}: Open3D could not write the mesh")
 
 
 def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupancy: OccupancyGrid | None,
@@ -538,7 +564,7 @@ def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupanc
         save_png(run_dir / "texture_trajectory.png", with_traj)
     save_npy(run_dir / "texture.npy", outputs.texture)
     save_npy(run_dir / "texture_count.npy", outputs.count)
-    write_cloud(run_dir / "cloud.ply", outputs.cloud_points, outputs.cloud_colors)
+    write_cloud(run_dir / "cloud.ply", outputs.cloud_points, outputs.cloud_colors, outputs.cloud_normals)
     top, _ = cloud_topdown(outputs.cloud_points, outputs.cloud_colors, outputs.voxel_size)
     save_png(run_dir / "cloud_topdown.png", top)
     metrics = dict(outputs.metrics)
@@ -549,6 +575,13 @@ def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupanc
     metrics["timings"] = dict(outputs.timings)
     metrics["files"] = ["texture.png", "texture.npy", "texture_count.npy", "cloud.ply", "cloud_topdown.png"] + (
         ["texture_trajectory.png"] if trajectory is not None and len(trajectory) >= 2 else [])
+    mesh = outputs.mesh
+    if mesh is not None:
+        from pfslam.plugins.surface.view import mesh_view
+
+        write_mesh(run_dir / "mesh.ply", mesh.vertices, mesh.triangles, mesh.colors)
+        save_png(run_dir / "mesh_view.png", mesh_view(mesh.vertices, mesh.triangles, mesh.colors))
+        metrics["files"] += ["mesh.ply", "mesh_view.png"]
     write_json(run_dir / "texture.json", {
         "metrics": metrics, "frames": [asdict(f) for f in outputs.frames]})
     return metrics

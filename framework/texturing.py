@@ -21,7 +21,7 @@ import numpy as np
 from pfslam import results
 from pfslam.components import check_stereo_result, stereo_capability
 from pfslam.errors import DataError
-from pfslam.evaluation import texture_metrics
+from pfslam.evaluation import sky_fraction, surface_metrics, texture_metrics
 from pfslam.images import read_stereo_image
 from pfslam.types import FrameStats, TextureOutputs, TextureRun
 from pfslam.types import GridGeometry, OccupancyGrid, Sequence, StereoResult, Trajectory
@@ -34,17 +34,21 @@ class FrameWork:
     """
 
     def __init__(self, sequence: Sequence, stereo: Any, painter: Any, voxel_size: float,
-                 max_cloud_voxels: int | None, cloud_max_range: float | None):
-        from pfslam.plugins.texture.cloud import WorldPoints, drive_cloud
+                 max_cloud_voxels: int | None, cloud_max_range: float | None, surface: Any = None):
+        from pfslam.plugins.texture.cloud import WorldPoints, drive_cloud, world_from_rectified
 
         self.st, self.rig = sequence.stereo, sequence.calibration.stereo
         self.stereo, self.painter = stereo, painter
         self.cloud = drive_cloud(voxel_size, max_cloud_voxels)
         self.name = getattr(stereo, "name", type(stereo).__name__)
         self.to_world = WorldPoints(cloud_max_range)
+        self.world_from_rectified = world_from_rectified
         # reprojecting straight to the world saves a transform of every point (not with
         # cloud_max_range, which needs the points' range from the camera)
         self.finish_in_world = cloud_max_range is None and stereo_capability(stereo, "finishes_in_world")
+        self.surface = surface
+        self.surface_s = 0.0  # thread CPU seconds in the surface component
+        self.camera_path: list[np.ndarray] = []  # (R, centre) of every frame's rectified left camera
 
     def load(self, k: int) -> tuple[np.ndarray, np.ndarray, float]:
         c0 = time.thread_time()
@@ -82,6 +86,17 @@ class FrameWork:
         c4 = time.thread_time()
         self.cloud.add(world, cols, keep)
         c5 = time.thread_time()
+        M, t = self.world_from_rectified(pose, self.rig, res.camera_from_rectified)
+        self.camera_path.append(np.concatenate([M.ravel(), t]))
+        if self.surface is not None:
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = M, t
+            h, w = res.disparity.shape if res.disparity is not None else (self.rig.left.height,
+                                                                          self.rig.left.width)
+            self.surface.add_frame(world, cols, T, camera_intrinsics(self.rig), (int(w), int(h)))
+            c6 = time.thread_time()
+            self.surface_s += c6 - c5
+            c5 = c6
         return FrameStats(
             index=int(k), t=int(self.st.t[k]), valid_fraction=float(res.valid_fraction),
             points=int(world.shape[0]),
@@ -90,12 +105,21 @@ class FrameWork:
             transform_s=c3 - c2, paint_s=c4 - c3, cloud_s=c5 - c4, work_s=read_s + stereo_s + (c5 - c2))
 
 
+def camera_intrinsics(rig: Any) -> tuple[float, float, float, float]:
+    """``(fx, fy, cx, cy)`` of the left camera's rectified projection ``P`` (its ``K`` when no
+    ``P`` is set): the camera the stereo points are measured in."""
+    P = np.asarray(rig.left.P, dtype=np.float64) if rig.left.P is not None else np.zeros((3, 4))
+    K = P.reshape(3, 4)[:, :3] if np.any(P) else np.asarray(rig.left.K, dtype=np.float64)
+    return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+
+
 def texture_pass(sequence: Sequence, trajectory: Trajectory, geometry: GridGeometry, stereo: Any,
                  painter: Any, *, every: int = 1, voxel_size: float = 0.2,
                  cloud_max_range: float | None = None, max_frames: int | None = None,
                  max_cloud_voxels: int | None = 4_000_000, progress: Callable[[int, int], None] | None = None,
                  pipeline: bool = True, match_threads: int | None = None,
-                 opencv_threads: int | None = None) -> TextureOutputs:
+                 opencv_threads: int | None = None, surface: Any = None,
+                 cloud_outliers: bool = True) -> TextureOutputs:
     """Texture map + coloured cloud of ``sequence``'s stereo frames along ``trajectory``.
 
     Frames outside the trajectory's time span are skipped (counted in ``metrics``), never painted
@@ -103,6 +127,9 @@ def texture_pass(sequence: Sequence, trajectory: Trajectory, geometry: GridGeome
     The cloud keeps at most about ``max_cloud_voxels`` voxels (~100 bytes each): beyond, its voxel
     size doubles (reported as ``metrics["voxel_size"]`` and ``"cloud_coarsened"``). ``pipeline``,
     ``match_threads`` and ``opencv_threads``: see :func:`pfslam.plugins.texture.executor.run_pipelined`.
+    ``surface`` (a ``surface`` component) is given every frame's points and builds the mesh;
+    ``cloud_outliers`` removes the cloud's statistical outliers at the end (its normals are
+    estimated in any case: :func:`pfslam.plugins.surface.clean.clean_cloud`).
     """
     st, rig = sequence.stereo, sequence.calibration.stereo
     if st is None or len(st.t) == 0:
@@ -122,7 +149,9 @@ def texture_pass(sequence: Sequence, trajectory: Trajectory, geometry: GridGeome
     n = int(idx.shape[0])
     poses = trajectory.interpolate(st.t[idx]) if n else np.zeros((0, 3))
     painter.begin(geometry)
-    work = FrameWork(sequence, stereo, painter, voxel_size, max_cloud_voxels, cloud_max_range)
+    if surface is not None:
+        surface.begin()
+    work = FrameWork(sequence, stereo, painter, voxel_size, max_cloud_voxels, cloud_max_range, surface)
     cloud = work.cloud
     frames: list[FrameStats] = []
     last_done = time.perf_counter()
@@ -149,14 +178,26 @@ def texture_pass(sequence: Sequence, trajectory: Trajectory, geometry: GridGeome
 
     texture, count, tex_geo = painter.result()
     cpts, ccols = cloud.arrays()
+    from pfslam.plugins.surface.clean import clean_cloud
+
+    c0 = time.perf_counter()
+    n_raw = int(cpts.shape[0])
+    cpts, ccols, cnormals = clean_cloud(cpts, ccols, voxel_size=cloud.voxel_size, outliers=cloud_outliers)
+    clean_s = time.perf_counter() - c0
+    m0 = time.perf_counter()
+    mesh = surface.result() if surface is not None else None
+    mesh_s = time.perf_counter() - m0
     timings = {name: float(sum(getattr(f, name) for f in frames)) for name in
                ("read_s", "stereo_s", "sgbm_s", "transform_s", "paint_s", "cloud_s", "work_s", "wall_s")}
+    timings["surface_s"] = work.surface_s
+    timings["cloud_clean_s"], timings["mesh_extract_s"] = clean_s, mesh_s
     timings["total_s"] = total = time.perf_counter() - t_start
     timings["cpu_s"] = time.process_time() - cpu_start  # every thread's, OpenCV's included
     metrics: dict[str, Any] = {
         "frames": n, "frames_skipped_outside_trajectory": int(np.count_nonzero(~inside)),
         "every": int(every), "points_total": int(sum(f.points for f in frames)),
-        "points": int(cpts.shape[0]), "voxel_size": cloud.voxel_size,
+        "points": int(cpts.shape[0]), "cloud_outliers_removed": n_raw - int(cpts.shape[0]),
+        "voxel_size": cloud.voxel_size,
         "voxel_size_requested": float(voxel_size), "cloud_coarsened": int(cloud.coarsened),
         "cloud_max_range": cloud_max_range, "cloud_dropped": int(cloud.dropped),
         "painted_cells": int(np.count_nonzero(count)),
@@ -167,9 +208,33 @@ def texture_pass(sequence: Sequence, trajectory: Trajectory, geometry: GridGeome
     }
     if sequence.truth is not None and sequence.truth.texture is not None:
         metrics.update(texture_metrics(texture, count, tex_geo, sequence.truth))
-    return TextureOutputs(texture=texture, count=np.asarray(count, dtype=np.int32), geometry=tex_geo,
-                          cloud_points=cpts, cloud_colors=ccols, voxel_size=cloud.voxel_size,
-                          frames=frames, timings=timings, metrics=metrics)
+    metrics["sky_points_fraction"] = sky_fraction(ccols)
+    if mesh is not None:
+        metrics["mesh_vertices"], metrics["mesh_triangles"] = int(mesh.vertices.shape[0]), int(mesh.triangles.shape[0])
+        metrics.update({f"surface_{k}": v for k, v in (mesh.stats or {}).items()})
+    cams = np.array(work.camera_path).reshape(-1, 12)
+    _score_surface(metrics, sequence, mesh, cpts, cams, rig)
+    out = TextureOutputs(texture=texture, count=np.asarray(count, dtype=np.int32), geometry=tex_geo,
+                         cloud_points=cpts, cloud_colors=ccols, voxel_size=cloud.voxel_size,
+                         frames=frames, timings=timings, metrics=metrics, cloud_normals=cnormals,
+                         mesh=mesh, camera_path=cams)
+    return out
+
+
+def _score_surface(metrics: dict[str, Any], sequence: Sequence, mesh: Any, cloud: np.ndarray,
+                   cams: np.ndarray, rig: Any) -> None:
+    """Add the mesh's scores against the simulator's true world (when the sequence is a
+    simulator output) to ``metrics``."""
+    if mesh is None or cams.shape[0] == 0:
+        return
+    from pfslam.plugins.surface.truth import true_surface
+
+    truth = true_surface(sequence.source)
+    if truth is None:
+        return
+    w, h = int(rig.left.width), int(rig.left.height)
+    metrics.update(surface_metrics(mesh, truth, cams, camera_intrinsics(rig), (w, h), cloud=cloud,
+                                   texture_truth=sequence.truth))
 
 
 def texture(sequence: Sequence, trajectory: Trajectory, grid: OccupancyGrid, stereo: Any, painter: Any,

@@ -434,6 +434,9 @@ class TextureOutputs:
     frames: list[FrameStats] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
+    cloud_normals: np.ndarray | None = None  # (M, 3) float64 unit normals of the cloud
+    mesh: Any = None  # pfslam.components.SurfaceMesh of the surface component, if it made one
+    camera_path: np.ndarray | None = None  # (F, 12): each frame's camera rotation (row-major) + centre
 
     def cloud(self):
         """The cloud as an ``open3d.geometry.PointCloud`` (colours in [0, 1])."""

@@ -120,12 +120,16 @@ def q_matrix(fx: float, cx: float, cy: float, doffs: float, baseline: float, fy:
 
 @njit(cache=True, nogil=True)
 def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, doffs, baseline,
-               min_depth, max_depth, stride, disparity_out, M, t):
+               min_depth, max_depth, stride, disparity_out, M, t, textured, up, max_height):
     """Fixed-point disparities -> float disparity map (NaN invalid), points and RGB colours.
 
     ``right16`` is the right view's disparity for a left-right check, or a (0, 0) array for none.
     ``M`` (3x3) and ``t`` (3,) map the rectified-camera points, ``p = M q + t``; an empty ``M``
-    keeps them in the rectified camera frame.
+    keeps them in the rectified camera frame. ``textured`` (uint8 (H, W), or (0, 0) for none)
+    marks the pixels with enough image texture to be matched; ``up`` (4,) gives a rectified-camera
+    point's height above the vehicle's ground plane, ``up[:3] . q + up[3]``, kept up to
+    ``max_height``. A pixel that fails any test (texture, depth range, height) is invalid: NaN in
+    ``disparity_out`` and not counted.
     One pass over the image; the points and colours are the first rows of arrays sized for every
     strided pixel (``np.empty``: the pages of the unused rows are never touched).
     """
@@ -134,6 +138,7 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
     fb = fx * baseline
     gray = image.shape[2] == 1
     move = M.shape[0] == 3
+    tex = textured.shape[0] == h and textured.shape[1] == w
     n_max = ((h + stride - 1) // stride) * ((w + stride - 1) // stride)
     pts = np.empty((n_max, 3), dtype=np.float64)
     cols = np.empty((n_max, 3), dtype=np.uint8)
@@ -146,6 +151,8 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
             raw = disp16[v, u]
             d = raw * np.float32(1.0 / 16.0)
             ok = d > min_disp and d > 0.0
+            if ok and tex and textured[v, u] == 0:
+                ok = False
             if ok and lr:
                 ur = int(np.floor(u - d + 0.5))
                 if ur < 0:
@@ -155,34 +162,39 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
                     dr = rr * np.float32(1.0 / 16.0)
                     if dr <= min_disp or dr <= 0.0 or abs(d - dr) > lr_max_diff:
                         ok = False
+            z = x = y = 0.0
+            if ok:
+                dd = d + doffs
+                ok = dd > 0.0
+                if ok:
+                    z = fb / dd
+                    ok = z >= min_depth and z <= max_depth
+                if ok:
+                    x = (u - cx) * z / fx
+                    y = (v - cy) * z / fy
+                    ok = up[0] * x + up[1] * y + up[2] * z + up[3] <= max_height
             if ok:
                 disparity_out[v, u] = d
                 n_valid += 1
                 if row_kept and su == 0:
-                    dd = d + doffs
-                    if dd > 0.0:
-                        z = fb / dd
-                        if z >= min_depth and z <= max_depth:
-                            x = (u - cx) * z / fx
-                            y = (v - cy) * z / fy
-                            if move:
-                                pts[k, 0] = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + t[0]
-                                pts[k, 1] = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + t[1]
-                                pts[k, 2] = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + t[2]
-                            else:
-                                pts[k, 0] = x
-                                pts[k, 1] = y
-                                pts[k, 2] = z
-                            if gray:
-                                g = image[v, u, 0]
-                                cols[k, 0] = g
-                                cols[k, 1] = g
-                                cols[k, 2] = g
-                            else:  # BGR -> RGB
-                                cols[k, 0] = image[v, u, 2]
-                                cols[k, 1] = image[v, u, 1]
-                                cols[k, 2] = image[v, u, 0]
-                            k += 1
+                    if move:
+                        pts[k, 0] = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + t[0]
+                        pts[k, 1] = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + t[1]
+                        pts[k, 2] = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + t[2]
+                    else:
+                        pts[k, 0] = x
+                        pts[k, 1] = y
+                        pts[k, 2] = z
+                    if gray:
+                        g = image[v, u, 0]
+                        cols[k, 0] = g
+                        cols[k, 1] = g
+                        cols[k, 2] = g
+                    else:  # BGR -> RGB
+                        cols[k, 0] = image[v, u, 2]
+                        cols[k, 1] = image[v, u, 1]
+                        cols[k, 2] = image[v, u, 0]
+                    k += 1
             else:
                 disparity_out[v, u] = np.nan
             su += 1
@@ -234,6 +246,18 @@ class SgbmStereo(StereoBase):
         min_depth: float = Field(0.5, ge=0.0, description="points nearer than this are dropped (m)")
         max_depth: float = Field(60.0, gt=0.0, description="points farther than this are dropped (m)")
         stride: int = Field(1, ge=1, description="keep the points of every k-th pixel row and column")
+        min_texture: float = Field(1.0, ge=0.0, description="pixels whose gray-level standard deviation "
+                                   "over texture_window x texture_window (after a 3x3 blur) is below "
+                                   "this (DN) are invalid: sky and blank walls match at random; 0 disables")
+        texture_window: int = Field(11, ge=3, le=63, description="window of the texture test (odd, px)")
+        max_height: float | None = Field(12.0, description="points higher than this above the vehicle's "
+                                         "ground plane are dropped (m); null disables")
+        disparity_precision: float = Field(0.25, gt=0.0, description="disparity error assumed for the "
+                                           "range cap (px)")
+        max_depth_error: float | None = Field(0.2, gt=0.0, description="depth error allowed at "
+                                              "disparity_precision: caps the range at "
+                                              "sqrt(max_depth_error * f * B / disparity_precision) "
+                                              "(m); null disables")
 
         @field_validator("num_disparities")
         @classmethod
@@ -242,7 +266,7 @@ class SgbmStereo(StereoBase):
                 raise ValueError("must be a positive multiple of 16")
             return v
 
-        @field_validator("block_size")
+        @field_validator("block_size", "texture_window")
         @classmethod
         def _odd(cls, v: int) -> int:
             if v % 2 == 0:
@@ -281,6 +305,7 @@ class SgbmStereo(StereoBase):
                         "cubic": cv2.INTER_CUBIC}[p.interpolation]
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self._empty = np.zeros((0, 0), dtype=np.int16)
+        self._empty_mask = np.zeros((0, 0), dtype=np.uint8)
         self._no_move = np.zeros((0, 0), dtype=np.float64)  # _reproject: keep the camera frame
         self._no_shift = np.zeros(3, dtype=np.float64)
         # compute()'s intermediate images by name, reused between calls (prepare() and match()
@@ -480,13 +505,50 @@ class SgbmStereo(StereoBase):
             R, t = world_from_camera
             M = np.ascontiguousarray(np.asarray(R, dtype=np.float64).reshape(3, 3) @ cam_from_rect)
             t = np.ascontiguousarray(np.asarray(t, dtype=np.float64).reshape(3))
+        up = self._up_row(rig, cam_from_rect)
         pts, cols, n_valid = _reproject(
             disp16, self._empty if frame.right16 is None else frame.right16, float(p.lr_max_diff),
             np.ascontiguousarray(img), float(p.min_disparity), fx, fy, cx, cy, doffs, baseline,
-            float(p.min_depth), float(p.max_depth), int(p.stride), disparity, M, t)
+            float(p.min_depth), self.range_cap(fx, baseline), int(p.stride), disparity, M, t,
+            self.textured(left), up, np.inf if p.max_height is None else float(p.max_height))
         return StereoResult(points=pts, colors=cols, disparity=disparity,
                             valid_fraction=float(n_valid) / float(disparity.size),
                             camera_from_rectified=cam_from_rect, in_world=world_from_camera is not None)
+
+
+    # ------------------------------------------------------------------ invalid masks
+
+    def range_cap(self, fx: float, baseline: float) -> float:
+        """The farthest depth kept: ``max_depth``, or nearer where a disparity error of
+        ``disparity_precision`` px moves the depth by more than ``max_depth_error``
+        (``dZ = Z^2 dd / (f B)``)."""
+        p = self.params
+        if p.max_depth_error is None:
+            return float(p.max_depth)
+        return float(min(p.max_depth, np.sqrt(p.max_depth_error * fx * baseline / p.disparity_precision)))
+
+    def textured(self, left: np.ndarray) -> np.ndarray:
+        """uint8 mask (1 = enough texture to match) of the rectified left image, or a (0, 0)
+        array when ``min_texture`` is 0. The 3x3 blur first keeps sensor noise from counting as
+        texture."""
+        p = self.params
+        if p.min_texture <= 0.0:
+            return self._empty_mask
+        gray = left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_BGR2GRAY)
+        g = cv2.blur(gray.astype(np.float32), (3, 3))
+        win = (p.texture_window, p.texture_window)
+        mean = cv2.blur(g, win)
+        sq = cv2.blur(g * g, win)
+        return (sq - mean * mean >= np.float32(p.min_texture) ** 2).astype(np.uint8)
+
+    @staticmethod
+    def _up_row(rig: StereoRig, cam_from_rect: np.ndarray) -> np.ndarray:
+        """``(a, b)`` as (4,): a rectified-camera point's height above the vehicle's ground plane
+        (vehicle frame z, the vehicle standing on z = 0) is ``a . q + b``."""
+        R_vc = np.asarray(rig.vehicle_from_left.R, dtype=np.float64).reshape(3, 3)
+        T_vc = np.asarray(rig.vehicle_from_left.T, dtype=np.float64).reshape(3)
+        row = (R_vc @ cam_from_rect)[2]
+        return np.array([row[0], row[1], row[2], T_vc[2]], dtype=np.float64)
 
 
 @dataclass

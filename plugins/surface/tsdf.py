@@ -1,0 +1,212 @@
+"""Surface role ``tsdf``: the stereo depth of every frame fused into a truncated signed distance
+field (Open3D's tensor ``VoxelBlockGrid`` on the CPU), and a coloured triangle mesh from it.
+
+Per frame, :meth:`TsdfSurface.add_frame` gets the frame's world points and colours and the pose
+and intrinsics of the camera they were measured from. It projects the points into a pinhole
+camera at that pose, ``downsample`` times coarser than the images (nearest point per pixel, a
+numba kernel), and integrates that depth and colour image into the voxel blocks near the points
+(``compute_unique_block_coordinates`` of the points, so the blocks in free space in front of the
+surfaces are never allocated). Any stereo component's points serve: the surface needs no image.
+
+Memory on long drives is bounded by ``max_blocks``: when the grid holds more blocks, the blocks
+farther than ``keep_radius`` from the camera are meshed (marching cubes of the whole grid, of
+which the triangles in the far blocks are kept) and erased from the grid. A region that the
+vehicle visits again after its blocks were erased starts a new surface there.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from numba import njit
+from pydantic import Field
+
+from pfslam.components import Component, Params as BaseParams, SurfaceMesh
+from pfslam.o3d import open3d
+
+
+@njit(cache=True, nogil=True)
+def project_points(pts, cols, R, t, fx, fy, cx, cy, depth, color):
+    """Nearest point per pixel: world ``pts`` -> camera ``q = R p + t`` -> pixel; writes the
+    depth (0 = none) and RGB colour images in place; returns the number of pixels written."""
+    h, w = depth.shape
+    n = 0
+    for i in range(pts.shape[0]):
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        qx = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0]
+        qy = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1]
+        qz = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2]
+        if qz <= 0.0:
+            continue
+        u = int(fx * qx / qz + cx)
+        v = int(fy * qy / qz + cy)
+        if u < 0 or v < 0 or u >= w or v >= h:
+            continue
+        d = depth[v, u]
+        if d == 0.0 or qz < d:
+            if d == 0.0:
+                n += 1
+            depth[v, u] = qz
+            color[v, u, 0] = cols[i, 0]
+            color[v, u, 1] = cols[i, 1]
+            color[v, u, 2] = cols[i, 2]
+    return n
+
+
+class TsdfSurface(Component):
+    """TSDF fusion of the stereo depth (Open3D VoxelBlockGrid, CPU) -> coloured triangle mesh."""
+
+    name: ClassVar[str] = "tsdf"
+    summary: ClassVar[str] = "stereo depth fused into a TSDF (Open3D VoxelBlockGrid) -> coloured mesh"
+
+    class Params(BaseParams):
+        voxel_size: float = Field(0.1, gt=0.0, description="TSDF voxel edge (m)")
+        trunc_voxels: float = Field(3.0, gt=0.0, description="truncation distance in voxels")
+        block_resolution: int = Field(8, ge=4, le=32, description="voxels along a block's edge")
+        downsample: int = Field(2, ge=1, le=8, description="the depth image integrated is this many "
+                                "times coarser than the camera's")
+        max_depth: float = Field(40.0, gt=0.0, description="depths beyond this are not integrated (m)")
+        min_weight: float = Field(0.0, ge=0.0, description="the mesh keeps the voxels whose "
+                                  "integration weight (frames that saw them) exceeds this")
+        max_blocks: int = Field(60_000, ge=1000, description="blocks held in the grid (~6 KB each); "
+                                "beyond, the blocks far from the camera are meshed and erased")
+        keep_radius: float = Field(40.0, gt=0.0, description="blocks within this distance of the "
+                                   "camera stay in the grid when it is trimmed (m)")
+
+    def __init__(self, params: "TsdfSurface.Params", *, rng: np.random.Generator):
+        super().__init__(params, rng=rng)
+        self.begin()
+
+    def begin(self) -> None:
+        """Start an empty surface."""
+        o3d = open3d()
+        self._o3d = o3d
+        p = self.params
+        core = o3d.core
+        self._device = core.Device("CPU:0")
+        self.grid = o3d.t.geometry.VoxelBlockGrid(
+            ("tsdf", "weight", "color"), (core.float32, core.uint16, core.uint16), (1, 1, 3),
+            p.voxel_size, p.block_resolution, min(p.max_blocks, 20_000), self._device)
+        self._done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # meshes of erased blocks
+        self.frames = 0
+        self.trims = 0
+        self.peak_blocks = 0
+        self._depth = np.zeros((0, 0), np.float32)
+        self._color = np.zeros((0, 0, 3), np.uint8)
+
+    def add_frame(self, points_world: np.ndarray, colors: np.ndarray, world_from_camera: np.ndarray,
+                  intrinsics: tuple[float, float, float, float], size: tuple[int, int]) -> None:
+        """Fuse one frame: ``(P, 3)`` world points with uint8 RGB colours, seen by a pinhole camera
+        (``intrinsics = (fx, fy, cx, cy)`` px, ``size = (width, height)``) at the 4x4
+        ``world_from_camera`` (x right, y down, z forward)."""
+        pts = np.ascontiguousarray(points_world, dtype=np.float64)
+        if pts.shape[0] == 0:
+            return
+        o3d, core, p = self._o3d, self._o3d.core, self.params
+        s = p.downsample
+        w, h = int(size[0]) // s, int(size[1]) // s
+        if self._depth.shape != (h, w):
+            self._depth = np.zeros((h, w), np.float32)
+            self._color = np.zeros((h, w, 3), np.uint8)
+        depth, color = self._depth, self._color
+        depth[:] = 0.0
+        T = np.asarray(world_from_camera, dtype=np.float64)
+        R_cw = np.ascontiguousarray(T[:3, :3].T)
+        t_cw = np.ascontiguousarray(-R_cw @ T[:3, 3])
+        fx, fy, cx, cy = (float(v) for v in intrinsics)
+        K = np.array([[fx / s, 0.0, (cx + 0.5) / s - 0.5], [0.0, fy / s, (cy + 0.5) / s - 0.5],
+                      [0.0, 0.0, 1.0]])
+        # pixel centres: a point at u (full resolution) lands in coarse pixel floor((u + 0.5) / s)
+        project_points(pts, np.ascontiguousarray(colors, dtype=np.uint8), R_cw, t_cw, K[0, 0], K[1, 1],
+                       K[0, 2] + 0.5, K[1, 2] + 0.5, depth, color)
+        extrinsic = np.eye(4)
+        extrinsic[:3, :3], extrinsic[:3, 3] = R_cw, t_cw
+        k_t = core.Tensor(K, core.float64)
+        e_t = core.Tensor(extrinsic, core.float64)
+        # Open3D integrates uint16 depth (here mm) with uint8 colour
+        d_img = o3d.t.geometry.Image(core.Tensor(np.minimum(depth * 1000.0 + 0.5, 65535.0).astype(np.uint16)))
+        c_img = o3d.t.geometry.Image(core.Tensor(color))
+        pcd = o3d.t.geometry.PointCloud(core.Tensor(pts[:: max(1, pts.shape[0] // 50_000)].astype(np.float32)))
+        blocks = self.grid.compute_unique_block_coordinates(pcd, trunc_voxel_multiplier=p.trunc_voxels)
+        self.grid.integrate(blocks, d_img, c_img, k_t, k_t, e_t, depth_scale=1000.0,
+                            depth_max=float(p.max_depth), trunc_voxel_multiplier=float(p.trunc_voxels))
+        self.frames += 1
+        n_blocks = int(self.grid.hashmap().size())
+        self.peak_blocks = max(self.peak_blocks, n_blocks)
+        if n_blocks > p.max_blocks:
+            self._trim(T[:3, 3])
+
+    def _extract(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(vertices (V, 3) f64, triangles (T, 3) i64, colours (V, 3) u8)`` of the grid's blocks."""
+        if int(self.grid.hashmap().size()) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.uint8)
+        mesh = self.grid.extract_triangle_mesh(weight_threshold=float(self.params.min_weight))
+        if "positions" not in mesh.vertex or mesh.vertex.positions.shape[0] == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.uint8)
+        v = mesh.vertex.positions.numpy().astype(np.float64)
+        tri = mesh.triangle.indices.numpy().astype(np.int64)
+        col = mesh.vertex.colors.numpy() if "colors" in mesh.vertex else np.zeros_like(v)
+        col = np.clip(np.rint(np.asarray(col, np.float64) * (255.0 if col.max() <= 1.0 else 1.0)), 0, 255)
+        return v, tri, col.astype(np.uint8)
+
+    def _trim(self, camera: np.ndarray) -> None:
+        """Mesh and erase the blocks farther than ``keep_radius`` from ``camera``."""
+        o3d, core, p = self._o3d, self._o3d.core, self.params
+        hm = self.grid.hashmap()
+        idx = hm.active_buf_indices()
+        keys = hm.key_tensor()[idx].numpy()  # (B, 3) int32 block coordinates
+        block = p.voxel_size * p.block_resolution
+        centres = (keys.astype(np.float64) + 0.5) * block
+        far = np.linalg.norm(centres[:, :2] - camera[None, :2], axis=1) > p.keep_radius
+        if not np.any(far):
+            return
+        v, tri, col = self._extract()
+        if tri.shape[0]:
+            far_set = {tuple(k) for k in keys[far]}
+            cb = np.floor(v[tri].mean(axis=1) / block).astype(np.int64)
+            sel = np.fromiter((tuple(c) in far_set for c in cb), bool, count=cb.shape[0])
+            self._done.append(_compact(v, tri[sel], col))
+        hm.erase(core.Tensor(keys[far], core.int32))
+        self.trims += 1
+
+    def result(self) -> SurfaceMesh | None:
+        """The mesh of everything fused: the erased blocks' meshes and the grid's."""
+        parts = self._done + [self._extract()]
+        verts, tris, cols, base = [], [], [], 0
+        for v, t, c in parts:
+            verts.append(v)
+            tris.append(t + base)
+            cols.append(c)
+            base += v.shape[0]
+        v = np.concatenate(verts) if verts else np.zeros((0, 3))
+        return SurfaceMesh(vertices=v, triangles=np.concatenate(tris).astype(np.int32),
+                           colors=np.concatenate(cols),
+                           stats={"frames": self.frames, "blocks_peak": self.peak_blocks,
+                                  "grid_trims": self.trims,
+                                  "grid_bytes_peak": self.peak_blocks * self.params.block_resolution ** 3 * 12})
+
+
+def _compact(v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vertices ``tri`` uses, renumbered."""
+    used, inv = np.unique(tri.ravel(), return_inverse=True)
+    return v[used], inv.reshape(-1, 3).astype(np.int64), col[used]
+
+
+class NoSurface(Component):
+    """No surface: the texture pass writes no mesh."""
+
+    name: ClassVar[str] = "none"
+    summary: ClassVar[str] = "no surface mesh"
+
+    class Params(BaseParams):
+        pass
+
+    def begin(self) -> None:
+        return None
+
+    def add_frame(self, points_world, colors, world_from_camera, intrinsics, size) -> None:
+        return None
+
+    def result(self) -> SurfaceMesh | None:
+        return None
