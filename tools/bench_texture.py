@@ -8,7 +8,8 @@
 the frames' demosaiced, rectified gray images, i.e. the disparity alone. The texture pass is
 :func:`pfslam.texturing.texture_pass` on the same frames: image reading, demosaicing,
 rectification, SGBM, reprojection, camera -> vehicle -> world, ground painting and the voxel
-cloud. Target: texture pass <= 1.25 x bare SGBM. The best of ``--repeat`` runs is reported (the
+cloud, the cloud's cleaning (outliers, normals) and, with ``--surface tsdf`` (the default), the
+TSDF fusion and its mesh. Target: texture pass, mesh included, <= 1.6 x bare SGBM. The best of ``--repeat`` runs is reported (the
 machine is shared); numba kernels are compiled before timing.
 """
 
@@ -141,12 +142,15 @@ def main() -> int:
     ap.add_argument("--no-stages", action="store_true",
                     help="hide the stereo component's stages: the pass calls compute() (prepare, match "
                          "and reprojection on one thread)")
+    ap.add_argument("--surface", choices=("tsdf", "none"), default="tsdf",
+                    help="surface component of the pass (none: no mesh)")
     args = ap.parse_args()
     import cv2
 
     if args.threads is not None:
         cv2.setNumThreads(args.threads)
 
+    from pfslam.plugins.surface import NoSurface, TsdfSurface
     from pfslam.plugins.texture import GroundPainter, SgbmStereo
     from pfslam.texturing import texture_pass
     from pfslam.types import GridGeometry
@@ -160,6 +164,8 @@ def main() -> int:
         rng = np.random.default_rng(0)
         stereo = SgbmStereo(SgbmStereo.Params(mode=args.mode), rng=rng)
         painter = GroundPainter(GroundPainter.Params(), rng=rng)
+        surf_cls = TsdfSurface if args.surface == "tsdf" else NoSurface
+        surface = surf_cls(surf_cls.Params(), rng=rng)
         xy = traj.poses[:, :2]
         lo, hi = xy.min(axis=0) - 60.0, xy.max(axis=0) + 60.0
         res = args.resolution
@@ -180,7 +186,7 @@ def main() -> int:
             out = texture_pass(seq, traj, geo, _ComputeOnly(stereo) if args.no_stages else stereo, painter,
                                max_frames=len(frames), voxel_size=args.voxel,
                                pipeline=not args.no_pipeline, match_threads=args.match_threads,
-                               opencv_threads=args.opencv_threads)
+                               opencv_threads=args.opencv_threads, surface=surface)
             best_pass = min(best_pass, time.perf_counter() - t0)
             best_pass_cpu = min(best_pass_cpu, time.process_time() - c0)
         n = len(frames)
@@ -192,7 +198,7 @@ def main() -> int:
         print(f"read + demosaic + rectify + SGBM           : {best_full:8.3f} s  {1e3 * best_full / n:7.1f} ms/frame")
         print(f"read + stereo component (SGBM + 3D points) : {best_comp:8.3f} s  {1e3 * best_comp / n:7.1f} ms/frame")
         print(f"texture pass (everything)                  : {best_pass:8.3f} s  {1e3 * best_pass / n:7.1f} ms/frame")
-        print(f"ratio texture pass / bare SGBM             : {best_pass / best_match:8.3f}  (target <= 1.25)")
+        print(f"ratio texture pass / bare SGBM             : {best_pass / best_match:8.3f}  (target <= 1.6)")
         print(f"ratio texture pass / read+rectify+SGBM     : {best_pass / best_full:8.3f}")
         print(f"ratio texture pass / read+stereo component : {best_pass / best_comp:8.3f}")
         print(f"CPU time (all threads): bare SGBM {1e3 * best_match_cpu / n:.1f} ms/frame, texture pass "
@@ -205,9 +211,12 @@ def main() -> int:
         print(f"  last pass: wall {1e3 * tm['wall_s'] / n:.1f} ms/frame, CPU {1e3 * tm['cpu_s'] / n:.1f} ms/frame "
               f"(all threads); stage CPU (ms/frame): " + ", ".join(
                   f"{k[:-2]} {1e3 * tm[k] / n:.1f}" for k in ("read_s", "transform_s", "paint_s", "cloud_s"))
+              + f", surface {1e3 * tm['surface_s'] / n:.1f}; after the frames: cloud cleaning "
+              f"{tm['cloud_clean_s']:.2f} s, mesh extraction {tm['mesh_extract_s']:.2f} s"
               + f"; stereo component wall {1e3 * tm['stereo_s'] / n:.1f} (of which SGBM {1e3 * tm['sgbm_s'] / n:.1f})")
         print(f"points/frame {out.metrics['points_total'] / n:.0f}, cloud {out.metrics['points']} "
-              f"voxels ({args.voxel} m), painted cells {out.metrics['painted_cells']}")
+              f"voxels ({args.voxel} m), painted cells {out.metrics['painted_cells']}, mesh triangles "
+              f"{out.metrics.get('mesh_triangles', 0)}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0

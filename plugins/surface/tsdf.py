@@ -54,6 +54,34 @@ def project_points(pts, cols, R, t, fx, fy, cx, cy, depth, color):
     return n
 
 
+def fill_holes(depth: np.ndarray, color: np.ndarray, window: int,
+               min_valid: float) -> tuple[np.ndarray, np.ndarray]:
+    """``depth`` (0 = empty) and ``color`` with each empty pixel that has at least ``min_valid``
+    of its ``window x window`` neighbourhood filled set to the neighbours' mean (normalized box
+    filter). Depth edges are kept: a pixel whose neighbours spread over more than 10 % of their
+    mean depth stays empty."""
+    import cv2
+
+    valid = (depth > 0).astype(np.float32)
+    win = (int(window), int(window))
+    n = cv2.blur(valid, win)
+    s1 = cv2.blur(depth, win)
+    s2 = cv2.blur(depth * depth, win)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = s1 / n
+        var = s2 / n - mean * mean
+    fill = (valid == 0) & (n >= min_valid) & (var <= (0.1 * mean) ** 2)
+    if not np.any(fill):
+        return depth, color
+    out_d = depth.copy()
+    out_d[fill] = mean[fill]
+    out_c = color.copy()
+    for ch in range(3):
+        cs = cv2.blur(color[:, :, ch].astype(np.float32) * valid, win)
+        out_c[:, :, ch][fill] = np.clip(cs[fill] / n[fill] + 0.5, 0, 255).astype(np.uint8)
+    return out_d, out_c
+
+
 class TsdfSurface(Component):
     """TSDF fusion of the stereo depth (Open3D VoxelBlockGrid, CPU) -> coloured triangle mesh."""
 
@@ -62,13 +90,18 @@ class TsdfSurface(Component):
 
     class Params(BaseParams):
         voxel_size: float = Field(0.1, gt=0.0, description="TSDF voxel edge (m)")
-        trunc_voxels: float = Field(3.0, gt=0.0, description="truncation distance in voxels")
+        trunc_voxels: float = Field(8.0, gt=0.0, description="truncation distance in voxels")
         block_resolution: int = Field(8, ge=4, le=32, description="voxels along a block's edge")
         downsample: int = Field(2, ge=1, le=8, description="the depth image integrated is this many "
                                 "times coarser than the camera's")
         max_depth: float = Field(40.0, gt=0.0, description="depths beyond this are not integrated (m)")
         min_weight: float = Field(0.0, ge=0.0, description="the mesh keeps the voxels whose "
                                   "integration weight (frames that saw them) exceeds this")
+        fill_window: int = Field(5, ge=0, le=15, description="an empty pixel of the integrated depth "
+                                 "image takes the mean depth and colour of this window around it "
+                                 "(0 = no filling): marching cubes needs every corner of a cube observed")
+        fill_min_valid: float = Field(0.3, gt=0.0, le=1.0, description="share of the window's pixels "
+                                      "that must hold a depth to fill a pixel")
         max_blocks: int = Field(60_000, ge=1000, description="blocks held in the grid (~6 KB each); "
                                 "beyond, the blocks far from the camera are meshed and erased")
         keep_radius: float = Field(40.0, gt=0.0, description="blocks within this distance of the "
@@ -120,6 +153,8 @@ class TsdfSurface(Component):
         # pixel centres: a point at u (full resolution) lands in coarse pixel floor((u + 0.5) / s)
         project_points(pts, np.ascontiguousarray(colors, dtype=np.uint8), R_cw, t_cw, K[0, 0], K[1, 1],
                        K[0, 2] + 0.5, K[1, 2] + 0.5, depth, color)
+        if p.fill_window > 1:
+            depth, color = fill_holes(depth, color, p.fill_window, p.fill_min_valid)
         extrinsic = np.eye(4)
         extrinsic[:3, :3], extrinsic[:3, 3] = R_cw, t_cw
         k_t = core.Tensor(K, core.float64)

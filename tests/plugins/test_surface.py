@@ -1,0 +1,168 @@
+"""The surface role: TSDF fusion of stereo points into a mesh, the CPU mesh view, the cloud's
+cleaning, the stereo masks and the scores against a true world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pfslam.components import PROTOCOLS, SurfaceMesh
+from pfslam.evaluation import sky_fraction, surface_metrics
+from pfslam.plugins.surface.clean import clean_cloud
+from pfslam.plugins.surface.truth import TrueSurface, true_surface
+from pfslam.plugins.surface.tsdf import NoSurface, TsdfSurface, fill_holes
+from pfslam.plugins.surface.view import BACKGROUND, mesh_view
+from pfslam.plugins.texture.sgbm import SgbmStereo
+
+FX, W, H = 300.0, 320, 160
+INTR = (FX, FX, W / 2 - 0.5, H / 2 - 0.5)
+
+
+def _camera(x: float, height: float = 1.6) -> np.ndarray:
+    """A camera at (x, 0, height) looking along +x (camera z = world x, camera y = -world z)."""
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    T[:3, 3] = (x, 0.0, height)
+    return T
+
+
+def _ground_points(T: np.ndarray, color=(200, 40, 40), max_range: float = 15.0):
+    """The points of the plane z = 0 seen by every pixel below the horizon of camera ``T``."""
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    d = np.stack([(u - INTR[2]) / FX, (v - INTR[3]) / FX, np.ones(u.shape)], -1).reshape(-1, 3) @ T[:3, :3].T
+    c = T[:3, 3]
+    ok = d[:, 2] < -1e-3
+    t = -c[2] / d[ok, 2]
+    p = c + t[:, None] * d[ok]
+    p = p[np.linalg.norm(p - c, axis=1) <= max_range]
+    return p, np.tile(np.array(color, np.uint8), (p.shape[0], 1))
+
+
+def _fused(**params) -> SurfaceMesh:
+    surf = TsdfSurface(TsdfSurface.Params(**params), rng=np.random.default_rng(0))
+    surf.begin()
+    for x in (0.0, 3.0, 6.0):
+        T = _camera(x)
+        p, c = _ground_points(T)
+        surf.add_frame(p, c, T, INTR, (W, H))
+    return surf.result()
+
+
+def test_contract_and_registration(plugins):
+    assert isinstance(TsdfSurface(TsdfSurface.Params(), rng=np.random.default_rng(0)), PROTOCOLS["surface"])
+    assert {"tsdf", "none"} <= set(plugins.registry.names("surface"))
+    none = NoSurface(NoSurface.Params(), rng=np.random.default_rng(0))
+    none.begin()
+    none.add_frame(np.zeros((3, 3)), np.zeros((3, 3), np.uint8), np.eye(4), INTR, (W, H))
+    assert none.result() is None
+
+
+def test_tsdf_mesh_of_a_plane_lies_on_it_with_its_colour():
+    mesh = _fused()
+    assert mesh.triangles.shape[0] > 1000 and mesh.triangles.dtype == np.int32
+    assert mesh.vertices.shape == mesh.colors.shape and mesh.colors.dtype == np.uint8
+    z = mesh.vertices[:, 2]
+    assert np.median(np.abs(z)) < 0.03 and np.percentile(np.abs(z), 90) < 0.08
+    # the plane is covered from where the first camera sees it (6 m ahead) to 15 m from the last
+    x = mesh.vertices[:, 0]
+    assert x.min() < 6.5 and x.max() > 19.0
+    assert np.abs(np.median(mesh.colors, axis=0) - (200, 40, 40)).max() <= 3
+    assert mesh.stats["frames"] == 3 and mesh.stats["grid_trims"] == 0
+
+
+def test_block_budget_meshes_and_erases_far_blocks():
+    full = _fused()
+    capped = _fused(max_blocks=1000, keep_radius=4.0)
+    assert capped.stats["grid_trims"] >= 1
+    # the far blocks' triangles were kept when they were erased: the same plane, about as much of it
+    assert np.median(np.abs(capped.vertices[:, 2])) < 0.03
+    assert capped.triangles.shape[0] > 0.8 * full.triangles.shape[0]
+
+
+def test_fill_holes_fills_small_gaps_but_not_depth_edges():
+    depth = np.full((20, 20), 5.0, np.float32)
+    depth[:, 10:] = 10.0
+    color = np.full((20, 20, 3), 100, np.uint8)
+    depth[5, 3] = 0.0  # a hole in a flat region
+    depth[12, 10] = 0.0  # a hole on the depth edge
+    d, c = fill_holes(depth, color, 5, 0.3)
+    assert d[5, 3] == pytest.approx(5.0) and c[5, 3, 0] == 100
+    assert d[12, 10] == 0.0
+    assert depth[5, 3] == 0.0  # the input is left as it was
+
+
+def test_mesh_view_shows_the_mesh_shaded_in_its_colours():
+    v = np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 0]], float)
+    tri = np.array([[0, 1, 2], [0, 2, 3]])
+    col = np.tile(np.array([[220, 30, 30]], np.uint8), (4, 1))
+    img = mesh_view(v, tri, col, width=200)
+    assert img.dtype == np.uint8 and img.shape[1] == 200
+    hit = np.any(img != BACKGROUND, axis=2)
+    assert hit.mean() > 0.2
+    px = img[hit].astype(int)
+    assert np.all(px[:, 0] > 2 * px[:, 1])  # red, darkened by the shading only
+    assert mesh_view(np.zeros((0, 3)), np.zeros((0, 3), int), np.zeros((0, 3), np.uint8), width=64).shape == (32, 64, 3)
+
+
+def test_clean_cloud_drops_outliers_and_gives_upward_normals():
+    rng = np.random.default_rng(1)
+    g = np.stack([rng.uniform(0, 10, 5000), rng.uniform(0, 10, 5000), np.zeros(5000)], 1)
+    pts = np.concatenate([g, [[5.0, 5.0, 6.0], [50.0, 50.0, 3.0]]])
+    cols = np.zeros(pts.shape, np.uint8)
+    p, c, n = clean_cloud(pts, cols, voxel_size=0.2)
+    assert p.shape[0] >= 4900 and not np.any(p[:, 2] > 1.0)
+    assert p.shape == c.shape == n.shape
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0) and np.median(n[:, 2]) > 0.99
+
+
+def test_sky_fraction_counts_sky_colours_only():
+    sky = np.array([[199, 214, 235], [153, 184, 226], [107, 153, 217]], np.uint8)
+    other = np.array([[80, 80, 80], [140, 153, 168], [220, 30, 30], [60, 120, 40]], np.uint8)
+    assert sky_fraction(np.concatenate([sky, other])) == pytest.approx(3 / 7)
+    assert sky_fraction(np.zeros((0, 3), np.uint8)) is None
+
+
+def _plane_truth() -> TrueSurface:
+    v = np.array([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]], np.float32)
+    tri = np.array([[0, 1, 2], [0, 2, 3]], np.uint32)
+    return TrueSurface(v, tri, np.ones(2, bool), np.ones(2, bool), np.zeros((0, 4)))
+
+
+def test_surface_metrics_on_known_geometry():
+    truth = _plane_truth()
+    # a mesh 5 cm above the true ground, covering x in [0, 20], y in [-5, 5]
+    xs, ys = np.meshgrid(np.linspace(0, 20, 81), np.linspace(-5, 5, 41))
+    v = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 0.05)], 1)
+    idx = np.arange(xs.size).reshape(xs.shape)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    tri = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+    mesh = SurfaceMesh(v, tri, np.zeros(v.shape, np.uint8))
+    T = _camera(0.0)
+    cams = np.concatenate([T[:3, :3].ravel(), T[:3, 3]])[None]
+    m = surface_metrics(mesh, truth, cams, INTR, (W, H), cloud=np.array([[1.0, 0, 0.0], [2.0, 0, 3.0]]))
+    assert m["mesh_accuracy_median"] == pytest.approx(0.05, abs=1e-3)
+    assert m["mesh_accuracy_p90"] == pytest.approx(0.05, abs=1e-3)
+    assert m["cloud_floating_fraction"] == pytest.approx(0.5)
+    # the camera sees the ground from ~2 m ahead to 20 m, +-FOV: the mesh covers the middle of it
+    assert 0.2 < m["mesh_completeness"] < 0.9
+    wide = np.stack([xs.ravel() * 1.2 - 2, ys.ravel() * 5, np.full(xs.size, 0.05)], 1)
+    m2 = surface_metrics(SurfaceMesh(wide, tri, mesh.colors), truth, cams, INTR, (W, H))
+    assert m2["mesh_completeness"] > 0.99
+
+
+def test_true_surface_is_none_outside_the_simulator(tmp_path):
+    assert true_surface(None) is None
+    assert true_surface(tmp_path) is None
+
+
+def test_stereo_masks_texture_height_and_range():
+    s = SgbmStereo(SgbmStereo.Params(), rng=np.random.default_rng(0))
+    assert s.range_cap(800.0, 0.5) == pytest.approx(np.sqrt(0.2 * 800 * 0.5 / 0.25))
+    s_far = SgbmStereo(SgbmStereo.Params(max_depth_error=None), rng=np.random.default_rng(0))
+    assert s_far.range_cap(800.0, 0.5) == 60.0
+    rng = np.random.default_rng(0)
+    img = np.full((60, 80), 128, np.uint8)
+    img[:, 40:] = rng.integers(0, 255, (60, 40), dtype=np.uint8)  # textured right half
+    mask = s.textured(img)
+    assert mask[30, 10] == 0 and mask[30, 70] == 1
+    assert SgbmStereo(SgbmStereo.Params(min_texture=0.0), rng=rng).textured(img).shape == (0, 0)
