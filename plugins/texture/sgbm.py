@@ -18,6 +18,13 @@ Pipeline of :meth:`SgbmStereo.compute` for one stored image pair:
    ``Z = f_x B / (d + c_x' - c_x)``, ``X = (u - c_x) Z / f_x``, ``Y = (v - c_y) Z / f_y`` -- the
    same as ``cv2.reprojectImageTo3D`` with :func:`q_matrix`, but only for the kept pixels --, keep
    depths in ``[min_depth, max_depth]``, optionally every ``stride``-th pixel.
+5. **Mask** what would not be a surface (NaN in the disparity map, no point): pixels without
+   enough image texture to be matched (``min_texture``: the sky and blank walls, where SGBM's
+   winner is noise), points higher than ``max_height`` above the vehicle's ground plane, and
+   depths beyond the range where a ``disparity_precision`` px error moves the depth by more than
+   ``max_depth_error`` (``Z_max = sqrt(max_depth_error f B / disparity_precision)``; 17 m on the
+   KAIST rig). SGBM's own confidence tests -- the uniqueness ratio, its left-right check
+   ``disp12_max_diff`` and the speckle filter -- run inside the matcher.
 
 :meth:`SgbmStereo.compute` keeps its intermediate images (demosaiced, rectified, gray) between
 calls and writes into them, so a frame allocates only what it returns. The same work split in
@@ -120,7 +127,7 @@ def q_matrix(fx: float, cx: float, cy: float, doffs: float, baseline: float, fy:
 
 @njit(cache=True, nogil=True)
 def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, doffs, baseline,
-               min_depth, max_depth, stride, disparity_out, M, t, textured, up, max_height):
+               min_depth, max_depth, stride, disparity_out, M, t, textured, up, max_height, range_cap):
     """Fixed-point disparities -> float disparity map (NaN invalid), points and RGB colours.
 
     ``right16`` is the right view's disparity for a left-right check, or a (0, 0) array for none.
@@ -128,8 +135,9 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
     keeps them in the rectified camera frame. ``textured`` (uint8 (H, W), or (0, 0) for none)
     marks the pixels with enough image texture to be matched; ``up`` (4,) gives a rectified-camera
     point's height above the vehicle's ground plane, ``up[:3] . q + up[3]``, kept up to
-    ``max_height``. A pixel that fails any test (texture, depth range, height) is invalid: NaN in
-    ``disparity_out`` and not counted.
+    ``max_height``. A pixel that fails one of these tests or lies beyond ``range_cap`` is invalid:
+    NaN in ``disparity_out`` and not counted; one outside ``[min_depth, max_depth]`` keeps its
+    disparity but gives no point.
     One pass over the image; the points and colours are the first rows of arrays sized for every
     strided pixel (``np.empty``: the pages of the unused rows are never touched).
     """
@@ -163,20 +171,19 @@ def _reproject(disp16, right16, lr_max_diff, image, min_disp, fx, fy, cx, cy, do
                     if dr <= min_disp or dr <= 0.0 or abs(d - dr) > lr_max_diff:
                         ok = False
             z = x = y = 0.0
+            point = False
             if ok:
                 dd = d + doffs
-                ok = dd > 0.0
-                if ok:
+                if dd > 0.0:
                     z = fb / dd
-                    ok = z >= min_depth and z <= max_depth
-                if ok:
                     x = (u - cx) * z / fx
                     y = (v - cy) * z / fy
-                    ok = up[0] * x + up[1] * y + up[2] * z + up[3] <= max_height
+                    ok = z <= range_cap and up[0] * x + up[1] * y + up[2] * z + up[3] <= max_height
+                    point = ok and z >= min_depth and z <= max_depth
             if ok:
                 disparity_out[v, u] = d
                 n_valid += 1
-                if row_kept and su == 0:
+                if point and row_kept and su == 0:
                     if move:
                         pts[k, 0] = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + t[0]
                         pts[k, 1] = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + t[1]
@@ -509,8 +516,9 @@ class SgbmStereo(StereoBase):
         pts, cols, n_valid = _reproject(
             disp16, self._empty if frame.right16 is None else frame.right16, float(p.lr_max_diff),
             np.ascontiguousarray(img), float(p.min_disparity), fx, fy, cx, cy, doffs, baseline,
-            float(p.min_depth), self.range_cap(fx, baseline), int(p.stride), disparity, M, t,
-            self.textured(left), up, np.inf if p.max_height is None else float(p.max_height))
+            float(p.min_depth), float(p.max_depth), int(p.stride), disparity, M, t,
+            self.textured(left), up, np.inf if p.max_height is None else float(p.max_height),
+            self.range_cap(fx, baseline))
         return StereoResult(points=pts, colors=cols, disparity=disparity,
                             valid_fraction=float(n_valid) / float(disparity.size),
                             camera_from_rectified=cam_from_rect, in_world=world_from_camera is not None)
@@ -519,13 +527,13 @@ class SgbmStereo(StereoBase):
     # ------------------------------------------------------------------ invalid masks
 
     def range_cap(self, fx: float, baseline: float) -> float:
-        """The farthest depth kept: ``max_depth``, or nearer where a disparity error of
-        ``disparity_precision`` px moves the depth by more than ``max_depth_error``
-        (``dZ = Z^2 dd / (f B)``)."""
+        """The farthest valid depth: where a disparity error of ``disparity_precision`` px moves
+        the depth by ``max_depth_error`` (``dZ = Z^2 dd / (f B)``); ``inf`` without
+        ``max_depth_error``."""
         p = self.params
         if p.max_depth_error is None:
-            return float(p.max_depth)
-        return float(min(p.max_depth, np.sqrt(p.max_depth_error * fx * baseline / p.disparity_precision)))
+            return float(np.inf)
+        return float(np.sqrt(p.max_depth_error * fx * baseline / p.disparity_precision))
 
     def textured(self, left: np.ndarray) -> np.ndarray:
         """uint8 mask (1 = enough texture to match) of the rectified left image, or a (0, 0)

@@ -15,8 +15,14 @@ from pfslam.testing import check_stereo
 from pfslam.types import CameraModel, Extrinsic, StereoRig
 
 
+#: the surface masks off (no texture test, height cap or range cap from the disparity precision):
+#: these tests measure the matcher and its reprojection, as OpenCV's reference numbers do; the
+#: masks are tested in test_surface.py
+RAW = {"min_texture": 0.0, "max_height": None, "max_depth_error": None}
+
+
 def make(**params) -> SgbmStereo:
-    return SgbmStereo(SgbmStereo.Params(**params), rng=np.random.default_rng(0))
+    return SgbmStereo(SgbmStereo.Params(**{**RAW, **params}), rng=np.random.default_rng(0))
 
 
 def rectified_rig(w: int, h: int, f: float = 500.0, baseline: float = 0.2, cx_right: float | None = None,

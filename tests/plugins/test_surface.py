@@ -159,7 +159,7 @@ def test_stereo_masks_texture_height_and_range():
     s = SgbmStereo(SgbmStereo.Params(), rng=np.random.default_rng(0))
     assert s.range_cap(800.0, 0.5) == pytest.approx(np.sqrt(0.2 * 800 * 0.5 / 0.25))
     s_far = SgbmStereo(SgbmStereo.Params(max_depth_error=None), rng=np.random.default_rng(0))
-    assert s_far.range_cap(800.0, 0.5) == 60.0
+    assert s_far.range_cap(800.0, 0.5) == np.inf
     rng = np.random.default_rng(0)
     img = np.full((60, 80), 128, np.uint8)
     img[:, 40:] = rng.integers(0, 255, (60, 40), dtype=np.uint8)  # textured right half
