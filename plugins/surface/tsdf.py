@@ -54,27 +54,29 @@ def project_points(pts, cols, R, t, fx, fy, cx, cy, depth, color):
     return n
 
 
-def fill_holes(depth: np.ndarray, color: np.ndarray, window: int,
-               min_valid: float) -> tuple[np.ndarray, np.ndarray]:
+def fill_holes(depth: np.ndarray, color: np.ndarray, window: int, min_valid: float,
+               max_spread: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """``depth`` (0 = empty) and ``color`` with each empty pixel that has at least ``min_valid``
-    of its ``window x window`` neighbourhood filled set to the neighbours' mean (normalized box
-    filter). Depth edges are kept: a pixel whose neighbours spread over more than 10 % of their
-    mean depth stays empty."""
+    of its ``window x window`` neighbourhood filled set to the neighbours' mean inverse depth
+    (exact on a plane, whose inverse depth is affine in the image) and mean colour. Depth edges
+    are kept: a pixel whose neighbours' inverse depths spread (standard deviation) over more than
+    ``max_spread`` of their mean stays empty."""
     import cv2
 
     valid = (depth > 0).astype(np.float32)
+    inv = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-6), 0.0).astype(np.float32)
     win = (int(window), int(window))
     n = cv2.blur(valid, win)
-    s1 = cv2.blur(depth, win)
-    s2 = cv2.blur(depth * depth, win)
+    s1 = cv2.blur(inv, win)
+    s2 = cv2.blur(inv * inv, win)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = s1 / n
         var = s2 / n - mean * mean
-    fill = (valid == 0) & (n >= min_valid) & (var <= (0.1 * mean) ** 2)
+    fill = (valid == 0) & (n >= min_valid) & (mean > 0) & (var <= (max_spread * mean) ** 2)
     if not np.any(fill):
         return depth, color
     out_d = depth.copy()
-    out_d[fill] = mean[fill]
+    out_d[fill] = 1.0 / mean[fill]
     out_c = color.copy()
     for ch in range(3):
         cs = cv2.blur(color[:, :, ch].astype(np.float32) * valid, win)

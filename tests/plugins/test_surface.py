@@ -166,3 +166,35 @@ def test_stereo_masks_texture_height_and_range():
     mask = s.textured(img)
     assert mask[30, 10] == 0 and mask[30, 70] == 1
     assert SgbmStereo(SgbmStereo.Params(min_texture=0.0), rng=rng).textured(img).shape == (0, 0)
+
+
+@pytest.mark.slow
+def test_pass_on_the_simulator_scores_the_mesh_against_the_true_world(plugins, tmp_path_factory):
+    """The tiny preset textured along its true trajectory: the mesh meets the accuracy,
+    completeness and sky targets against the simulator's world, and the files are written."""
+    pytest.importorskip("pfslam.plugins.datasets.sim")
+    from pfslam.o3d import open3d
+    from pfslam.results import write_texture_outputs
+    from pfslam.texturing import texture_pass
+
+    cache = tmp_path_factory.mktemp("sim-cache")
+    seq = plugins.registry.build("dataset", {"name": "sim", "params": {
+        "preset": "tiny", "cache_dir": str(cache)}}).load()
+    stereo = plugins.registry.build("stereo", {"name": "sgbm"})
+    painter = plugins.registry.build("texture", {"name": "ground-painter"})
+    surface = plugins.registry.build("surface", {"name": "tsdf"})
+    out = texture_pass(seq, seq.reference, seq.truth.texture_geometry, stereo, painter, surface=surface)
+    m = out.metrics
+    print({k: m[k] for k in ("mesh_accuracy_median", "mesh_accuracy_p90", "mesh_completeness",
+                             "sky_points_fraction", "mesh_color_mae", "cloud_floating_fraction")})
+    assert m["mesh_accuracy_median"] <= 0.10 and m["mesh_accuracy_p90"] <= 0.30
+    assert m["mesh_completeness"] >= 0.60 and m["completeness_samples"] > 1000
+    assert m["sky_points_fraction"] < 0.02
+    assert m["mesh_color_mae"] < 20.0
+    run = tmp_path_factory.mktemp("run")
+    written = write_texture_outputs(run, out, None, seq.reference, truth=seq.truth)
+    assert {"mesh.ply", "mesh_view.png"} <= set(written["files"])
+    o3d = open3d()
+    mesh = o3d.io.read_triangle_mesh(str(run / "mesh.ply"))
+    assert len(mesh.triangles) == m["mesh_triangles"] and mesh.has_vertex_colors()
+    assert o3d.io.read_point_cloud(str(run / "cloud.ply")).has_normals()
