@@ -85,7 +85,7 @@ class FrameWork:
         after = getattr(self.painter, "points_painted", None)
         c4 = time.thread_time()
         self.cloud.add(world, cols, keep)
-        c5 = time.thread_time()
+        c5 = c_end = time.thread_time()
         M, t = self.world_from_rectified(pose, self.rig, res.camera_from_rectified)
         self.camera_path.append(np.concatenate([M.ravel(), t]))
         if self.surface is not None:
@@ -94,15 +94,14 @@ class FrameWork:
             h, w = res.disparity.shape if res.disparity is not None else (self.rig.left.height,
                                                                           self.rig.left.width)
             self.surface.add_frame(world, cols, T, camera_intrinsics(self.rig), (int(w), int(h)))
-            c6 = time.thread_time()
-            self.surface_s += c6 - c5
-            c5 = c6
+            c_end = time.thread_time()
+            self.surface_s += c_end - c5
         return FrameStats(
             index=int(k), t=int(self.st.t[k]), valid_fraction=float(res.valid_fraction),
             points=int(world.shape[0]),
             ground_points=int(after - before) if isinstance(before, int) and isinstance(after, int) else -1,
             cloud_points=int(n_cloud), read_s=read_s, stereo_s=stereo_s, sgbm_s=sgbm_s,
-            transform_s=c3 - c2, paint_s=c4 - c3, cloud_s=c5 - c4, work_s=read_s + stereo_s + (c5 - c2))
+            transform_s=c3 - c2, paint_s=c4 - c3, cloud_s=c5 - c4, work_s=read_s + stereo_s + (c_end - c2))
 
 
 def camera_intrinsics(rig: Any) -> tuple[float, float, float, float]:

@@ -165,7 +165,9 @@ class TsdfSurface(Component):
         d_img = o3d.t.geometry.Image(core.Tensor(np.minimum(depth * 1000.0 + 0.5, 65535.0).astype(np.uint16)))
         c_img = o3d.t.geometry.Image(core.Tensor(color))
         pcd = o3d.t.geometry.PointCloud(core.Tensor(pts[:: max(1, pts.shape[0] // 50_000)].astype(np.float32)))
-        blocks = self.grid.compute_unique_block_coordinates(pcd, trunc_voxel_multiplier=p.trunc_voxels)
+        # the blocks within half the truncation of a point: the band the surface is extracted
+        # from, without the outer blocks that only hold truncated values
+        blocks = self.grid.compute_unique_block_coordinates(pcd, trunc_voxel_multiplier=0.5 * p.trunc_voxels)
         self.grid.integrate(blocks, d_img, c_img, k_t, k_t, e_t, depth_scale=1000.0,
                             depth_max=float(p.max_depth), trunc_voxel_multiplier=float(p.trunc_voxels))
         self.frames += 1
