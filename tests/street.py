@@ -192,7 +192,8 @@ def street(tmp_path_factory):
     frames (and one before the trajectory) through the default pipelined pass."""
     root = tmp_path_factory.mktemp("street")
     seq, traj = street_sequence(root)
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    # the painter paints to 20 m: beyond the range cap of this rig's disparity precision (13 m)
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
     calls = []
     out = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2,

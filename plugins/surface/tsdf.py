@@ -104,7 +104,7 @@ class TsdfSurface(Component):
                                  "(0 = no filling): marching cubes needs every corner of a cube observed")
         fill_min_valid: float = Field(0.3, gt=0.0, le=1.0, description="share of the window's pixels "
                                       "that must hold a depth to fill a pixel")
-        max_blocks: int = Field(60_000, ge=1000, description="blocks held in the grid (~6 KB each); "
+        max_blocks: int = Field(60_000, ge=64, description="blocks held in the grid (~6 KB each); "
                                 "beyond, the blocks far from the camera are meshed and erased")
         keep_radius: float = Field(40.0, gt=0.0, description="blocks within this distance of the "
                                    "camera stay in the grid when it is trimmed (m)")

@@ -42,7 +42,7 @@ def test_builtin_components_by_role(plugins):
     reg = plugins.registry
     # every role the design names exists, even if a plugin fills it later
     assert set(reg.roles()) == {"dataset", "motion", "observation", "resampler", "mapper", "stereo", "texture",
-                                 "loop_closure"}
+                                 "loop_closure", "surface"}
 
 
 def test_register_and_build_validates_params(plugins):

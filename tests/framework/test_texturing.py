@@ -92,7 +92,7 @@ def test_pass_metrics_against_the_true_texture(street):
 
 def test_every_and_cloud_range(street):
     seq, traj, out, _, _ = street
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
     o2 = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, every=2, cloud_max_range=10.0, voxel_size=0.5)
     assert [f.index for f in o2.frames] == [2, 4, 6]  # index 0 is outside the trajectory
@@ -147,7 +147,7 @@ def test_write_outputs(street, tmp_path):
 def test_no_frame_inside_the_trajectory(street, tmp_path):
     seq, traj, _, _, _ = street
     later = Trajectory(t=traj.t + 10**12, poses=traj.poses)
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
     out = texture_pass(seq, later, TRUTH_GEO, stereo, painter)
     assert out.metrics["frames"] == 0 and out.metrics["frames_skipped_outside_trajectory"] == 7
@@ -159,7 +159,7 @@ def test_no_frame_inside_the_trajectory(street, tmp_path):
 def test_missing_image_names_the_file(tmp_path):
     seq, traj = street_sequence(tmp_path, n_frames=2, extra_outside=False)
     seq.stereo.left[1].unlink()
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
     for pipeline in (True, False):
         with pytest.raises(DataError, match=str(seq.stereo.left[1].name)):
@@ -173,7 +173,7 @@ def test_a_stage_error_names_the_frame(tmp_path):
         def stage_finish(self, frame, world_from_camera=None):
             raise DataError(None, "no usable disparity")
 
-    stereo = Failing(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    stereo = Failing(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(), rng=np.random.default_rng(0))
     with pytest.raises(DataError, match=f"{seq.stereo.left[0].name}.*no usable disparity"):
         texture_pass(seq, traj, TRUTH_GEO, stereo, painter)
@@ -185,7 +185,7 @@ def test_a_stage_error_names_the_frame(tmp_path):
 def test_texture_writes_the_run_directory(street, tmp_path):
     seq, traj, out, _, _ = street
     occ = OccupancyGrid(TRUTH_GEO, np.zeros(TRUTH_GEO.shape, np.float32))
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
     r = texture(seq, traj, occ, stereo, painter, run_dir=tmp_path / "new", slam_metrics={"scans": 3},
                 voxel_size=0.2)
@@ -220,7 +220,7 @@ class _Plain:
 
 
 def test_stereo_capabilities_are_declared_not_guessed():
-    sgbm = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    sgbm = SgbmStereo(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     assert stereo_capability(sgbm, "concurrent_match") and stereo_capability(sgbm, "finishes_in_world")
     assert not stereo_capability(_Plain(), "concurrent_match")
     assert not stereo_capability(_Plain(), "finishes_in_world")
@@ -269,7 +269,7 @@ def test_the_declaration_decides_how_stage_finish_is_called(street, in_world):
             calls.append(world_from_camera is not None)
             return super().stage_finish(frame, world_from_camera=world_from_camera)
 
-    stereo = Recording(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    stereo = Recording(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
     o = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2)
     assert calls == [in_world] * 6

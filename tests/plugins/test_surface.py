@@ -72,7 +72,7 @@ def test_tsdf_mesh_of_a_plane_lies_on_it_with_its_colour():
 
 def test_block_budget_meshes_and_erases_far_blocks():
     full = _fused()
-    capped = _fused(max_blocks=1000, keep_radius=4.0)
+    capped = _fused(max_blocks=100, keep_radius=4.0)
     assert capped.stats["grid_trims"] >= 1
     # the far blocks' triangles were kept when they were erased: the same plane, about as much of it
     assert np.median(np.abs(capped.vertices[:, 2])) < 0.03
