@@ -14,7 +14,7 @@ from ..street import TRUTH_GEO, street  # noqa: F401
 
 def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
     seq, traj, out, _, _ = street
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     painter = GroundPainter(GroundPainter.Params(max_distance=20.0), rng=np.random.default_rng(0))
     seq_out = texture_pass(seq, traj, TRUTH_GEO, stereo, painter, voxel_size=0.2, pipeline=False)
     np.testing.assert_array_equal(seq_out.texture, out.texture)
@@ -65,7 +65,7 @@ def test_staged_and_compute_only_stereo_give_the_same_result(street):
     from pfslam.components import StagedStereoMatcher
 
     seq, traj, out, _, _ = street
-    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64), rng=np.random.default_rng(0))
+    stereo = SgbmStereo(SgbmStereo.Params(num_disparities=64, max_depth_error=None), rng=np.random.default_rng(0))
     assert isinstance(stereo, StagedStereoMatcher) and not isinstance(_ComputeOnly(stereo), StagedStereoMatcher)
     # the stages chained equal compute(), with fresh images (compute() reuses its own)
     rig = seq.calibration.stereo
