@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pfslam import results
+from pfslam import maps, results
 from pfslam.errors import ConfigError
 
 FORMATS = ("nav2", "kitti", "tum", "ply")
@@ -33,7 +33,7 @@ def export_run(run_dir: str | Path, fmt: str, out_dir: str | Path | None = None)
     out = Path(out_dir) if out_dir is not None else run_dir
     out.mkdir(parents=True, exist_ok=True)
     if fmt == "nav2":
-        results.write_nav2_map(out, grid)
+        maps.write_nav2_map(out, grid)
         return [out / "map.pgm", out / "map.yaml"]
     if fmt == "kitti":
         results.write_kitti(out / "trajectory.kitti", traj)
@@ -52,9 +52,9 @@ def export_run(run_dir: str | Path, fmt: str, out_dir: str | Path | None = None)
     centres = grid.geometry.center_of(np.stack([rows, cols], axis=-1))
     p = 1.0 / (1.0 + np.exp(-np.asarray(grid.log_odds[rows, cols], dtype=np.float64)))
     shade = np.rint(255.0 * (1.0 - p)).astype(np.uint8)  # p = 1: black
-    results.write_ply(out / "map.ply", np.column_stack([centres, np.zeros(len(rows))]),
+    maps.write_ply(out / "map.ply", np.column_stack([centres, np.zeros(len(rows))]),
                       np.repeat(shade[:, None], 3, axis=1))
-    results.write_ply(out / "trajectory.ply",
+    maps.write_ply(out / "trajectory.ply",
                       np.column_stack([traj.poses[:, :2], np.zeros(len(traj))]),
                       np.tile(np.array([[220, 40, 40]], np.uint8), (len(traj), 1)))
     return [out / "map.ply", out / "trajectory.ply"]

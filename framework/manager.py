@@ -34,6 +34,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "pfslam.plugins.resampling",
     "pfslam.plugins.mapping",
     "pfslam.plugins.texture",
+    "pfslam.plugins.surface",
     "pfslam.plugins.loopclosure",
     "pfslam.plugins.viewer",  # skipped without rerun-sdk (the [viewer] extra)
 )

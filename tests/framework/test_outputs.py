@@ -11,7 +11,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from pfslam import results
+from pfslam import maps, results
 from pfslam.cli import make_app
 from pfslam.manager import load_plugins
 from pfslam.runner import run
@@ -82,7 +82,7 @@ def test_nav2_map_agrees_with_map_json_and_the_log_odds(box_run):
     assert meta["image"] == "map.pgm" and meta["mode"] == "trinary" and meta["negate"] == 0
     assert meta["resolution"] == geo["resolution"]
     assert meta["origin"] == [geo["x0"], geo["y0"], 0.0]  # the image's lower-left corner
-    img = results.read_pgm(run_dir / "map.pgm")
+    img = maps.read_pgm(run_dir / "map.pgm")
     assert list(img.shape) == geo["shape"]
     lo = np.load(run_dir / "map.npy")
     p = 1.0 / (1.0 + np.exp(-lo.astype(np.float64)))
