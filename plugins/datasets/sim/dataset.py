@@ -26,8 +26,9 @@ GEN_FIELDS = ("preset", "seed", "noise", "noise_terms", "stereo_rate_hz", "raw_s
 _NOISE_TERMS_HELP = (
     "override single noise terms (null = the profile's value; sources in "
     "pfslam.plugins.datasets.sim.sensors.NoiseTerms): " + "; ".join(
-        f"{k} (kaist {PROFILES['kaist'][k]:g}, degraded {PROFILES['degraded'][k]:g})"
-        for k in NoiseTerms.model_fields)
+        f"{k} (kaist {PROFILES['kaist'].get(k, 0.0):g}, degraded {PROFILES['degraded'].get(k, 0.0):g}"
+        + (f", consumer {PROFILES['consumer'][k]:g}" if k in PROFILES["consumer"] else "") + ")"
+        for k in NoiseTerms.model_fields) + "; consumer draws its systematic terms per seed"
 )
 
 
@@ -50,10 +51,12 @@ class SimDataset(Component):
             "city-loop", description="tiny: 10 s for tests; city-loop: ~3 min, ~1 km with a loop; "
             "kaist-length: ~19 min, ~116k lidar scans, no stereo (benchmarks)")
         seed: int = Field(0, ge=0, description="seed of the world, the route and every noise term")
-        noise: Literal["kaist", "degraded", "none"] = Field(
+        noise: Literal["kaist", "degraded", "consumer", "none"] = Field(
             "kaist", description="noise profile: kaist (navigation-grade FOG, calibrated wheels: "
             "~0.5 m/km dead-reckoning drift), degraded (MEMS gyro, 1 % wheel error and slip: "
-            "metres per km), none (ideal sensors)")
+            "metres per km), consumer (systematic errors drawn per seed: unequal wheel scales, "
+            "wheel-base error, gyro bias and scale, slip bursts, lidar mounting error), none "
+            "(ideal sensors)")
         noise_terms: NoiseTerms = Field(
             default_factory=NoiseTerms, description=_NOISE_TERMS_HELP)
         stereo_rate_hz: float | None = Field(
@@ -185,6 +188,7 @@ class PresetName(str, Enum):
 class NoiseName(str, Enum):
     kaist = "kaist"
     degraded = "degraded"
+    consumer = "consumer"
     none = "none"
 
 

@@ -48,6 +48,8 @@ from pfslam.types import (
     Trajectory,
 )
 
+# Changes when the output for some existing generation parameters changes (it is in the cache key
+# and sim.json); a new parameter or profile leaves it, as the existing outputs keep their bytes.
 SIM_VERSION = "2"
 T0_NS = 1_544_582_648_000_000_000  # a KAIST-like epoch (the sample stereo pair is 1544582648.7 s)
 ENCODER_PERIOD_NS = 10_000_000  # 100 Hz
@@ -242,7 +244,7 @@ def generate(out: Path, params: GenParams, *, progress: bool | None = None,
 
 def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report:
     preset = PRESETS[p.preset]
-    noise = sim_sensors.resolve_noise(p.noise, sim_sensors.NoiseTerms(**p.noise_terms))
+    noise = sim_sensors.resolve_noise(p.noise, sim_sensors.NoiseTerms(**p.noise_terms), p.seed)
     secs: dict[str, float] = {}
     t_start = time.perf_counter()
     with _Steps(progress) as steps:
@@ -263,10 +265,12 @@ def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report
         jit = noise["stamp_jitter_us"]
         n_enc = int(np.floor(dur * 1e9 / ENCODER_PERIOD_NS)) + 1
         t_enc, s_enc = sim_sensors.stamps(T0_NS, 0, ENCODER_PERIOD_NS, n_enc, jit, _rng(p.seed, 2))
-        left_m, right_m = motion.wheel_travel(s_enc, enc_model.wheel_base)
+        # the wheels roll on the true (effective) wheel base; the calibration file keeps the nominal
+        wheel_base = enc_model.wheel_base * (1.0 + sim_sensors.term(noise, "wheel_base_error"))
+        left_m, right_m = motion.wheel_travel(s_enc, wheel_base)
         start_counts = tuple(int(v) for v in _rng(p.seed, 3).integers(0, 1 << 20, 2))
         ticks = sim_sensors.encoder_ticks(left_m, right_m, s_enc, noise, enc_model, _rng(p.seed, 4),
-                                          start_counts)
+                                          start_counts, burst_rng=_rng(p.seed, 9))
         truth = Trajectory(t=t_enc, poses=motion.pose(s_enc))
         truth.poses[:, 2] = wrap_angle(truth.poses[:, 2])
         steps.advance()
@@ -289,8 +293,9 @@ def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report
         batch = 2000
         steps.start("lidar", n_lid)
         true_r = np.empty((n_lid, calib.lidar.n_beams), dtype=np.float32)
+        mount = sim_sensors.true_lidar_mount(calib.vehicle_from_lidar, noise)  # rays leave from here
         for a in range(0, n_lid, batch):
-            true_r[a:a + batch] = lidar_ranges(scene, poses_lid[a:a + batch], calib.vehicle_from_lidar,
+            true_r[a:a + batch] = lidar_ranges(scene, poses_lid[a:a + batch], mount,
                                                calib.lidar.angles, batch=batch)
             steps.advance(min(batch, n_lid - a))
         ranges = sim_sensors.lidar_measure(true_r, noise, calib.lidar.max_range, _rng(p.seed, 8))

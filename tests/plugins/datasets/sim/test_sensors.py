@@ -90,7 +90,9 @@ def test_noise_overrides_apply_per_term():
     assert n["fog_bias_deg_h"] == 7.0
     assert {k: v for k, v in n.items() if k != "fog_bias_deg_h"} == \
         {k: v for k, v in PROFILES["kaist"].items() if k != "fog_bias_deg_h"}
-    assert set(NoiseTerms.model_fields) == set(PROFILES["kaist"]) == set(PROFILES["degraded"])
+    assert set(PROFILES["kaist"]) == set(PROFILES["degraded"]) == set(PROFILES["none"])
+    # every other term is a systematic error that these profiles do not have (0)
+    assert set(PROFILES["kaist"]) < set(NoiseTerms.model_fields)
 
 
 def test_fog_bias_override_shows_in_the_increments(tmp_path):
