@@ -85,6 +85,13 @@ class Component:
         that overrides it (the filter then keeps a copy of the poses before the update)."""
         return None
 
+    # observation: how well the last update's scan fitted the map (the run's health record)
+    def last_match_quality(self) -> float | None:
+        """After an update: the fraction (0-1) of the scan's endpoints that the map explains at
+        the best particle (1: every endpoint on a mapped surface). ``None``: not computed. Must
+        be cheap: it is read after every update."""
+        return None
+
 
 def overrides(obj: object, member: str) -> bool:
     """Whether ``obj``'s class overrides the optional ``member`` of :class:`Component`."""
@@ -399,7 +406,7 @@ ROLES: tuple[Role, ...] = (
     Role("dataset", Dataset, "sim"),
     Role("motion", MotionModel, "diffdrive-fog", _STATE + ("resampled", "corrected"), True),
     Role("observation", ObservationModel, "correlation",
-         _STATE + ("resampled", "weights_particles"), True),
+         _STATE + ("resampled", "weights_particles", "last_match_quality"), True),
     Role("resampler", Resampler, "systematic", _STATE, True),
     Role("mapper", Mapper, "logodds", _STATE, True),
     Role("stereo", StereoMatcher, "sgbm"),

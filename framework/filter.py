@@ -16,6 +16,7 @@ from pfslam import config as cfgmod
 from pfslam.components import CHECKPOINTED, ROLE_NAMES, Component, overrides
 from pfslam.errors import PfslamError, PluginError
 from pfslam.geometry import ScanProjector
+from pfslam.health import HealthLog
 from pfslam.manager import Plugins
 from pfslam.se2 import weighted_mean_pose
 from pfslam.types import Calibration, ParticleSet, Sequence, StepInfo, Trajectory
@@ -106,6 +107,7 @@ class Filter:
         self.resamples = 0
         self.updates = 0
         self.neff_sum = 0.0
+        self.health = HealthLog(n)  # per-scan N_eff, match quality, cloud spread (pfslam.health)
         self.last_step_s = 0.0
         self.mid_step = False  # True while step() runs: the state is then not one of a scan boundary
         # a model that declares it does not weigh (the `none` model of dead reckoning) is skipped
@@ -127,6 +129,7 @@ class Filter:
         scan = self.project(int(self.times[k]), self.seq.lidar.ranges[k])
         t2 = time.perf_counter()
         resampled = False
+        matched = False
         obs_scan = scan.for_observation() if self.weighs else scan
         if self.weighs and k % self.cfg.update_every == 0 and obs_scan.points.shape[0] > 0:
             view = c.mapper.view()
@@ -139,6 +142,7 @@ class Filter:
                     c.motion.corrected(before, p.poses)
                 p.normalize()
                 self.updates += 1
+                matched = True
         t3 = time.perf_counter()
         w = p.weights()
         neff = float(1.0 / np.dot(w, w))
@@ -149,6 +153,8 @@ class Filter:
             best = weighted_mean_pose(p.poses, w)
         else:
             best = p.poses[int(np.argmax(w))].copy()
+        self.health.record(k, neff / len(p), c.observation.last_match_quality() if matched else None,
+                           p.poses, w, best)
         if len(p) > 1 and c.resampler.should_resample(w):
             idx = np.asarray(c.resampler.indices(w))
             if idx.shape != (len(p),) or idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= len(p):
@@ -195,6 +201,7 @@ class Filter:
             "components": {role: comp.state_dict() for role, comp in comps.items()},
             "counters": {"resamples": self.resamples, "updates": self.updates,
                          "neff_sum": self.neff_sum, "stage_s": dict(self.stage_s)},
+            "health": self.health.state(self.k),
         }
 
     def restore(self, st: dict[str, Any]) -> None:
@@ -208,3 +215,4 @@ class Filter:
         cnt = st["counters"]
         self.resamples, self.updates, self.neff_sum = cnt["resamples"], cnt["updates"], cnt["neff_sum"]
         self.stage_s.update(cnt["stage_s"])
+        self.health.restore(st.get("health"))  # absent in a checkpoint written before it was kept

@@ -224,6 +224,10 @@ class Run:
             "skipped": dict(seq.skipped),
             "map": {"resolution": grid.geometry.resolution, "shape": list(grid.geometry.shape)},
         }
+        # the filter's own health per segment (before loop closure: what the filter knew)
+        ft = filt.trajectory()
+        step = np.hypot(np.diff(ft.poses[:, 0]), np.diff(ft.poses[:, 1]))
+        metrics["health"] = filt.health.summary(filt.k, np.concatenate([[0.0], np.cumsum(step)]))
         if closed is not None:
             metrics["loop_closure"] = {"name": cfg.loop_closure.name, "seconds": closed.seconds,
                                        **closed.report}

@@ -159,11 +159,17 @@ class CorrelationObservation(Component):
         return best
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
+        self._quality = None
         if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
             return
         best = self.score(poses, scan, view)
         apply_best(poses, log_weights, best, self.yaw_offsets, float(view.geometry.resolution),
                    self.inv_temperature, bool(self.params.refine), int(self.params.refine_min_gain))
+        # the best window's hits: the endpoints on occupied cells at the best particle's best offset
+        self._quality = float(best[:, 0].max()) / scan.points.shape[0]
+
+    def last_match_quality(self) -> float | None:
+        return getattr(self, "_quality", None)
 
 
 class NoObservation(Component):

@@ -154,5 +154,11 @@ class LikelihoodFieldObservation(Component):
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
         scores = self.matcher.match(poses, scan, view, log_weights)
+        self._quality = None
         if scores is not None:
             log_weights += scores / self.params.temperature
+            # the scores count the endpoints on mapped surfaces smoothly: per endpoint at most 1
+            self._quality = min(max(float(scores.max()) / scan.points.shape[0], 0.0), 1.0)
+
+    def last_match_quality(self) -> float | None:
+        return getattr(self, "_quality", None)
