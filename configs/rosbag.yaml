@@ -6,7 +6,7 @@
 # (yaw: auto), and the correlation search and likelihood field of the CARMEN configs (the same
 # sensor class: a 2D scanner on a wheeled robot). A lidar mounted tilted (KAIST's) needs a
 # height band: --set scan.z_min=0.5 --set scan.z_max=30.
-extends: carmen-intel
+extends: carmen
 dataset:
   name: rosbag
   params: {path: robot.bag}

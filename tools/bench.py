@@ -4,7 +4,7 @@
     python tools/bench.py --particles 100,1000 --repeat 7 --scans 300 --threads 2
     python tools/bench.py --config sim-degraded --set dataset.params.preset=tiny
     python tools/bench.py --end-to-end default --end-to-end sim-degraded --e2e-set dataset.params.preset=tiny
-    python tools/bench.py --no-sweep --end-to-end "carmen-intel particles=30" --end-to-end kaist-length
+    python tools/bench.py --no-sweep --end-to-end "carmen particles=30" --end-to-end kaist-length
 
 N sweep. ``pfslam.filter.Filter`` runs on a config's data (default: ``configs/default.yaml`` on
 the simulator's ``tiny`` preset, KAIST-like: 286 beams at 100 Hz, a weight update on every scan),

@@ -69,14 +69,14 @@ from pfslam.sweep import run_sweep
 from pfslam.types import Sequence, Trajectory
 
 REPO = Path(__file__).resolve().parents[1]
-LOGS = {  # key -> (config, data file)
-    "intel": ("carmen-intel.yaml", "carmen_radish_corrected/intel-corrected.log.gz"),
-    "aces": ("carmen-aces.yaml", "carmen_radish_corrected/aces-corrected.log.gz"),
-    "freiburg-079": ("carmen-fr079.yaml", "carmen_radish_corrected/freiburg-079-corrected.log.gz"),
+LOGS = {  # key -> (config, data file); the training logs
+    "intel": ("carmen.yaml", "carmen_radish_corrected/intel-corrected.log.gz"),
+    "aces": ("carmen.yaml", "carmen_radish_corrected/aces-corrected.log.gz"),
+    "freiburg-079": ("carmen.yaml", "carmen_radish_corrected/freiburg-079-corrected.log.gz"),
 }
-#: logs no config was tuned on, run with carmen-intel.yaml (what ``pfslam run --data`` starts a
+#: logs no config was tuned on, run with carmen.yaml too (what ``pfslam run --data`` starts a
 #: CARMEN log from); their timestamps are broken, so odometry is associated by line order
-OTHER_LOGS = {key: ("carmen-intel.yaml", f"carmen_radish_corrected/{key}-corrected.log.gz")
+OTHER_LOGS = {key: ("carmen.yaml", f"carmen_radish_corrected/{key}-corrected.log.gz")
               for key in ("csail", "belgioioso", "infinite-corridor", "freiburg-campus", "orebro")}
 BREEZY = ("breezy-mines.yaml", "breezyslam_mines/exp1.dat")
 CONDITIONS = {  # condition -> (the carmen dataset's odometry, corruption: None = the sweep's, False = off)

@@ -40,8 +40,10 @@ def cases() -> dict[str, list[str]]:
     data = shared_data()
     if data is not None:
         log = data / "carmen_radish_corrected" / "intel-corrected.log.gz"
-        out["carmen-intel-n30"] = ["carmen-intel", "--set", f"dataset.params.path={log}",
-                                   "--set", "particles=30", "--set", "seed=0"]
+        # configs/carmen.yaml with the 3 deg yaw damping of the case's first baselines
+        out["carmen-intel-n30"] = ["carmen", "--set", f"dataset.params.path={log}",
+                                   "--set", "particles=30", "--set", "seed=0",
+                                   "--set", "observation.params.prior_yaw_deg=3.0"]
     return out
 
 

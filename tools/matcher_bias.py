@@ -1,7 +1,7 @@
 """How far, and which way, the configured scan matcher pulls a pose that is already right.
 
     python tools/matcher_bias.py CONFIG [--set KEY=VALUE ...] [--window 100] [--json out.json]
-    python tools/matcher_bias.py configs/carmen-aces.yaml
+    python tools/matcher_bias.py configs/carmen.yaml
     python tools/matcher_bias.py configs/sim-degraded.yaml --set max_scans=3000
 
 The mapper is fed with the data set's reference poses (the simulator's ground truth, a CARMEN

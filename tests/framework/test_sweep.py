@@ -131,7 +131,7 @@ dead_reckoning: false
 
 
 def test_unreadable_data_path_is_one_clear_error(client, tmp_path):
-    spec = write(tmp_path, "configs: [carmen-intel]\ndatasets: [{path: missing/intel.log.gz}]\n")
+    spec = write(tmp_path, "configs: [carmen]\ndatasets: [{path: missing/intel.log.gz}]\n")
     with pytest.raises(DataError, match=r"missing/intel.log.gz: not readable on worker tcp://.*"
                                         r"readable at the same path on every worker"):
         run_sweep(spec, tmp_path / "out", client=client, progress=False)

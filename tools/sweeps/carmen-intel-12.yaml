@@ -2,7 +2,7 @@
 # filter seeds 0-3.
 #   pfslam sweep tools/sweeps/carmen-intel-12.yaml --workers 2
 name: carmen-intel-12
-configs: [carmen-intel]
+configs: [carmen]
 datasets:
   - {label: intel, path: ../../../shared/data/carmen_radish_corrected/intel-corrected.log.gz}
 set: {particles: 30, output.map_png: false}

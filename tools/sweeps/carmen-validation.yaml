@@ -1,9 +1,9 @@
-# Issue 9's validation matrix: CARMEN logs no config was tuned on, all run with carmen-intel.yaml
+# The validation matrix: CARMEN logs no config was tuned on, all run with configs/carmen.yaml
 # (what `pfslam run --data LOG` starts a CARMEN log from), raw odometry corrupted by the default
 # protocol (corruption seeds 0-2), N = 30 and 100, filter seeds 0-3: 5 x 2 x 3 x 4 = 120 cells.
 #   pfslam sweep tools/sweeps/carmen-validation.yaml
 name: carmen-validation
-configs: [carmen-intel]
+configs: [carmen]
 datasets:
   - {label: csail, path: ../../../shared/data/carmen_radish_corrected/csail-corrected.log.gz}
   - {label: belgioioso, path: ../../../shared/data/carmen_radish_corrected/belgioioso-corrected.log.gz}

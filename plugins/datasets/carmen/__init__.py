@@ -111,4 +111,4 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
     if not sniff_carmen(path):
         return None
     # the shipped config's sensor settings (2D lidar: no height band; indoor cells)
-    return {"name": "carmen", "params": {"path": str(path)}, "config": "carmen-intel"}
+    return {"name": "carmen", "params": {"path": str(path)}, "config": "carmen"}

@@ -343,7 +343,7 @@ def test_registered_and_detected(plugins, tmp_path):
     for name in ("a.log", "a.log.gz", "a.clf"):
         p = write(tmp_path, lines, name)
         assert plugins.hook.pfslam_detect_dataset(path=p) == {"name": "carmen", "params": {"path": str(p)},
-                                                              "config": "carmen-intel"}
+                                                              "config": "carmen"}
     assert plugins.hook.pfslam_detect_dataset(path=write(tmp_path, ["hello world"], "b.log")) is None
     assert plugins.hook.pfslam_detect_dataset(path=tmp_path) is None
 

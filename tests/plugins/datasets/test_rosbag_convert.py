@@ -29,13 +29,13 @@ def test_carmen_bag_gives_the_carmen_trajectory(shared_data, plugins, tmp_path):
     if not log.is_file():
         pytest.skip(f"{log} not found")
     ov = ["max_scans=120", "particles=20"]
-    cfg, src = load_config_for("carmen-intel", ov, log, plugins)
+    cfg, src = load_config_for("carmen", ov, log, plugins)
     want = run(cfg, source=src, plugins=plugins, write=False).trajectory
     for name, storage in (("intel2", "sqlite3"), ("intel.bag", "sqlite3"), ("intelm", "mcap")):
         dst = tmp_path / name
         out = _cli(plugins, "convert", str(log), str(dst), "--storage", storage)
         assert "/scan 910" in out and "/reference 910" in out
-        cfg, src = load_config_for("carmen-intel", ov + ["dataset.params.reference_topic=/reference"], dst, plugins)
+        cfg, src = load_config_for("carmen", ov + ["dataset.params.reference_topic=/reference"], dst, plugins)
         assert cfg.dataset.name == "rosbag"
         got = run(cfg, source=src, plugins=plugins, write=False).trajectory
         np.testing.assert_array_equal(got.t, want.t)
