@@ -103,3 +103,13 @@ def test_consumer_dead_reckoning_drifts_systematically(tmp_path):
 
     meta = json.loads((tmp_path / "consumer" / "sim.json").read_text())
     assert meta["noise"]["wheel_base_error"] == draw_consumer(1)["wheel_base_error"]
+
+
+def test_consumer_is_a_dataset_and_cli_profile():
+    from pfslam.plugins.datasets.sim.dataset import NoiseName, SimDataset, simulate_params
+
+    assert SimDataset.Params(noise="consumer").noise == "consumer"
+    assert NoiseName("consumer").value == "consumer"
+    p = simulate_params("tiny", 100, "consumer", ["noise_terms.lidar_yaw_error_deg=0.5"])
+    assert p.noise_terms.lidar_yaw_error_deg == 0.5
+    assert "consumer" in SimDataset.Params.model_fields["noise_terms"].description
