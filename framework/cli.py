@@ -211,20 +211,6 @@ class ProgressBar:
             self.progress.stop()
 
 
-def _health_line(h: dict[str, Any]) -> str:
-    """The filter's own verdict (pfslam.health): lost or not, where, and the degenerate segments."""
-    n = len(h["segments"])
-    q = h.get("match_quality_median")
-    deg = f", {h['segments_degenerate']} of {n} segments degenerate (spread along track)" \
-        if h["segments_degenerate"] else ""
-    if h["lost"]:
-        at = h["lost_at"]
-        where = f"scan {at['scan']:,}" + (f" ({at['start_m']:.0f} m)" if at.get("start_m") is not None else "")
-        return (f"LOST TRACK at {where}: match quality {at['match_quality']:.2f} vs the run's "
-                f"{q:.2f}; {h['segments_bad']} of {n} segments bad{deg}")
-    return f"ok ({n} segments, match quality {q:.2f})" + deg if q is not None else f"not scored{deg}"
-
-
 def _summary(result, extra: dict[str, Any] | None = None) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -255,7 +241,9 @@ def _summary(result, extra: dict[str, Any] | None = None) -> None:
                                   f"recall {ma['recall']:.3f} (±1 cell {ma['recall_1cell']:.3f})")
     h = m.get("health")
     if h and h.get("segments"):
-        t.add_row("health", _health_line(h))
+        from pfslam.health import health_line
+
+        t.add_row("health", health_line(h))
     for k, v in (extra or {}).items():
         t.add_row(k, str(v))
     if result.run_dir is not None:

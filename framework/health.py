@@ -113,3 +113,18 @@ class HealthLog:
                            "degenerate_ratio": DEGENERATE_RATIO, "degenerate_min_m": DEGENERATE_MIN_M},
             "segments": segs,
         }
+
+
+def health_line(h: dict[str, Any]) -> str:
+    """One line of a run's summary: lost or not, where, and the degenerate segments."""
+    n = len(h["segments"])
+    segs = f"{n} segment" + ("" if n == 1 else "s")
+    q = h.get("match_quality_median")
+    deg = f", {h['segments_degenerate']} of {segs} degenerate (spread along track)" \
+        if h["segments_degenerate"] else ""
+    if h["lost"]:
+        at = h["lost_at"]
+        where = f"scan {at['scan']:,}" + (f" ({at['start_m']:.0f} m)" if at.get("start_m") is not None else "")
+        return (f"LOST TRACK at {where}: match quality {at['match_quality']:.2f} vs the run's "
+                f"{q:.2f}; {h['segments_bad']} of {segs} bad{deg}")
+    return f"ok ({segs}, match quality {q:.2f})" + deg if q is not None else f"not scored{deg}"

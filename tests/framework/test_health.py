@@ -86,3 +86,20 @@ def test_a_run_reports_its_health_in_metrics(tmp_path):
     seg = h["segments"][1]
     assert 0.0 < seg["neff_min"] <= seg["neff_mean"] <= 1.0
     assert seg["start_m"] > 0.0
+
+
+def test_the_summary_line_says_where_the_run_lost_track():
+    log = HealthLog(300)
+    w = np.full(20, 1.0 / 20)
+    rng = np.random.default_rng(2)
+    for k in range(300):
+        log.record(k, 0.5, 0.1 if k >= 200 else 0.9, _cloud(20, 0.01, 0.01, 0.0, rng), w,
+                   np.array([5.0, -2.0, 0.0]))
+    s = log.summary(300, np.arange(300) * 0.25)
+    line = health.health_line(s)
+    assert line.startswith("LOST TRACK at scan 200 (50 m): match quality 0.10")
+    assert "1 of 3 segments bad" in line
+    ok = HealthLog(50)
+    for k in range(50):
+        ok.record(k, 0.5, 0.9, _cloud(20, 0.01, 0.01, 0.0, rng), w, np.array([5.0, -2.0, 0.0]))
+    assert health.health_line(ok.summary(50)) == "ok (1 segment, match quality 0.90)"
