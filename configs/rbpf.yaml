@@ -2,9 +2,9 @@
 # particle on shared copy-on-write tiles, each particle scan-matched against its own map before it
 # is weighted (the correlation search as the proposal), resampling on N_eff. trajectory.tum is the
 # best particle's whole path (its ancestry); trajectory_online.tum the estimate scan by scan.
-#   pfslam run rbpf                                  (the Intel log of carmen-intel)
+#   pfslam run rbpf                                  (the Intel log, as configs/carmen.yaml)
 #   pfslam run rbpf --data LOG.gz --set 'dataset.params.odometry_noise={}'
-extends: carmen-intel
+extends: carmen
 particles: 30
 map_pose: best
 # the scan-matched proposal: a whole-cell (0.05 m) x ±0.2 m, ±6 deg (1 deg steps) search in the

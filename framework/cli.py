@@ -196,6 +196,11 @@ def _summary(result, extra: dict[str, Any] | None = None) -> None:
     if ma and ma.get("precision") is not None:
         t.add_row("map vs truth", f"precision {ma['precision']:.3f} (±1 cell {ma['precision_1cell']:.3f}), "
                                   f"recall {ma['recall']:.3f} (±1 cell {ma['recall_1cell']:.3f})")
+    h = m.get("health")
+    if h and h.get("segments"):
+        from pfslam.health import health_line
+
+        t.add_row("health", health_line(h))
     for k, v in (extra or {}).items():
         t.add_row(k, str(v))
     if result.run_dir is not None:

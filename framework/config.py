@@ -251,8 +251,11 @@ def read_config_data(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any
     if not isinstance(parent, str) or not parent.strip():
         raise ConfigError(f"{path}: extends: expected the name or path of a config, got {parent!r}")
     here = path.resolve()
-    # exists(), not is_file(): a FIFO or directory named there is refused by read_yaml, not skipped
-    local = [c for c in (path.parent / parent, path.parent / f"{parent}.yaml") if c.exists()]
+    # a file beside this one first, then a shipped config; not this file itself (`extends: carmen`
+    # in a carmen.yaml of one's own means the shipped one). exists(), not is_file(): a FIFO or
+    # directory named there is refused by read_yaml, not skipped
+    local = [c for c in (path.parent / parent, path.parent / f"{parent}.yaml")
+             if c.exists() and c.resolve() != here]
     try:
         target = local[0] if local else find_config(parent)
     except ConfigError as e:

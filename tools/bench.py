@@ -4,7 +4,7 @@
     python tools/bench.py --particles 100,1000 --repeat 7 --scans 300 --threads 2
     python tools/bench.py --config sim-degraded --set dataset.params.preset=tiny
     python tools/bench.py --end-to-end default --end-to-end sim-degraded --e2e-set dataset.params.preset=tiny
-    python tools/bench.py --no-sweep --end-to-end "carmen-intel particles=30" --end-to-end kaist-length
+    python tools/bench.py --no-sweep --end-to-end "carmen particles=30" --end-to-end kaist-length
     python tools/bench.py --no-sweep --no-startup --drive-km 0 --all-configs --json e2e.json
     python tools/bench.py --no-sweep --no-startup --drive-km 0 --end-to-end "rbpf particles=30" \
         --end-to-end "rbpf particles=100" --e2e-set 'dataset.params.odometry_noise={}'

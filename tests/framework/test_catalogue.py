@@ -39,7 +39,7 @@ observation: {name: correlation, params: {refine_min_gain: 20}}
 mapper: {name: logodds, params: {resolution: 0.1}}
 scan: {min_range: 0.2, z_min: null, z_max: null}
 """
-CARMEN_CFG = """extends: carmen-intel
+CARMEN_CFG = """extends: carmen
 particles: 5
 max_scans: 20
 """
@@ -185,7 +185,7 @@ CONFIGS = [  # (id, YAML text, expected substrings)
     ("not-a-mapping", "- 1\n- 2\n", ("c.yaml", "expected a mapping")),
     ("unknown-key", "extends: default\nsed: 1\n", ("c.yaml", "sed", "unknown key")),
     ("extends-missing", "extends: nowhere\n", ("c.yaml", "extends", "nowhere")),
-    ("extends-self", "extends: c\n", ("c.yaml", "cycle")),
+    ("extends-self", "extends: c\n", ("c.yaml", "extends: c: no such config file")),
     ("component-unknown", "extends: default\nmapper: {name: nope}\n", ("mapper", "nope")),
     ("param-unknown", "extends: default\nmapper: {name: logodds, params: {resolutio: 1}}\n",
      ("mapper.params.resolutio", "unknown key")),

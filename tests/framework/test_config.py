@@ -201,3 +201,10 @@ def test_python_defaults_agree_with_default_yaml():
     a = cfgmod.resolve(from_yaml, reg, src).model_dump()
     b = cfgmod.resolve(cfgmod.RunConfig(), reg, "<code>").model_dump()
     assert a == b
+
+
+def test_a_local_config_named_like_its_parent_extends_the_shipped_one(tmp_path):
+    own = tmp_path / "default.yaml"
+    own.write_text("extends: default\nparticles: 9\n")
+    cfg, _ = cfgmod.load_config(own)
+    assert cfg.particles == 9 and cfg.dataset.name == "sim"

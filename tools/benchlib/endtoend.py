@@ -66,10 +66,11 @@ ALL_CONFIGS: tuple[str, ...] = (
     "sim-degraded max_scans=2000",
     "dead-reckoning max_scans=2000",
     "kaist-length max_scans=2000",
-    "carmen-intel",
-    "carmen-intel particles=30",
-    "carmen-aces",
-    "carmen-fr079",
+    "carmen",
+    "carmen particles=30",
+    "carmen dataset.params.path=../shared/data/carmen_radish_corrected/aces-corrected.log.gz",
+    "carmen dataset.params.path=../shared/data/carmen_radish_corrected/freiburg-079-corrected.log.gz",
+    "rbpf",
     "breezy-mines",
 )
 
