@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pfslam import hookimpl
+from pfslam.lazy import lazy_attributes
 
 # Registration is lazy ("module:Class"): a component's module (and its numba kernels) is imported
 # only when that component is built, validated or described.
@@ -19,10 +20,4 @@ def pfslam_register_components(registry) -> None:
     registry.add("motion", "pfslam.plugins.motion.odometry:OdometryMotion", name="odometry")
 
 
-def __getattr__(name: str):
-    """The component classes, imported on first use (importing this package stays cheap)."""
-    if name in _CLASSES:
-        import importlib
-
-        return getattr(importlib.import_module(_CLASSES[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, _CLASSES)

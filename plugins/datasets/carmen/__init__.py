@@ -71,6 +71,7 @@ from pathlib import Path
 from typing import Any
 
 from pfslam import hookimpl
+from pfslam.lazy import lazy_attributes
 
 _SNIFF = {"FLASER", "RLASER", "ROBOTLASER1", "ODOM", "PARAM"}
 _SUFFIXES = (".log", ".log.gz", ".clf", ".clf.gz", ".gfs", ".gfs.gz")
@@ -115,10 +116,4 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
     return {"name": "carmen", "params": {"path": str(path)}, "config": "carmen"}
 
 
-def __getattr__(name: str):
-    """``CarmenDataset``, imported on first use (importing this package stays cheap)."""
-    if name == "CarmenDataset":
-        from pfslam.plugins.datasets.carmen.dataset import CarmenDataset
-
-        return CarmenDataset
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, {"CarmenDataset": "pfslam.plugins.datasets.carmen.dataset"})

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from pfslam import hookimpl
+from pfslam.lazy import lazy_attributes
 from pfslam.errors import DataError
 
 
@@ -69,10 +70,4 @@ def pfslam_detect_dataset(path: Path) -> dict[str, Any] | None:
     return None
 
 
-def __getattr__(name: str):
-    """``KaistDataset``, imported on first use (importing this package stays cheap)."""
-    if name == "KaistDataset":
-        from pfslam.plugins.datasets.kaist.dataset import KaistDataset
-
-        return KaistDataset
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, {"KaistDataset": "pfslam.plugins.datasets.kaist.dataset"})

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from pfslam import hookimpl
+from pfslam.lazy import lazy_attributes
 
 
 @hookimpl
@@ -66,10 +67,4 @@ def pfslam_add_commands(app) -> None:
                      help="Simulate a drive and write it in the KAIST / ECE276A layout with its ground truth.")
 
 
-def __getattr__(name: str):
-    """``SimDataset``, imported on first use (importing this package stays cheap)."""
-    if name == "SimDataset":
-        from pfslam.plugins.datasets.sim.dataset import SimDataset
-
-        return SimDataset
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, {"SimDataset": "pfslam.plugins.datasets.sim.dataset"})
