@@ -27,11 +27,12 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field, model_validator
 
-from pfslam.components import Component, Params as _Params
+from pfslam.components import Component
 from pfslam.errors import ConfigError, PluginError
 from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 
 from pfslam.plugins.mapping.kernels import scan_cells
+from pfslam.plugins.mapping.logodds import LogOddsMapper
 from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
                                                  retable, tiles_needed)
 
@@ -45,16 +46,11 @@ class RbpfMapper(Component):
     summary: ClassVar[str] = "a log-odds map per particle on shared copy-on-write tiles (RBPF)"
     per_particle: ClassVar[bool] = True
 
-    class Params(_Params):
+    class Params(LogOddsMapper.Params):
+        """The log-odds mapper's params (the same update per cell), with the tile as the unit of
+        sharing between particles."""
+
         resolution: float = Field(0.05, gt=0.0, le=10.0, description="cell size in metres")
-        l_occ: float = Field(0.85, gt=0.0, description="log-odds added to a beam's end cell")
-        l_free: float = Field(-0.4, lt=0.0, description="log-odds added to each cell a beam passes")
-        clip_min: float = Field(-2.0, lt=0.0, description="lower clamp of the log-odds")
-        clip_max: float = Field(3.5, gt=0.0, description="upper clamp of the log-odds")
-        occupied_threshold: float = Field(
-            0.0, ge=0.0, description="a cell is occupied when its log-odds exceed this")
-        mark_free_for_no_return: bool = Field(
-            True, description="trace the no-return beams (scan.free) as free space")
         tile_size: int = Field(
             32, description="cells per tile side, a power of two in 8..512: the unit of sharing "
                             "(a first write to a shared tile copies tile_size² x 5 bytes)")
