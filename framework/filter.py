@@ -7,6 +7,7 @@ does no I/O, so that a run can checkpoint it and a benchmark can drive it exactl
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -141,16 +142,10 @@ class Filter:
         if self.weighs and k % self.cfg.update_every == 0 and obs_scan.points.shape[0] > 0:
             if self.per_particle:
                 if k > 0:  # the maps are empty before the first scan is integrated
-                    self._update_per_particle(obs_scan, k)
+                    self._observe(k, lambda: c.observation.update_per_particle(
+                        p.poses, p.log_weights, obs_scan, c.mapper.view_of))
             elif not (view := c.mapper.view()).empty:
-                before = p.poses.copy() if self.follows else None
-                c.observation.update(p.poses, p.log_weights, obs_scan, view)
-                _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
-                _check_finite(p.poses, "poses", c.observation, "observation", k)
-                if before is not None:
-                    c.motion.corrected(before, p.poses)
-                p.normalize()
-                self.updates += 1
+                self._observe(k, lambda: c.observation.update(p.poses, p.log_weights, obs_scan, view))
                 matched = True
         t3 = time.perf_counter()
         w = p.weights()
@@ -202,11 +197,12 @@ class Filter:
         return StepInfo(k=k, n_scans=self.n, t=int(self.times[k]), pose=best, neff=neff,
                         resampled=resampled)
 
-    def _update_per_particle(self, obs_scan, k: int) -> None:
-        """The observation update against each particle's own map (a per-particle mapper)."""
+    def _observe(self, k: int, update: Callable[[], None]) -> None:
+        """The observation update ``update()`` (against the one map or each particle's own), its
+        checks, the motion model's view of the corrections, and the weights normalized."""
         c, p = self.c, self.particles
         before = p.poses.copy() if self.follows else None
-        c.observation.update_per_particle(p.poses, p.log_weights, obs_scan, c.mapper.view_of)
+        update()
         _check_finite(p.log_weights, "log-weights", c.observation, "observation", k)
         _check_finite(p.poses, "poses", c.observation, "observation", k)
         if before is not None:
