@@ -59,6 +59,12 @@ class Component:
     #: loop_closure: ``False`` marks a back end that never changes the trajectory: the runner
     #: then skips it and keeps the filter's map.
     closes: ClassVar[bool] = True
+    #: stereo: the last ``compute``'s stage times in seconds (``{"match": s}``), for the texture
+    #: pass's report; ``None``: not timed
+    last_timings: dict[str, float] | None = None
+    #: texture: the ground points painted so far, for the texture pass's report; ``None``: not
+    #: counted
+    points_painted: int | None = None
     #: mapper: ``True`` marks a mapper that keeps a map per particle (Rao-Blackwellized): the
     #: filter then calls :meth:`update_particles` instead of ``update``, the observation model's
     #: :meth:`update_per_particle` with :meth:`view_of`, and :meth:`resampled` on the mapper;
@@ -481,8 +487,8 @@ ROLES: tuple[Role, ...] = (
     Role("mapper", Mapper, "logodds",
          _STATE + ("per_particle", "update_particles", "view_of", "resampled", "particle_path",
                    "memory"), True),
-    Role("stereo", StereoMatcher, "sgbm"),
-    Role("texture", TexturePainter, "ground-painter"),
+    Role("stereo", StereoMatcher, "sgbm", ("last_timings",)),
+    Role("texture", TexturePainter, "ground-painter", _STATE + ("points_painted",)),
     Role("loop_closure", LoopCloser, "none", ("closes",)),
     Role("surface", SurfaceBuilder, "tsdf"),
 )

@@ -77,7 +77,7 @@ def matcher_bias(cfg: cfgmod.RunConfig, plugins: Plugins, source: str | None = N
         raise PfslamError(f"{seq.name}: the data set has no reference trajectory; the matcher's "
                           "bias is measured against one")
     observation, mapper = comps["observation"], comps["mapper"]
-    if not getattr(observation, "weights_particles", True):
+    if not observation.weights_particles:
         raise PfslamError(f"observation model {cfg.observation.name!r} does not weigh or move "
                           "particles; there is nothing to measure")
     n = len(seq.lidar.t) if cfg.max_scans is None else min(len(seq.lidar.t), cfg.max_scans)

@@ -72,7 +72,7 @@ class FrameWork:
         f1 = time.perf_counter()
         res = check_stereo_result(self.named(k, self.stereo.compute, left, right, self.rig), self.name)
         dt = time.perf_counter() - f1
-        timings = getattr(self.stereo, "last_timings", None) or {}
+        timings = self.stereo.last_timings or {}
         return res, dt, float(timings.get("match", dt))
 
     def finish(self, k: int, pose: np.ndarray, res: StereoResult, read_s: float, stereo_s: float,
@@ -82,9 +82,9 @@ class FrameWork:
         world, keep, n_cloud = self.to_world(res, pose, self.rig)
         cols = np.ascontiguousarray(res.colors, dtype=np.uint8)
         c3 = time.thread_time()
-        before = getattr(self.painter, "points_painted", None)
+        before = self.painter.points_painted
         self.painter.add_frame(world, cols, pose)
-        after = getattr(self.painter, "points_painted", None)
+        after = self.painter.points_painted
         c4 = time.thread_time()
         self.cloud.add(world, cols, keep)
         c5 = c_end = time.thread_time()

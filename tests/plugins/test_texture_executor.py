@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
+from pfslam.components import Component
 from pfslam.plugins.texture import GroundPainter, SgbmStereo
 from pfslam.texturing import texture_pass
 
@@ -49,12 +50,13 @@ def test_pipeline_and_sequential_give_the_same_result(street, tmp_path):
         assert all(f.wall_s > 0 and f.read_s > 0 and f.cloud_s > 0 for f in o.frames)
 
 
-class _ComputeOnly:
+class _ComputeOnly(Component):
     """A stereo component seen through compute() alone: the pass cannot split it in stages."""
 
     name = "compute-only"
 
     def __init__(self, stereo):
+        super().__init__(stereo.params, rng=np.random.default_rng(0))
         self._stereo = stereo
 
     def compute(self, left, right, rig):
