@@ -378,9 +378,11 @@ def open_client(scheduler: str | None = None, workers: int | None = None, timeou
     return Client(cluster), cluster
 
 
-def check_workers(client, paths: list[str], out: Path) -> dict[str, dict[str, Any]]:
-    """Every data path readable, the same content, and ``out`` writable on every worker."""
-    answers = client.run(check_data, paths, str(out))
+def check_workers(client, paths: list[str], out: Path,
+                  numba_threads: int = 1) -> dict[str, dict[str, Any]]:
+    """Every data path readable, the same content, and ``out`` writable on every worker (which
+    also gets its numba thread count there, before pfslam's kernels load)."""
+    answers = client.run(check_data, paths, str(out), numba_threads)
     data: dict[str, dict[str, Any]] = {}
     for worker, ans in sorted(answers.items()):
         if ans["out_error"]:
@@ -428,7 +430,8 @@ def run_sweep(spec_path: str | Path, out: str | Path | None = None, *, scheduler
     if client is None:
         client, own = open_client(scheduler, workers)
     try:
-        data = check_workers(client, data_paths(spec, Path(source).resolve().parent), out)
+        data = check_workers(client, data_paths(spec, Path(source).resolve().parent), out,
+                             spec.numba_threads)
         p = plan(spec, source, registry, data)
         recs = read_records(out)
         done = {k for k, r in recs.items() if r.get("status") == "ok"}

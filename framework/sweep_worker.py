@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -50,10 +51,11 @@ def fingerprint(path: Path) -> str:
     return "sha256:" + h.hexdigest()[:16]
 
 
-def check_data(paths: list[str], out_dir: str) -> dict[str, Any]:
+def check_data(paths: list[str], out_dir: str, numba_threads: int = 1) -> dict[str, Any]:
     """Run on every worker: each path readable (its fingerprint, and the dataset spec a plugin
     detects, as ``pfslam run --data`` does), and ``out_dir`` writable."""
     res: dict[str, Any] = {"paths": {}, "out_error": None}
+    _limit_threads(numba_threads)
     import pfslam.runner  # noqa: F401  (the imports and plugins load here, not in the first cell)
 
     _plugins()
@@ -176,9 +178,11 @@ def _announce(topic: str, key: str) -> str:
 
 
 def _limit_threads(n: int) -> None:
-    import numba
-
-    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    """numba's thread count, set through its environment before the kernels' modules first
+    import numba in this worker process (the first task on every worker is the data check, which
+    calls this before it imports pfslam's modules); later calls find it set."""
+    if "numba" not in sys.modules:
+        os.environ["NUMBA_NUM_THREADS"] = str(max(1, n))
 
 
 def _run(payload: dict[str, Any]) -> dict[str, Any]:
