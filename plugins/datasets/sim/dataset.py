@@ -20,7 +20,7 @@ from pfslam.types import GroundTruth, Sequence
 
 CACHE_ENV = "PFSLAM_CACHE_DIR"
 GEN_FIELDS = ("preset", "seed", "noise", "noise_terms", "stereo_rate_hz", "raw_stereo",
-              "duration_s", "truth_resolution", "texture_resolution")
+              "duration_s", "truth_resolution", "texture_resolution", "world")
 
 
 _NOISE_TERMS_HELP = (
@@ -57,6 +57,11 @@ class SimDataset(Component):
             "metres per km), consumer (systematic errors drawn per seed: unequal wheel scales, "
             "wheel-base error, gyro bias and scale, slip bursts, lidar mounting error), none "
             "(ideal sensors)")
+        world: Literal["grid", "varied"] = Field(
+            "grid", description="grid: the preset's rectangular street grid; varied: a 4 x 3 grid "
+            "made irregular per seed (a roundabout, a diagonal avenue, dead ends, a long street "
+            "between an open field and a plain wall), driven as one loop through all of them "
+            "(kaist-length: as many loops as its duration needs)")
         noise_terms: NoiseTerms = Field(
             default_factory=NoiseTerms, description=_NOISE_TERMS_HELP)
         stereo_rate_hz: float | None = Field(
@@ -171,6 +176,8 @@ def load_sim(root: Path) -> Sequence:
     if tex.shape != (3, *tex_geo.shape) or vis.shape != tex_geo.shape:
         raise DataError(gt / "texture.npy", f"shape {tex.shape} does not match texture.json's {tex_geo.shape}")
     seq.name = f"sim-{meta.get('preset', '?')}-seed{meta.get('seed', '?')}-{meta.get('params', {}).get('noise', '?')}"
+    if meta.get("params", {}).get("world", "grid") != "grid":
+        seq.name += f"-{meta['params']['world']}"
     seq.reference = truth_traj
     seq.reference_kind = "ground-truth"
     seq.truth = GroundTruth(occupancy=occ.astype(bool), occupancy_geometry=occ_geo, texture=tex,

@@ -96,9 +96,12 @@ class GenParams:
     duration_s: float | None = None
     truth_resolution: float = 0.25
     texture_resolution: float = 0.2
+    world: str = "grid"
 
     def key_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
+        if d["world"] == "grid":  # the default world keeps the cache keys it had before the param
+            del d["world"]
         d["noise_terms"] = {k: v for k, v in sorted(self.noise_terms.items()) if v is not None}
         return {"simulator_version": SIM_VERSION, **d}
 
@@ -130,11 +133,24 @@ def _rng(seed: int, stream: int) -> np.random.Generator:
 # --------------------------------------------------------------------------- route
 
 
-def make_motion(world: World, preset: Preset, seed: int, duration_s: float | None) -> sim_route.Motion:
+def make_motion(world: World, preset: Preset, seed: int, duration_s: float | None,
+                layout: dict | None = None) -> sim_route.Motion:
+    """The route of ``preset`` on ``world``; on a varied world (``layout`` given) the varied loop,
+    driven once (tiny, city-loop) or as many times as the duration needs (kaist-length)."""
     rng = _rng(seed, 1)
     drive = sim_route.Driving()
     stops: list[tuple[int, float]] = []  # (waypoint index, dwell)
-    if preset.route == "tiny":
+    if layout is not None:
+        from pfslam.plugins.datasets.sim.varied import varied_route
+
+        laps = 1
+        if preset.route == "random":
+            need = (duration_s or preset.duration_s or 600.0) * 10.0 + 500.0
+            lap = float(np.sum(np.linalg.norm(np.diff(varied_route(world, layout, 1), axis=0), axis=1)))
+            laps = int(np.ceil(need / lap))
+        q = varied_route(world, layout, laps)
+        stop_at_end = preset.route == "loop"
+    elif preset.route == "tiny":
         nodes = [(0, 0), (1, 0), (1, 1)]
         q = sim_route.grid_route(world, nodes, start_mid=True, end_mid=True)
         stop_at_end = False
@@ -243,6 +259,17 @@ def generate(out: Path, params: GenParams, *, progress: bool | None = None,
     return rep
 
 
+def make_world(preset: Preset, p: GenParams) -> tuple[World, dict | None]:
+    """The world of a drive and, for ``world: varied``, its layout (see ``varied``)."""
+    if p.world == "grid":
+        return build_world(preset.world, p.seed), None
+    if p.world == "varied":
+        from pfslam.plugins.datasets.sim.varied import build_varied_world
+
+        return build_varied_world(p.seed)
+    raise ValueError(f"world: {p.world!r} is not one of grid, varied")
+
+
 def _check_truth_grids(world, p: GenParams) -> None:
     """Refuse truth grids past the memory limit before anything is simulated."""
     for key, res, per_cell in (("truth_resolution", p.truth_resolution, 3),  # occupancy, png, mask
@@ -260,10 +287,10 @@ def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report
     with _Steps(progress) as steps:
         # ---------------------------------------------------------------- world + route
         steps.start("world", 1)
-        world = build_world(preset.world, p.seed)
+        world, layout = make_world(preset, p)
         _check_truth_grids(world, p)
         scene = Scene(world)
-        motion = make_motion(world, preset, p.seed, p.duration_s)
+        motion = make_motion(world, preset, p.seed, p.duration_s, layout)
         dur = motion.duration
         steps.advance()
         secs["world"] = time.perf_counter() - t_start
@@ -404,7 +431,7 @@ def _generate_into(root: Path, p: GenParams, *, progress: bool | None) -> Report
             "counts": counts,
             "stereo": {"rate_hz": float(rate), "rectified": not p.raw_stereo, "bayer": "BG",
                        "width": sim_calib.IMAGE_WIDTH, "height": sim_calib.IMAGE_HEIGHT},
-            "world": world.summary(),
+            "world": world.summary() if layout is None else {**world.summary(), "layout": layout},
             "frames": {
                 "world": "x east, y north, z up; the route starts at (0, 0) heading east",
                 "trajectory": "the vehicle frame origin (rear-axle centre), x forward, y left; "
