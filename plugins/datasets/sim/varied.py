@@ -234,7 +234,7 @@ def varied_route(world: World, layout: dict, laps: int) -> np.ndarray:
     """Street-centre polyline of ``laps`` loops: east on the south street through the roundabout,
     north on the east street, west along the featureless stretch, south-west down the diagonal,
     south to (0, 0) and on to the start again; it ends where it started."""
-    xs, ys = world.xs, world.ys
+    xs = world.xs
     centre = np.asarray(layout["roundabout"]["centre"])
     start = 0.5 * (world.node(0, 0) + world.node(1, 0))
     lap = [world.node(i, 0) for i in range(1, len(xs)) if xs[i] < centre[0]]
