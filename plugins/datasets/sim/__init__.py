@@ -26,6 +26,8 @@ the stereo images are rectified (``stereo.rectified``; the YAMLs say the same: `
 The modules, in the order a drive is made:
 
 * ``world``: the city blocks, roads and solids, and the true occupancy grid;
+* ``varied``: ``world: varied``, the grid edited per seed (a roundabout, a diagonal avenue, dead
+  ends, a featureless stretch) and the loop route through them;
 * ``route``: a route along the lanes and the speed profile driven on it;
 * ``sensors``: the noise profiles and the encoder, FOG and lidar measurement models;
 * ``paint``: the procedural textures (ground, facades) and the Bayer mosaic;
