@@ -87,8 +87,8 @@ def _append(world: World, b: _Builder) -> None:
 
 
 def _box_segment_distance(boxes: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Lower bound on the distance from each box footprint to the segment a-b (exact for the
-    segment's interior up to the box's half diagonal; conservative enough to clear a corridor)."""
+    """A lower bound on the distance from each box footprint to the segment a-b: the distance of
+    the box's centre less its half diagonal, so clearing by it never leaves a box in a corridor."""
     c = 0.5 * (boxes[:, 0:2] + boxes[:, 2:4])
     half = 0.5 * np.hypot(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
     u = b - a
