@@ -25,18 +25,20 @@ class SweepProgress:
         from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                    TimeElapsedColumn, TimeRemainingColumn)
 
-        self.progress = Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
-                                 TextColumn("{task.fields[state]}"), TimeElapsedColumn(),
-                                 TextColumn("ETA"), TimeRemainingColumn())
-        self.progress.start()
-        self.task = self.progress.add_task("sweep", total=max(self.total, 1), state=self._state())
+        progress = Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
+                            TextColumn("{task.fields[state]}"), TimeElapsedColumn(),
+                            TextColumn("ETA"), TimeRemainingColumn())
+        # the task exists before the bar is shown or refreshed from a completion callback
+        self.task = progress.add_task("sweep", total=max(self.total, 1), state=self._state())
+        progress.start()
+        self.progress = progress
 
     def _state(self) -> str:
         dr = f" · dead reckoning {self.dr_done}/{self.n_dr}" if self.n_dr else ""
         return f"running {len(self.running)} · failed {self.failed}{dr}"
 
     def _refresh(self) -> None:
-        if self.progress is not None:
+        if self.progress is not None and self.task is not None:
             self.progress.update(self.task, completed=self.done, state=self._state())
 
     def started(self, key: str) -> None:
