@@ -9,8 +9,11 @@ particles: 30
 map_pose: best
 # the scan-matched proposal: a whole-cell (0.05 m) x ±0.2 m, ±6 deg (1 deg steps) search in the
 # particle's own map; the particle moves to its best offset for a gain of one hit and is weighted
-# by that score (temperature 10: a particle 10 hits better gets e x the weight)
+# by that score (temperature 10: a particle 10 hits better gets e x the weight); subcell then
+# refines that pose by 10 Gauss-Newton steps on the likelihood field (sigma 0.1 m) of the same crop
+# of its own map, damped by 0.1 m and 1 deg, and weights it by the field score there instead
 observation:
   name: correlation
-  params: {search_xy: 4, search_yaw_deg: 6.0, yaw_steps: 13, refine_min_gain: 1, temperature: 10.0}
+  params: {search_xy: 4, search_yaw_deg: 6.0, yaw_steps: 13, refine_min_gain: 1, temperature: 10.0,
+           subcell: true}
 mapper: {name: rbpf, params: {resolution: 0.05, l_free: -0.1, tile_size: 32}}

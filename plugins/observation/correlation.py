@@ -28,6 +28,15 @@ cost does not grow with the map. This is the scan-matched proposal of a Rao-Blac
 filter: each particle moves to its best offset in its own map (with ``refine_min_gain`` small),
 and is weighted by the best score around that match.
 
+Sub-cell refinement (``subcell``). A whole-cell search moves a pose by whole cells and whole yaw
+steps; the remainder (up to half a cell, half a step) is left in the pose, the map is extended
+from it, and the next scan is matched against that map: on a long run the heading error adds up
+and the map bends. With ``subcell``, each pose is then refined from its best offset by a few
+Gauss-Newton steps on the likelihood field of the same crop (:class:`.scanmatch.FieldMatcher`:
+the clipped distance transform of the crop, recomputed for every particle, whose crop is its own
+map), and the particle is weighted by the field score at the refined pose (its endpoints on
+occupied cells, counted smoothly) in place of the whole-cell hit count.
+
 The view's bitmap is read as bytes of 0 or 1 (``MapView``'s contract); bool bitmaps are viewed
 as bytes and other dtypes converted (``!= 0``) per call.
 """
@@ -95,6 +104,26 @@ class CorrelationObservation(Component):
                         "more than its pose: along a wall the score is flat but for the points at "
                         "the map's edge, which otherwise drag particles back a cell per scan",
         )
+        subcell: bool = Field(
+            False,
+            description="after the whole-cell search, refine each pose by Gauss-Newton steps on "
+                        "the likelihood field of the map (or of the particle's own crop) and "
+                        "weight it by the field score at the refined pose; needs refine",
+        )
+        subcell_sigma: float = Field(
+            0.1, gt=0.0, description="subcell: spread of the field around occupied cells, metres",
+        )
+        subcell_iterations: int = Field(
+            10, ge=1, le=50, description="subcell: Gauss-Newton steps per pose and scan",
+        )
+        subcell_prior_xy: float = Field(
+            0.1, gt=0.0,
+            description="subcell: damping toward the whole-cell pose, metres (as the "
+                        "likelihood-field model's prior_xy)",
+        )
+        subcell_prior_yaw_deg: float = Field(
+            1.0, gt=0.0, description="subcell: damping toward the whole-cell yaw, degrees",
+        )
         parallel_min_particles: int = Field(
             256, ge=1,
             description="score on all numba threads from this many particles on, below it on one "
@@ -105,6 +134,8 @@ class CorrelationObservation(Component):
         @model_validator(mode="after")
         def _odd_yaw_steps(self):
             check_yaw_steps(self.search_yaw_deg, self.yaw_steps, "search_yaw_deg", "yaw_steps")
+            if self.subcell and not self.refine:
+                raise ValueError("subcell needs refine (it refines the moved pose)")
             return self
 
     def __init__(self, params: Params, *, rng: np.random.Generator):
@@ -128,6 +159,18 @@ class CorrelationObservation(Component):
         self._acc = np.zeros((0, n, self.width), dtype=np.int32)
         self._base = np.zeros((0, 0), dtype=np.int64)
         self._best = np.zeros((0, 5), dtype=np.int32)
+        self.matcher = None
+        if p.subcell:
+            # imported here: scanmatch builds on this module (its whole-cell search)
+            from pfslam.plugins.observation.scanmatch import FieldMatcher, FieldMatchSettings
+
+            # one field per match (refresh_every 1, no margin): every call may bring another
+            # particle's crop, so nothing is cached between calls
+            self.matcher = FieldMatcher(FieldMatchSettings(
+                sigma=p.subcell_sigma, iterations=p.subcell_iterations,
+                prior_xy=p.subcell_prior_xy, prior_yaw_deg=p.subcell_prior_yaw_deg,
+                endpoints="own", refresh_every=1, margin=0.0, incremental_field=False,
+                parallel_min_particles=p.parallel_min_particles), rng=rng)
 
     def _parallel(self, n_particles: int) -> bool:
         return n_particles >= self.params.parallel_min_particles and numba.get_num_threads() > 1
@@ -170,10 +213,26 @@ class CorrelationObservation(Component):
         if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
             return
         best = self.score(poses, scan, view)
-        apply_best(poses, log_weights, best, self.yaw_offsets, float(view.geometry.resolution),
-                   self.inv_temperature, bool(self.params.refine), int(self.params.refine_min_gain))
         # the best window's hits: the endpoints on occupied cells at the best particle's best offset
         self._quality = float(best[:, 0].max()) / scan.points.shape[0]
+        self._apply(poses, log_weights, best, scan, view)
+
+    def _apply(self, poses: np.ndarray, log_weights: np.ndarray, best: np.ndarray, scan: Scan,
+               view: MapView) -> None:
+        """Move the poses by their best offsets and weight them: by the best hit count, or with
+        ``subcell`` by the field score after the Gauss-Newton refinement (the hit count where
+        there is no field to refine on)."""
+        res = float(view.geometry.resolution)
+        p = self.params
+        if self.matcher is None:
+            apply_best(poses, log_weights, best, self.yaw_offsets, res, self.inv_temperature,
+                       bool(p.refine), int(p.refine_min_gain))
+            return
+        cell = np.zeros(poses.shape[0])
+        apply_best(poses, cell, best, self.yaw_offsets, res, self.inv_temperature, True,
+                   int(p.refine_min_gain))
+        scores = self.matcher.match(poses, scan, view)
+        log_weights += cell if scores is None else scores * self.inv_temperature
 
     def last_match_quality(self) -> float | None:
         return getattr(self, "_quality", None)
@@ -190,8 +249,6 @@ class CorrelationObservation(Component):
         pts = np.ascontiguousarray(scan.points, dtype=np.float64)
         radius = float(np.sqrt(np.max(np.sum(pts * pts, axis=1))))
         half_yaw = float(np.max(np.abs(self.yaw_offsets)))
-        p = self.params
-        refine, gain = bool(p.refine), int(p.refine_min_gain)
         # a one-cell crop tells the maps' resolution (and whether they hold anything yet)
         probe = view_of(0, (float(poses[0, 0]), float(poses[0, 1])) * 2)
         if probe.empty:
@@ -210,8 +267,7 @@ class CorrelationObservation(Component):
             if view.empty:
                 continue
             best = self.score(poses[i:i + 1], scan, view)
-            apply_best(poses[i:i + 1], log_weights[i:i + 1], best, self.yaw_offsets, res,
-                       self.inv_temperature, refine, gain)
+            self._apply(poses[i:i + 1], log_weights[i:i + 1], best, scan, view)
 
 
 class NoObservation(Component):

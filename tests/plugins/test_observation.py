@@ -357,3 +357,108 @@ def test_identical_with_one_and_two_threads_and_any_chunking():
     for p, lw in out[1:]:
         np.testing.assert_array_equal(p, out[0][0])
         np.testing.assert_array_equal(lw, out[0][1])
+
+
+# --------------------------------------------------------------------------- sub-cell refinement
+
+
+def _room_segments():
+    """Walls of a 8 m x 6 m room with an off-centre box in it: every direction is constrained."""
+    box = [(0.0, 0.0), (8.0, 0.0), (8.0, 6.0), (0.0, 6.0)]
+    inner = [(5.0, 1.0), (6.2, 1.0), (6.2, 1.8), (5.0, 1.8)]
+    segs = []
+    for poly in (box, inner):
+        for k in range(len(poly)):
+            segs.append((poly[k], poly[(k + 1) % len(poly)]))
+    return segs
+
+
+def _room_scene(res=0.05):
+    """The room's bitmap (the cells the walls pass through; the grid is laid so that the walls
+    run through cell centres, where the field puts them) and its walls."""
+    segs = _room_segments()
+    geom = GridGeometry(x0=-1.0 - 0.5 * res, y0=-1.0 - 0.5 * res, resolution=res,
+                        shape=(int(8.0 / res), int(10.0 / res)))
+    occ = np.zeros(geom.shape, dtype=np.uint8)
+    for (ax, ay), (bx, by) in segs:
+        t = np.linspace(0.0, 1.0, 2000)
+        c = np.floor((ax + t * (bx - ax) - geom.x0) / res).astype(int)
+        r = np.floor((ay + t * (by - ay) - geom.y0) / res).astype(int)
+        occ[r, c] = 1
+    return geom, occ, segs
+
+
+def _ray_cast(pose, segs, n_beams=181):
+    """Vehicle-frame endpoints of a 360-degree scan from ``pose`` against the walls."""
+    x, y, yaw = pose
+    pts = []
+    for a in np.linspace(-np.pi, np.pi, n_beams, endpoint=False):
+        ux, uy = math.cos(yaw + a), math.sin(yaw + a)
+        best = np.inf
+        for (ax, ay), (bx, by) in segs:
+            ex, ey = bx - ax, by - ay
+            den = ux * (-ey) - uy * (-ex)
+            if abs(den) < 1e-12:
+                continue
+            wx, wy = ax - x, ay - y
+            t = (wx * (-ey) - wy * (-ex)) / den
+            s = (ux * wy - uy * wx) / den
+            if t > 0.0 and 0.0 <= s <= 1.0:
+                best = min(best, t)
+        if np.isfinite(best):
+            pts.append((best * math.cos(a), best * math.sin(a)))
+    return np.asarray(pts)
+
+
+def _crop(view, box):
+    g = view.geometry
+    rows, cols = view.occupied.shape
+    c0 = max(0, math.floor((box[0] - g.x0) / g.resolution))
+    r0 = max(0, math.floor((box[1] - g.y0) / g.resolution))
+    c1 = min(cols, math.floor((box[2] - g.x0) / g.resolution) + 1)
+    r1 = min(rows, math.floor((box[3] - g.y0) / g.resolution) + 1)
+    occ = np.ascontiguousarray(view.occupied[r0:r1, c0:c1])
+    return MapView(GridGeometry(g.x0 + c0 * g.resolution, g.y0 + r0 * g.resolution, g.resolution,
+                                occ.shape), occ)
+
+
+def _pose_error(pose, truth):
+    dyaw = (pose[2] - truth[2] + math.pi) % (2 * math.pi) - math.pi
+    return math.hypot(pose[0] - truth[0], pose[1] - truth[1]), abs(dyaw)
+
+
+def test_subcell_refinement_beats_the_whole_cell_search():
+    """On a synthetic room, each particle's whole-cell match (0.05 m, 1 deg steps) is refined by
+    the field to a pose nearer the truth, in position and in yaw, and weighted by the field score
+    at the refined pose."""
+    geom, occ, segs = _room_scene()
+    full = MapView(geom, occ)
+    truth = np.array([2.613, 3.327, math.radians(20.37)])
+    scan = scan_of(_ray_cast(truth, segs))
+    starts = truth + np.array([[0.11, -0.08, math.radians(2.6)],
+                               [-0.07, 0.06, math.radians(-3.4)],
+                               [0.013, 0.018, math.radians(0.45)]])
+    kw = dict(search_xy=4, search_yaw_deg=6.0, yaw_steps=13, refine_min_gain=1, temperature=10.0)
+    cell = starts.copy()
+    lw_cell = np.zeros(len(starts))
+    make_obs(**kw).update_per_particle(cell, lw_cell, scan, lambda i, box: _crop(full, box))
+    fine = starts.copy()
+    lw_fine = np.zeros(len(starts))
+    make_obs(subcell=True, **kw).update_per_particle(fine, lw_fine, scan,
+                                                     lambda i, box: _crop(full, box))
+    for i in range(len(starts)):
+        cell_xy, cell_yaw = _pose_error(cell[i], truth)
+        fine_xy, fine_yaw = _pose_error(fine[i], truth)
+        assert fine_xy < 0.5 * cell_xy and fine_xy < 0.01, (i, cell_xy, fine_xy)
+        assert fine_yaw < 0.5 * cell_yaw and fine_yaw < math.radians(0.2), (i, cell_yaw, fine_yaw)
+    # the weights are the field scores over the temperature: at most one per endpoint
+    assert np.all(lw_fine > 0.0) and np.all(lw_fine <= scan.points.shape[0] / 10.0)
+    # the single-map update refines the same way against the whole map
+    one = starts.copy()
+    make_obs(subcell=True, **kw).update(one, np.zeros(len(starts)), scan, full)
+    np.testing.assert_allclose(one, fine, atol=1e-9)
+
+
+def test_subcell_needs_refine():
+    with pytest.raises(ValidationError, match="subcell needs refine"):
+        CorrelationObservation.Params(subcell=True, refine=False)
