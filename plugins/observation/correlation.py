@@ -124,6 +124,12 @@ class CorrelationObservation(Component):
         subcell_prior_yaw_deg: float = Field(
             1.0, gt=0.0, description="subcell: damping toward the whole-cell yaw, degrees",
         )
+        subcell_max_range: float | None = Field(
+            None, gt=0.0,
+            description="subcell: refine on the endpoints within this many metres only (None: "
+                        "all); the field's crop, whose distance transform is the refinement's "
+                        "cost, shrinks with the square of the range",
+        )
         parallel_min_particles: int = Field(
             256, ge=1,
             description="score on all numba threads from this many particles on, below it on one "
@@ -215,7 +221,16 @@ class CorrelationObservation(Component):
         best = self.score(poses, scan, view)
         # the best window's hits: the endpoints on occupied cells at the best particle's best offset
         self._quality = float(best[:, 0].max()) / scan.points.shape[0]
-        self._apply(poses, log_weights, best, scan, view)
+        self._apply(poses, log_weights, best, self._subcell_scan(scan), view)
+
+    def _subcell_scan(self, scan: Scan) -> Scan:
+        """The scan the sub-cell refinement matches: its endpoints within ``subcell_max_range``."""
+        r = self.params.subcell_max_range
+        if self.matcher is None or r is None:
+            return scan
+        keep = np.sum(scan.points * scan.points, axis=1) <= r * r
+        return Scan(t=scan.t, points=np.ascontiguousarray(scan.points[keep]), origin=scan.origin,
+                    free=scan.free)
 
     def _apply(self, poses: np.ndarray, log_weights: np.ndarray, best: np.ndarray, scan: Scan,
                view: MapView) -> None:
@@ -249,6 +264,7 @@ class CorrelationObservation(Component):
         pts = np.ascontiguousarray(scan.points, dtype=np.float64)
         radius = float(np.sqrt(np.max(np.sum(pts * pts, axis=1))))
         half_yaw = float(np.max(np.abs(self.yaw_offsets)))
+        fine = self._subcell_scan(scan)
         # a one-cell crop tells the maps' resolution (and whether they hold anything yet)
         probe = view_of(0, (float(poses[0, 0]), float(poses[0, 1])) * 2)
         if probe.empty:
@@ -267,7 +283,7 @@ class CorrelationObservation(Component):
             if view.empty:
                 continue
             best = self.score(poses[i:i + 1], scan, view)
-            self._apply(poses[i:i + 1], log_weights[i:i + 1], best, scan, view)
+            self._apply(poses[i:i + 1], log_weights[i:i + 1], best, fine, view)
 
 
 class NoObservation(Component):

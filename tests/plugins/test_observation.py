@@ -462,3 +462,26 @@ def test_subcell_refinement_beats_the_whole_cell_search():
 def test_subcell_needs_refine():
     with pytest.raises(ValidationError, match="subcell needs refine"):
         CorrelationObservation.Params(subcell=True, refine=False)
+
+
+def test_subcell_max_range_refines_on_the_near_endpoints_only():
+    """With ``subcell_max_range``, the field score counts only the endpoints within that range
+    (so the weight is at most their number over the temperature), and the pose is still refined
+    below the whole-cell search's error."""
+    geom, occ, segs = _room_scene()
+    full = MapView(geom, occ)
+    truth = np.array([2.613, 3.327, math.radians(20.37)])
+    scan = scan_of(_ray_cast(truth, segs))
+    near = int(np.sum(np.hypot(scan.points[:, 0], scan.points[:, 1]) <= 3.0))
+    assert 0 < near < scan.points.shape[0]
+    kw = dict(search_xy=4, search_yaw_deg=6.0, yaw_steps=13, refine_min_gain=1, temperature=10.0)
+    start = truth + np.array([[0.11, -0.08, math.radians(2.6)]])
+    cell = start.copy()
+    make_obs(**kw).update_per_particle(cell, np.zeros(1), scan, lambda i, box: _crop(full, box))
+    pose, lw = start.copy(), np.zeros(1)
+    make_obs(subcell=True, subcell_max_range=3.0, **kw).update_per_particle(
+        pose, lw, scan, lambda i, box: _crop(full, box))
+    assert 0.0 < lw[0] <= near / 10.0 + 1e-9
+    cell_xy, cell_yaw = _pose_error(cell[0], truth)
+    fine_xy, fine_yaw = _pose_error(pose[0], truth)
+    assert fine_xy < 0.5 * cell_xy and fine_yaw < 0.5 * cell_yaw, (cell_xy, fine_xy, cell_yaw, fine_yaw)
