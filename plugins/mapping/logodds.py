@@ -85,11 +85,14 @@ class LogOddsMapper(Component):
                         "(and by a quarter of its size), so growth is rare",
         )
 
+        #: the smallest tile the mapper accepts (its kernels' fixed costs are per tile)
+        MIN_TILE: ClassVar[int] = 16
+
         @model_validator(mode="after")
         def _check(self):
             t = self.tile_size
-            if t < 16 or t > 512 or t & (t - 1):
-                raise ValueError(f"tile_size must be a power of two in 16..512 (got {t})")
+            if t < self.MIN_TILE or t > 512 or t & (t - 1):
+                raise ValueError(f"tile_size must be a power of two in {self.MIN_TILE}..512 (got {t})")
             if self.clip_min >= self.clip_max:
                 raise ValueError("clip_min must be below clip_max")
             if self.occupied_threshold >= self.clip_max:

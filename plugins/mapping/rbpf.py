@@ -25,7 +25,7 @@ import math
 from typing import Any, ClassVar
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
 from pfslam.components import Component
 from pfslam.errors import ConfigError, PluginError
@@ -59,16 +59,8 @@ class RbpfMapper(Component):
             description="when the tables grow, they grow by at least this many tiles on that side "
                         "(and by a quarter of their size)")
 
-        @model_validator(mode="after")
-        def _check(self):
-            t = self.tile_size
-            if t < 8 or t > 512 or t & (t - 1):
-                raise ValueError(f"tile_size must be a power of two in 8..512 (got {t})")
-            if self.clip_min >= self.clip_max:
-                raise ValueError("clip_min must be below clip_max")
-            if self.occupied_threshold >= self.clip_max:
-                raise ValueError("occupied_threshold must be below clip_max, or nothing is occupied")
-            return self
+        #: smaller tiles than the single map's: the tile is the unit of copy-on-write
+        MIN_TILE: ClassVar[int] = 8
 
     def __init__(self, params: Params, *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
