@@ -18,7 +18,7 @@ from typer.core import TyperCommand, TyperGroup
 from pfslam.errors import PfslamError, PluginError
 
 
-class _LazyCommand(TyperCommand):
+class LazyCommand(TyperCommand):
     """A plugin command listed by name and one-line help; its module is imported only when it runs
     (or shows its own --help). ``target`` is ``"module:function"``, a function that adds the command
     to a typer app (as a ``pfslam_add_commands`` implementation would)."""
@@ -87,7 +87,7 @@ class PluginCommands(TyperGroup):
             for name, cmd in typer.main.get_group(tmp).commands.items():
                 self.commands.setdefault(name, cmd)
         for name, (target, help_) in tmp._pfslam_lazy.items():
-            self.commands.setdefault(name, _LazyCommand(name, target, help_))
+            self.commands.setdefault(name, LazyCommand(name, target, help_))
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         self._plugin_commands()

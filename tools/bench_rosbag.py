@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from pfslam.manager import load_plugins
-from pfslam.plugins.datasets.rosbag.writer import _Out
+from pfslam.plugins.datasets.rosbag.writer import BagOut
 
 
 def write_synthetic(path: Path, kind: str, scans: int, beams: int) -> float:
     t0 = time.perf_counter()
-    out = _Out(path, kind)
+    out = BagOut(path, kind)
     m = out.m
     LS, OD = m.T["sensor_msgs/msg/LaserScan"], m.T["nav_msgs/msg/Odometry"]
     out.add("/tf_static", "tf2_msgs/msg/TFMessage")

@@ -59,7 +59,7 @@ def test_load_plugins_imports_only_registration_modules():
 
 
 def test_lazy_simulate_help_matches_the_command():
-    from pfslam.lazycommands import _LazyCommand
+    from pfslam.lazycommands import LazyCommand
     from pfslam.manager import load_plugins
 
     import typer
@@ -68,7 +68,7 @@ def test_lazy_simulate_help_matches_the_command():
     app._pfslam_lazy = {}
     load_plugins(autoload=False, components=False).call("pfslam_add_commands", app=app)
     target, help_ = app._pfslam_lazy["simulate"]
-    real = _LazyCommand("simulate", target, help_).real()
+    real = LazyCommand("simulate", target, help_).real()
     assert real.help.strip().splitlines()[0] == help_
 
 

@@ -74,7 +74,7 @@ class _Msgs:
                                                           child_frame_id=child, transform=tr)
 
 
-class _Out:
+class BagOut:
     """One writer for both bag versions: ``add(topic, type)`` then ``write(topic, t, msg)``."""
 
     def __init__(self, path: Path, kind: Literal["ros1", "sqlite3", "mcap"]):
@@ -150,7 +150,7 @@ def write_bag(seq: Sequence, dst: Path, *, storage: str = "sqlite3", registry: A
     work.mkdir(parents=True)
     tmp = work / dst.name  # the storage files keep dst's name inside the bag
     counts: dict[str, int] = {}
-    out = _Out(tmp, kind)
+    out = BagOut(tmp, kind)
     m = out.m
     try:
         lid, cal = seq.lidar, seq.calibration
