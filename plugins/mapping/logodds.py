@@ -35,6 +35,30 @@ from pfslam.plugins.mapping.kernels import (
 _STATE_VERSION = 1
 
 
+def tiled_grid(table: np.ndarray, tiles: np.ndarray, tr0: int, tc0: int, tile: int,
+               resolution: float) -> OccupancyGrid:
+    """One dense float32 grid over the bounding box of a tile table's allocated tiles.
+
+    ``table[i, j]`` is the index into ``tiles`` of the tile at tile row ``tr0 + i`` and column
+    ``tc0 + j`` (-1: none); an empty table gives one empty tile at the origin.
+    """
+    t, r = tile, resolution
+    used = table >= 0
+    if not used.any():
+        return OccupancyGrid(GridGeometry(0.0, 0.0, r, (t, t)), np.zeros((t, t), np.float32))
+    rows = np.flatnonzero(used.any(axis=1))
+    cols = np.flatnonzero(used.any(axis=0))
+    i0, i1, j0, j1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    sub = table[i0:i1, j0:j1]
+    out = np.zeros(((i1 - i0) * t, (j1 - j0) * t), dtype=np.float32)
+    # (tile rows, T, tile cols, T) view of the output, filled tile by tile
+    blocks = out.reshape(i1 - i0, t, j1 - j0, t)
+    ti, tj = np.nonzero(sub >= 0)
+    blocks[ti, :, tj, :] = tiles[sub[ti, tj]]
+    geom = GridGeometry(x0=(tc0 + j0) * t * r, y0=(tr0 + i0) * t * r, resolution=r, shape=out.shape)
+    return OccupancyGrid(geom, out)
+
+
 class LogOddsMapper(Component):
     """Bresenham log-odds occupancy grid in tiles allocated on first touch; grows with the drive."""
 
@@ -231,22 +255,7 @@ class LogOddsMapper(Component):
 
     def grid(self) -> OccupancyGrid:
         """One dense float32 log-odds grid over the bounding box of the allocated tiles."""
-        t, r = self.tile, self.resolution
-        used = self.table >= 0
-        if not used.any():
-            return OccupancyGrid(GridGeometry(0.0, 0.0, r, (t, t)), np.zeros((t, t), np.float32))
-        rows = np.flatnonzero(used.any(axis=1))
-        cols = np.flatnonzero(used.any(axis=0))
-        i0, i1, j0, j1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-        sub = self.table[i0:i1, j0:j1]
-        out = np.zeros(((i1 - i0) * t, (j1 - j0) * t), dtype=np.float32)
-        # (tile rows, T, tile cols, T) view of the output, filled tile by tile
-        blocks = out.reshape(i1 - i0, t, j1 - j0, t)
-        ti, tj = np.nonzero(sub >= 0)
-        blocks[ti, :, tj, :] = self.tiles[sub[ti, tj]]
-        geom = GridGeometry(x0=(self.tc0 + j0) * t * r, y0=(self.tr0 + i0) * t * r,
-                            resolution=r, shape=out.shape)
-        return OccupancyGrid(geom, out)
+        return tiled_grid(self.table, self.tiles, self.tr0, self.tc0, self.tile, self.resolution)
 
     # ------------------------------------------------------------------ checkpoints
 

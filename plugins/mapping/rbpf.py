@@ -32,7 +32,7 @@ from pfslam.errors import ConfigError, PluginError
 from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 
 from pfslam.plugins.mapping.kernels import scan_cells
-from pfslam.plugins.mapping.logodds import LogOddsMapper
+from pfslam.plugins.mapping.logodds import LogOddsMapper, tiled_grid
 from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
                                                  retable, tiles_needed)
 
@@ -301,22 +301,8 @@ class RbpfMapper(Component):
 
     def grid_of(self, i: int) -> OccupancyGrid:
         """Particle ``i``'s log-odds map over the bounding box of its tiles."""
-        t, r = self.tile, self.resolution
         table = self.tables[i] if self.tables.shape[1] else np.full((0, 0), -1, np.int32)
-        used = table >= 0
-        if not used.any():
-            return OccupancyGrid(GridGeometry(0.0, 0.0, r, (t, t)), np.zeros((t, t), np.float32))
-        rows = np.flatnonzero(used.any(axis=1))
-        cols = np.flatnonzero(used.any(axis=0))
-        i0, i1, j0, j1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-        sub = table[i0:i1, j0:j1]
-        out = np.zeros(((i1 - i0) * t, (j1 - j0) * t), dtype=np.float32)
-        blocks = out.reshape(i1 - i0, t, j1 - j0, t)
-        ti, tj = np.nonzero(sub >= 0)
-        blocks[ti, :, tj, :] = self.tiles[sub[ti, tj]]
-        geom = GridGeometry(x0=(self.tc0 + j0) * t * r, y0=(self.tr0 + i0) * t * r,
-                            resolution=r, shape=out.shape)
-        return OccupancyGrid(geom, out)
+        return tiled_grid(table, self.tiles, self.tr0, self.tc0, self.tile, self.resolution)
 
     # ------------------------------------------------------------------ checkpoints
 
