@@ -103,7 +103,7 @@ class Run:
             results.write_text(self.dir.path / "config.yaml", self.config_text)
             results.write_status(self.dir.path, "running")
         self.run_dir = None if self.dir is None else self.dir.path
-        self.data_fingerprint: str | None = None
+        self._fingerprint: str | None = None  # of the data set, hashed when first needed
         self.filt: Filter | None = None
         self.info: RunInfo | None = None
         self.timing = _Timing()
@@ -161,10 +161,9 @@ class Run:
         seq = comps.dataset.load()
         self.timing.load_s = time.perf_counter() - t0
         self.filt = Filter(self.cfg, comps, seq)
-        self.data_fingerprint = data_fingerprint(seq)
         if self.resume_state is not None:
             check_matches(self.run_dir, self.resume_state, config=self.config_hash,
-                          data=self.data_fingerprint)
+                          data=self.data_fingerprint())
             self.filt.restore(self.resume_state["state"])
         self.info = RunInfo(config=self.cfg, run_dir=self.run_dir, sequence=seq,
                             n_scans=self.filt.n, start_scan=self.filt.k, filter=self.filt)
@@ -191,7 +190,15 @@ class Run:
         self.timing.loop_s = time.perf_counter() - t0
 
     def _checkpoint(self) -> None:
-        save_checkpoint(self.run_dir, self.filt, config=self.config_hash, data=self.data_fingerprint)
+        save_checkpoint(self.run_dir, self.filt, config=self.config_hash,
+                        data=self.data_fingerprint())
+
+    def data_fingerprint(self) -> str:
+        """The loaded data set's fingerprint, for checkpoints: hashed the first time a run saves or
+        resumes one (0.1 s on a KAIST-length drive that a run without checkpoints need not pay)."""
+        if self._fingerprint is None:
+            self._fingerprint = data_fingerprint(self.filt.seq)
+        return self._fingerprint
 
     def close_loops(self) -> Closed | None:
         """The config's loop closure on the filter's trajectory, and the map rebuilt from the
