@@ -168,11 +168,12 @@ class Filter:
                     f"invalid indices at scan {k}: expected {len(p)} ints in [0, {len(p)})"
                 )
             p.take(idx)
-            # components that keep per-particle state (a motion model's calibration) follow
+            # components that keep per-particle state (a motion model's calibration, the maps of
+            # a per-particle mapper) follow
             c.motion.resampled(idx)
             c.observation.resampled(idx)
+            c.mapper.resampled(idx)
             if self.per_particle:
-                c.mapper.resampled(idx)
                 # the best particle's first copy (or the copy of the heaviest survivor)
                 hits = np.flatnonzero(idx == best_i)
                 best_i = int(hits[0]) if hits.size else int(np.argmax(w[idx]))
