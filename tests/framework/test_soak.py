@@ -49,7 +49,9 @@ def _scan(d: Path) -> int:
 @pytest.mark.slow
 def test_thirty_random_interruptions_resume_to_the_same_bytes(tmp_path):
     data = tmp_path / "box"
-    write_layout(data, box_sequence(900))
+    # long enough that the run outlasts 30 interruptions on a fast machine too: each one lets the
+    # run go on for a few scans after the checkpoint it waits for (the sleep, the signal's way in)
+    write_layout(data, box_sequence(2700))
     cfg = tmp_path / "soak.yaml"
     cfg.write_text(CONFIG)
     full = tmp_path / "full"
