@@ -1,7 +1,6 @@
 """pfslam: particle-filter SLAM for ground vehicles."""
 
 import os
-from importlib.metadata import PackageNotFoundError, version
 
 # numba's default order tries TBB first and warns when the installed TBB is too old; OpenMP
 # (shipped with numba's wheels) is as fast for our prange kernels. Set before numba is imported.
@@ -11,10 +10,22 @@ if "NUMBA_CACHE_DIR" not in os.environ and not os.access(os.path.dirname(__file_
     os.environ["NUMBA_CACHE_DIR"] = os.path.join(
         os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "pfslam", "numba")
 
-try:
-    __version__ = version("pfslam")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0+unknown"
+
+
+def __getattr__(name: str):
+    """``__version__`` is read from the installed metadata when first asked for: importing
+    importlib.metadata costs every command's start-up, and only ``--version`` and the run
+    records need it."""
+    if name == "__version__":
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            value = version("pfslam")
+        except PackageNotFoundError:  # pragma: no cover - running from a source tree
+            value = "0.0.0+unknown"
+        globals()["__version__"] = value
+        return value
+    raise AttributeError(f"module 'pfslam' has no attribute {name!r}")
+
 
 from pfslam.hookspecs import hookimpl  # noqa: E402  (the one public marker for plugin authors)
 

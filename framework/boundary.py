@@ -5,33 +5,39 @@ interrupt exits 130, anything else is a bug: a traceback and exit 1. The global 
 from __future__ import annotations
 
 import os
+import sys
 import traceback
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import click
 import typer
 from typer.core import TyperGroup
 
 from pfslam.errors import PfslamError, RunInterrupted
 
+if TYPE_CHECKING:
+    import click
+
 
 def _passthrough() -> tuple[type[BaseException], ...]:
     """Exceptions that click / typer turn into usage messages and exit codes themselves. Recent
     typer releases carry their own copy of click (``typer._click``) whose exceptions are not the
-    ``click`` package's: both kinds must pass (else ``pfslam run --bogus`` reports a bug)."""
-    kinds: list[type[BaseException]] = [click.exceptions.Exit, typer.Exit, click.ClickException,
-                                        click.Abort]
+    ``click`` package's: both kinds must pass (else ``pfslam run --bogus`` reports a bug). The
+    ``click`` package's own are looked up only if something imported it (a plugin's command can
+    raise them then, and only then); importing it for the check would cost every start-up."""
+    kinds: list[type[BaseException]] = [typer.Exit]
     if hasattr(typer, "Abort"):
         kinds.append(typer.Abort)
-    try:
-        from typer._click import exceptions as vendored  # typer >= 0.2x
-    except ImportError:
-        return tuple(kinds)
-    kinds += [getattr(vendored, n) for n in ("ClickException", "Exit", "Abort") if hasattr(vendored, n)]
+    for name in ("click.exceptions", "typer._click.exceptions"):
+        module = sys.modules.get(name)
+        if module is None and name.startswith("typer."):
+            try:
+                from typer._click import exceptions as module  # typer >= 0.2x
+            except ImportError:
+                continue
+        if module is not None:
+            kinds += [getattr(module, n) for n in ("ClickException", "Exit", "Abort")
+                      if hasattr(module, n)]
     return tuple(kinds)
-
-
-_PASSTHROUGH = _passthrough()
 
 
 def _debug_traceback(ctx: click.Context) -> None:
@@ -61,8 +67,6 @@ class Boundary(TyperGroup):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
-        except _PASSTHROUGH:
-            raise
         except RunInterrupted as e:
             # Ctrl-C and SIGTERM alike: 128 + SIGINT, as a shell reports an interrupted command
             typer.echo(f"interrupted: {str(e).removeprefix('interrupted').lstrip(' :;')}"
@@ -82,7 +86,9 @@ class Boundary(TyperGroup):
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             raise typer.Exit(130) from None
-        except Exception:
+        except Exception as e:
+            if isinstance(e, _passthrough()):
+                raise
             typer.echo("pfslam: unexpected error (a bug; please report it with this traceback):", err=True)
             traceback.print_exc()
             raise typer.Exit(1) from None

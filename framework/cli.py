@@ -10,7 +10,6 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from pfslam import __version__
 from pfslam.boundary import Boundary as _Boundary
 from pfslam.errors import ConfigError, PfslamError
 from pfslam.hookspecs import hookimpl
@@ -54,6 +53,7 @@ def _recorder(plugins, viewer: bool, rrd: Path | None, texturing: bool = False):
 
 def _version(value: bool) -> None:
     if value:
+        from pfslam import __version__
         typer.echo(f"pfslam {__version__}")
         raise typer.Exit()
 

@@ -9,13 +9,15 @@ help line and imported when it runs.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import click
 import typer
 from typer.core import TyperCommand, TyperGroup
 
 from pfslam.errors import PfslamError, PluginError
+
+if TYPE_CHECKING:  # annotations only: typer parses with its own copy of click
+    import click
 
 
 class LazyCommand(TyperCommand):

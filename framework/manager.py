@@ -96,6 +96,11 @@ def _blocked_from_env() -> set[str]:
     return {p.strip() for p in os.environ.get(BLOCK_ENV, "").split(",") if p.strip()}
 
 
+# the version of a built-in plugin is pfslam's own: read from the metadata only when components
+# are registered (listing the commands for --help needs no version)
+_BUILTIN = "<builtin>"
+
+
 def load_plugins(
     *,
     builtins: Iterable[str] = BUILTIN_PLUGINS,
@@ -112,8 +117,6 @@ def load_plugins(
     ``components=False`` defers ``pfslam_register_components`` to the first use of ``registry``
     (the CLI's app needs only ``pfslam_add_commands``, and --help must stay fast).
     """
-    from pfslam import __version__
-
     pm = pluggy.PluginManager(hookspecs.PROJECT)
     pm.add_hookspecs(hookspecs)
     blocked = set(block) | _blocked_from_env()
@@ -131,7 +134,7 @@ def load_plugins(
                 continue  # a built-in that this installation does not ship
             raise
         pm.register(mod, name=modname)
-        versions[modname] = f"pfslam {__version__}"
+        versions[modname] = _BUILTIN  # resolved when the registry is filled (see _fill_registry)
 
     if autoload is None:
         autoload = not _autoload_disabled()
@@ -175,7 +178,12 @@ def _fill_registry(pm: pluggy.PluginManager, versions: dict[str, str]) -> Regist
 
     registry = Registry()
     for impl in pm.hook.pfslam_register_components.get_hookimpls():  # registration order
-        registry._set_plugin(impl.plugin_name, versions.get(impl.plugin_name, ""))
+        version = versions.get(impl.plugin_name, "")
+        if version == _BUILTIN:
+            from pfslam import __version__
+
+            version = f"pfslam {__version__}"
+        registry._set_plugin(impl.plugin_name, version)
         try:
             impl.function(registry=registry) if _accepts(impl, "registry") else impl.function()
         except PfslamError:

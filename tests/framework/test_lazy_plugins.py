@@ -47,6 +47,23 @@ def test_help_lists_plugin_commands_without_importing_kernels():
     assert "pfslam.plugins.datasets.sim.cli" not in r["mods"]
 
 
+def test_help_imports_no_click_package():
+    """typer parses with its own copy of click: the click package costs start-up for nothing."""
+    for args in (["--help"], ["run", "--help"]):
+        r = _modules_after(_run_cli(args))
+        assert "Usage" in r["out"] and "click" not in r["mods"], args
+
+
+def test_version_attribute_is_the_installed_one():
+    from importlib.metadata import version
+
+    import pfslam
+
+    assert pfslam.__version__ == version("pfslam")
+    with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
+        pfslam.nonexistent  # noqa: B018
+
+
 def test_load_plugins_imports_only_registration_modules():
     r = _modules_after("from pfslam.manager import load_plugins\n"
                        "p = load_plugins(autoload=False)\n"
