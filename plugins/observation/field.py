@@ -20,8 +20,8 @@ part of a wall then does not pull the pose back toward the wall's mapped end, at
 
 Field cache. The field is computed on a crop of the bitmap that covers every particle's scan with
 a margin, and recomputed every ``refresh_every`` updates (the map changes little in a few scans)
-or when a particle's scan would leave the crop. A recomputation redoes only the tiles near cells
-whose occupancy changed and near the crop's moved edges (``incremental_field``): the same field.
+or when a particle's scan would leave the crop. A recomputation redoes only the cells near cells
+whose occupancy changed (``incremental_field``, :mod:`.field_cache`): the same field.
 
 The matching itself is :class:`.scanmatch.FieldMatcher` (shared with the ``pose-graph`` loop
 closure); this model adds each particle's score, over ``temperature``, to its log-weight.
@@ -120,10 +120,10 @@ class LikelihoodFieldObservation(Component):
         )
         incremental_field: bool = Field(
             True,
-            description="at a refresh, recompute the field only in the tiles within 3 sigma of a "
-                        "cell whose occupancy changed or near the crop's moved edges (the same "
-                        "field as a whole recomputation, much faster with refresh_every: 1; for "
-                        "sigma up to two cells, a wider field is recomputed whole)",
+            description="at a refresh, recompute the field only at the cells within six cells of "
+                        "a cell whose occupancy changed (the same field as a whole recomputation, "
+                        "much faster with refresh_every: 1; for sigma up to two cells, a wider "
+                        "field is recomputed whole)",
         )
         margin: float = Field(
             10.0, ge=0.0, description="extra metres of field computed around what the scans need",

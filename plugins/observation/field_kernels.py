@@ -410,33 +410,3 @@ def map_normals(points, pose, field, ox, oy, inv_res, reach, radius, min_cells, 
         normals[k, 1] = -s * ex + c * ey
         filled += 1
     return filled
-
-
-@njit(cache=True)
-def dirty_tiles(occ, old, di, dj, reach, tile, valid, dirty):
-    """Mark the field tiles that a change of the bitmap since the last field touches.
-
-    ``occ`` is the new crop of the occupied bitmap, ``old`` the crop the field was computed from;
-    cell ``(i, j)`` of ``occ`` is cell ``(i + di, j + dj)`` of ``old``. ``valid[ti, tj]`` (tile
-    ``tile`` x ``tile`` cells of ``occ``) says whether the old field's values can be kept there;
-    every cell whose occupancy differs dirties the tiles within ``reach`` cells of it (the field is
-    clipped at less than ``reach``: farther cells do not see the change). ``dirty`` is set to
-    ``1 - valid`` first. Returns the number of cells that changed."""
-    n_ti = dirty.shape[0]
-    n_tj = dirty.shape[1]
-    for ti in range(n_ti):
-        for tj in range(n_tj):
-            dirty[ti, tj] = 1 - valid[ti, tj]
-    changed = 0
-    i_lo = max(0, -di)
-    i_hi = min(occ.shape[0], old.shape[0] - di)
-    j_lo = max(0, -dj)
-    j_hi = min(occ.shape[1], old.shape[1] - dj)
-    for i in range(i_lo, i_hi):
-        for j in range(j_lo, j_hi):
-            if occ[i, j] != old[i + di, j + dj]:
-                changed += 1
-                for ti in range(max(0, (i - reach) // tile), min(n_ti, (i + reach) // tile + 1)):
-                    for tj in range(max(0, (j - reach) // tile), min(n_tj, (j + reach) // tile + 1)):
-                        dirty[ti, tj] = 1
-    return changed

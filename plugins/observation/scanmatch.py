@@ -35,14 +35,13 @@ from pfslam.se2 import compose_poses
 from pfslam.types import MapView, Scan
 
 from pfslam.plugins.observation.correlation import CorrelationObservation, check_yaw_steps
-from pfslam.plugins.observation.field_kernels import (common_known, dirty_tiles, map_normals,
-                                                      refine, refine_serial, scan_normals)
+from pfslam.plugins.observation.field_cache import FieldCache
+from pfslam.plugins.observation.field_kernels import (common_known, map_normals, refine,
+                                                      refine_serial, scan_normals)
 
 __all__ = ["FieldMatchSettings", "FieldMatcher", "StartsMatch", "match_from_starts",
            "surface_normals"]
 
-_TILE = 32  # cells per side of the tiles an incremental field refresh recomputes
-_EXACT_CUT = 6.05  # fields clipped below sqrt(37) cells refresh incrementally (see _distance_field)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -67,7 +66,7 @@ class FieldMatchSettings:
     refresh_every: int = 10  # recompute the field after this many matches
     margin: float = 10.0  # extra metres of field around what the scans need
     parallel_min_particles: int = 256  # refine on all numba threads from this many poses on
-    incremental_field: bool = True  # recompute only the field tiles the map changed (same field)
+    incremental_field: bool = True  # recompute only the field cells the map changed (same field)
     coarse_search_xy: int = 0  # whole-cell correlation search half-width before refining
     coarse_search_yaw_deg: float = 0.0  # its yaw half-range, degrees
     coarse_yaw_steps: int = 5  # its yaw candidates (odd)
@@ -104,7 +103,7 @@ class FieldMatcher:
         self.settings = settings
         self._field = np.zeros((0, 0), dtype=np.float32)
         self._known = np.zeros((0, 0), dtype=np.uint8)
-        self._occ = np.zeros((0, 0), dtype=np.uint8)  # the bitmap crop the field came from
+        self._cache = FieldCache()
         self._box = (0, 0, 0, 0)  # field rows r0..r1, cols c0..c1 (bitmap cells, half-open)
         self._key: tuple | None = None  # (x0, y0, resolution) of the bitmap the field came from
         self._age = 0
@@ -161,85 +160,18 @@ class FieldMatcher:
             field = np.zeros((0, 0), dtype=np.float32)
             known = np.zeros((0, 0), dtype=np.uint8)
         else:
-            field = self._distance_field(view, (r0, r1, c0, c1), key, self._cut(res))
+            field = self._cache.field(view, (r0, r1, c0, c1), key, self._cut(res),
+                                      getattr(self.settings, "incremental_field", False))
             if view.known is not None:
-                known = np.ascontiguousarray(view.known[r0:r1, c0:c1])
+                # a view of the live cells is valid for this match; a field kept for later
+                # matches keeps the cells it was computed with
+                known = view.known[r0:r1, c0:c1]
+                if self.settings.refresh_every > 1:
+                    known = known.copy()
             else:
                 known = np.ones(field.shape, dtype=np.uint8)
         self._field, self._known = field, known
         self._box, self._key, self._age = (r0, r1, c0, c1), key, 1
-
-    def _distance_field(self, view: MapView, box: tuple[int, int, int, int], key: tuple,
-                        cut: float) -> np.ndarray:
-        """The clipped distance field of the bitmap's crop ``box``: exactly what OpenCV's exact
-        transform of the whole crop gives, but recomputed only where it can differ from the last
-        field (with ``incremental_field``, for a clip below sqrt(37) cells: 3 sigma, sigma up to
-        two cells; a wider field is recomputed whole).
-
-        A value clipped at ``cut`` depends only on the occupied cells within ``cut`` of its cell
-        inside the crop. So a tile of the new crop keeps the last field's values unless a cell
-        within ``R = ceil(cut) + 1`` of it changed occupancy, or it lies within ``R`` of an edge of
-        either crop that the two crops do not share (the last field did not see past its edge,
-        the new one must not see past its own). The other tiles are recomputed, a row of
-        consecutive tiles at a time, by the same transform on that row grown by ``R`` (within
-        the crop)."""
-        r0, r1, c0, c1 = box
-        # OpenCV's transform returns the correctly rounded root for squared distances up to 36
-        # cells and may be a bit off beyond, by where a cell is in the image; clipped below
-        # sqrt(37), a value is then one function of the exact distance, wherever it is computed
-        incremental = getattr(self.settings, "incremental_field", False) and cut < _EXACT_CUT
-        occ = view.occupied[r0:r1, c0:c1].copy()  # the live bitmap changes under the cache
-        prev, prev_occ, (p0, p1, q0, q1) = self._field, self._occ, self._box
-        if not (incremental and self._key == key
-                and prev.size and prev_occ.shape == prev.shape
-                and max(r0, p0) < min(r1, p1) and max(c0, q0) < min(c1, q1)):
-            field = cv2.distanceTransform((occ == 0).astype(np.uint8), cv2.DIST_L2,
-                                          cv2.DIST_MASK_PRECISE)
-            np.minimum(field, cut, out=field)
-            self._occ = occ if incremental else np.zeros((0, 0), dtype=np.uint8)
-            return field
-        R, T = int(math.ceil(cut)) + 1, _TILE
-        # the cells (new crop's indices) whose last value holds: the overlap, shrunk by R from
-        # every edge the two crops do not share
-        v0 = max(r0, p0) - r0 + (R if r0 != p0 else 0)
-        v1 = min(r1, p1) - r0 - (R if r1 != p1 else 0)
-        w0 = max(c0, q0) - c0 + (R if c0 != q0 else 0)
-        w1 = min(c1, q1) - c0 - (R if c1 != q1 else 0)
-        rows, cols = r1 - r0, c1 - c0
-        nti, ntj = -(-rows // T), -(-cols // T)
-        ti, tj = np.arange(nti), np.arange(ntj)
-        valid = (((ti * T >= v0) & (np.minimum((ti + 1) * T, rows) <= v1))[:, None]
-                 & ((tj * T >= w0) & (np.minimum((tj + 1) * T, cols) <= w1))[None, :]).astype(np.uint8)
-        dirty = np.empty((nti, ntj), dtype=np.uint8)
-        dirty_tiles(occ, prev_occ, r0 - p0, c0 - q0, R, T, valid, dirty)
-        field = np.empty((rows, cols), dtype=np.float32)
-        # kept tiles: copy the last field's values
-        a0, a1 = max(r0, p0), min(r1, p1)
-        b0, b1 = max(c0, q0), min(c1, q1)
-        field[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = prev[a0 - p0:a1 - p0, b0 - q0:b1 - q0]
-        free = None
-        for i in range(nti):
-            row = dirty[i]
-            j = 0
-            while j < ntj:
-                if not row[j]:
-                    j += 1
-                    continue
-                k = j
-                while k < ntj and row[k]:
-                    k += 1
-                y0, y1 = i * T, min((i + 1) * T, rows)
-                x0, x1 = j * T, min(k * T, cols)
-                gy0, gy1, gx0, gx1 = max(0, y0 - R), min(rows, y1 + R), max(0, x0 - R), min(cols, x1 + R)
-                if free is None:
-                    free = (occ == 0).astype(np.uint8)
-                sub = cv2.distanceTransform(np.ascontiguousarray(free[gy0:gy1, gx0:gx1]),
-                                            cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-                np.minimum(sub[y0 - gy0:y1 - gy0, x0 - gx0:x1 - gx0], cut,
-                           out=field[y0:y1, x0:x1])
-                j = k
-        self._occ = occ
-        return field
 
     def match(self, poses: np.ndarray, scan: Scan, view: MapView,
               log_weights: np.ndarray | None = None) -> np.ndarray | None:

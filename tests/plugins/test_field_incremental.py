@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -11,8 +10,8 @@ import pytest
 
 from pfslam.types import GridGeometry, MapView
 
-from pfslam.plugins.observation.field_kernels import dirty_tiles
-from pfslam.plugins.observation.scanmatch import FieldMatchSettings, FieldMatcher
+from pfslam.plugins.observation.field_cache import EXACT_CUT, FieldCache
+from pfslam.plugins.observation.field_cache_kernels import disc_offsets, root_table
 
 
 def _full(occ: np.ndarray, cut: float) -> np.ndarray:
@@ -40,81 +39,127 @@ def test_opencv_transform_is_exact_up_to_36_squared_cells():
         assert (got[~near] > 6.05).all()
 
 
-def _dirty_reference(occ, old, di, dj, reach, tile, valid):
-    """numpy version of dirty_tiles."""
-    dirty = 1 - valid
-    changed = 0
-    for i in range(occ.shape[0]):
-        for j in range(occ.shape[1]):
-            oi, oj = i + di, j + dj
-            if 0 <= oi < old.shape[0] and 0 <= oj < old.shape[1] and occ[i, j] != old[oi, oj]:
-                changed += 1
-                for ti in range(dirty.shape[0]):
-                    for tj in range(dirty.shape[1]):
-                        if (ti * tile <= i + reach and (ti + 1) * tile - 1 >= i - reach
-                                and tj * tile <= j + reach and (tj + 1) * tile - 1 >= j - reach):
-                            dirty[ti, tj] = 1
-    return changed, dirty
+def test_disc_offsets_and_roots():
+    di, dj, q = disc_offsets()
+    assert len(q) == 113 and q[0] == 0 and (np.diff(q) >= 0).all()
+    np.testing.assert_array_equal(q, di * di + dj * dj)
+    assert q.max() == 36
+    roots = root_table()
+    assert roots.dtype == np.float32 and roots[36] == 6.0 and roots[2] == np.float32(math.sqrt(2))
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_dirty_tiles_matches_numpy(seed):
-    rng = np.random.default_rng(seed)
-    old = (rng.random((50, 70)) < 0.05).astype(np.uint8)
-    occ = (rng.random((45, 66)) < 0.05).astype(np.uint8)
-    occ[:] = old[3:48, 2:68]
-    flip = rng.integers(0, 45, 6), rng.integers(0, 66, 6)
-    occ[flip] ^= 1
-    valid = (rng.random((-(-45 // 8), -(-66 // 8))) < 0.7).astype(np.uint8)
-    dirty = np.empty_like(valid)
-    n = dirty_tiles(occ, old, 3, 2, 4, 8, valid, dirty)
-    n_ref, dirty_ref = _dirty_reference(occ, old, 3, 2, 4, 8, valid)
-    assert n == n_ref
-    np.testing.assert_array_equal(dirty, dirty_ref)
+def _full_of(bitmap, box, cut):
+    r0, r1, c0, c1 = box
+    return _full(bitmap[r0:r1, c0:c1], cut)
+
+
+def _interior(box, shape, cut):
+    """The cells of the crop ``box`` farther than ``cut`` from every crop edge that is not an edge
+    of the bitmap: where the crop's own field and the field of any block around it agree."""
+    r0, r1, c0, c1 = box
+    m = int(math.ceil(cut))
+    return (slice(0 if r0 == 0 else m, (r1 - r0) if r1 == shape[0] else (r1 - r0) - m),
+            slice(0 if c0 == 0 else m, (c1 - c0) if c1 == shape[1] else (c1 - c0) - m))
 
 
 @pytest.mark.parametrize("sigma_cells", [1.0, 2.0, 3.3])
 def test_incremental_field_equals_whole_recomputation(sigma_cells):
+    """Cells appear and disappear (some near the crop's and the block's edges) and the crop
+    moves: the kept block's field stays OpenCV's transform of the block, and the crop's field
+    agrees with the crop's own transform wherever the matcher reads it."""
     rng = np.random.default_rng(int(sigma_cells * 10))
     res = 0.05
-    shape = (300, 260)
+    shape = (400, 360)
     bitmap = (rng.random(shape) < 0.01).astype(np.uint8)
     bitmap[100:104, 20:200] = 1  # a wall
-    settings = FieldMatchSettings(sigma=sigma_cells * res, incremental_field=True)
-    matcher = FieldMatcher(settings, rng=np.random.default_rng(0))
+    cache = FieldCache()
     geom = GridGeometry(x0=-1.0, y0=2.0, resolution=res, shape=shape)
     key = (geom.x0, geom.y0, res)
     cut = 3.0 * sigma_cells
-    box = (40, 220, 30, 200)
-    kept = 0
-    for step in range(25):
-        # the map changes (cells appear and disappear, some near the crop's edges) and the crop moves
-        idx = rng.integers(0, shape[0], 30), rng.integers(0, shape[1], 30)
+    box = (140, 260, 130, 240)
+    for step in range(40):
+        n = 2000 if step == 20 else 30  # one refresh past the limit of cells recomputed
+        idx = rng.integers(0, shape[0], n), rng.integers(0, shape[1], n)
         bitmap[idx] ^= 1
         if step % 3 == 0:
             bitmap[box[0]:box[0] + 3, box[2] + 5:box[2] + 40] = 1
-        dr, dc = rng.integers(-6, 7, 2)
+            s0, s1, t0, t1 = cache.block
+            if s1 > s0:  # cells on the block's own edges
+                bitmap[s0, t0:t1:7] ^= 1
+                bitmap[s0:s1:5, t1 - 1] ^= 1
+        dr, dc = rng.integers(-12, 13, 2)
         box = (max(0, box[0] + dr), min(shape[0], box[1] + dr + rng.integers(-2, 3)),
                max(0, box[2] + dc), min(shape[1], box[3] + dc))
         view = MapView(geometry=geom, occupied=bitmap)
-        field = matcher._distance_field(view, box, key, cut)
-        r0, r1, c0, c1 = box
-        expect = _full(bitmap[r0:r1, c0:c1], cut)
-        assert field.dtype == expect.dtype
-        np.testing.assert_array_equal(field, expect)
-        kept += matcher._occ.size > 0
-        matcher._field, matcher._box, matcher._key = field, box, key
-    # fields clipped at 3 sigma = 3 or 6 cells refresh incrementally; a wider one is recomputed
-    assert kept == (25 if cut < 6.05 else 0)
+        field = cache.field(view, box, key, cut)
+        expect = _full_of(bitmap, box, cut)
+        assert field.dtype == expect.dtype and field.shape == expect.shape
+        if cut < EXACT_CUT:
+            inner = _interior(box, shape, cut)
+            np.testing.assert_array_equal(field[inner], expect[inner])
+            np.testing.assert_array_equal(cache.values, _full_of(bitmap, cache.block, cut))
+            np.testing.assert_array_equal(cache.snap, bitmap[cache.block[0]:cache.block[1],
+                                                             cache.block[2]:cache.block[3]])
+        else:
+            # the crop's own transform; beyond 36 squared cells OpenCV's root may differ by one
+            # float32 step between two transforms of the same image (its SIMD paths depend on
+            # the buffers), which is why wider fields are not refreshed incrementally
+            np.testing.assert_array_max_ulp(field, expect, maxulp=1)
+    # fields clipped at 3 sigma = 3 or 6 cells refresh incrementally: the block is transformed
+    # whole only when the crop leaves it (and after the refresh past the limit)
+    if cut < EXACT_CUT:
+        assert 2 <= cache.rebuilds <= 12
+    else:
+        assert cache.rebuilds == 0
+
+
+def test_refresh_of_an_unchanged_bitmap_changes_nothing():
+    rng = np.random.default_rng(3)
+    bitmap = (rng.random((200, 150)) < 0.03).astype(np.uint8)
+    geom = GridGeometry(x0=0.0, y0=0.0, resolution=0.05, shape=bitmap.shape)
+    cache = FieldCache()
+    view = MapView(geometry=geom, occupied=bitmap)
+    first = cache.field(view, (20, 180, 10, 140), (0.0, 0.0, 0.05), 6.0).copy()
+    again = cache.field(view, (20, 180, 10, 140), (0.0, 0.0, 0.05), 6.0)
+    np.testing.assert_array_equal(first, again)
+    assert cache.rebuilds == 1
+
+
+def test_bool_bitmap_refreshes_like_bytes():
+    rng = np.random.default_rng(4)
+    bitmap = rng.random((120, 130)) < 0.02
+    geom = GridGeometry(x0=0.0, y0=0.0, resolution=0.05, shape=bitmap.shape)
+    cache = FieldCache()
+    cache.field(MapView(geometry=geom, occupied=bitmap), (0, 120, 0, 130), (0.0, 0.0, 0.05), 4.0)
+    bitmap[60, 60] = not bitmap[60, 60]
+    field = cache.field(MapView(geometry=geom, occupied=bitmap), (0, 120, 0, 130),
+                        (0.0, 0.0, 0.05), 4.0)
+    np.testing.assert_array_equal(field, _full(bitmap.astype(np.uint8), 4.0))
+    assert cache.rebuilds == 1
+
+
+def test_a_new_geometry_recomputes_the_block():
+    bitmap = np.zeros((100, 100), dtype=np.uint8)
+    bitmap[50, 50] = 1
+    cache = FieldCache()
+    geom = GridGeometry(x0=0.0, y0=0.0, resolution=0.05, shape=bitmap.shape)
+    cache.field(MapView(geometry=geom, occupied=bitmap), (10, 90, 10, 90), (0.0, 0.0, 0.05), 6.0)
+    grown = np.zeros((164, 100), dtype=np.uint8)
+    grown[64:] = bitmap
+    grown[70, 20] = 1
+    geom2 = GridGeometry(x0=0.0, y0=-3.2, resolution=0.05, shape=grown.shape)
+    field = cache.field(MapView(geometry=geom2, occupied=grown), (74, 154, 10, 90),
+                        (0.0, -3.2, 0.05), 6.0)
+    np.testing.assert_array_equal(field[6:-6, 6:-6], _full(grown[74:154, 10:90], 6.0)[6:-6, 6:-6])
+    assert cache.rebuilds == 2
 
 
 def test_incremental_field_off_is_the_whole_recomputation():
     rng = np.random.default_rng(5)
     bitmap = (rng.random((80, 90)) < 0.02).astype(np.uint8)
-    settings = replace(FieldMatchSettings(), incremental_field=False)
-    matcher = FieldMatcher(settings, rng=np.random.default_rng(0))
+    cache = FieldCache()
     geom = GridGeometry(x0=0.0, y0=0.0, resolution=0.1, shape=bitmap.shape)
-    field = matcher._distance_field(MapView(geometry=geom, occupied=bitmap), (5, 70, 3, 88),
-                                    (0.0, 0.0, 0.1), 3.0)
+    field = cache.field(MapView(geometry=geom, occupied=bitmap), (5, 70, 3, 88),
+                        (0.0, 0.0, 0.1), 3.0, incremental=False)
     np.testing.assert_array_equal(field, _full(bitmap[5:70, 3:88], 3.0))
-    assert math.isclose(float(field.max()), 3.0)
+    assert math.isclose(float(field.max()), 3.0) and cache.rebuilds == 0
