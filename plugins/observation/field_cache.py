@@ -13,6 +13,9 @@ few dozen cells, so a refresh costs a pass over the block's bytes and a few thou
 transform of the whole crop. The block is recomputed whole (OpenCV) when the crop leaves it or the
 bitmap's geometry changes.
 
+With ``lanes``, the cache also keeps the block's rows packed for the whole-cell search
+(:func:`.field_search.pack_rows`), refreshed at the same cells.
+
 The crop's field is then a view of the block's. The two agree wherever a cell is more than ``cut``
 from an edge of the crop that is not an edge of the bitmap (a clipped value depends only on the
 occupied cells within ``cut`` of it); nearer such an edge, the crop's own transform would not see
@@ -29,8 +32,9 @@ import numpy as np
 from pfslam.types import MapView
 
 from pfslam.plugins.observation.field_cache_kernels import disc_offsets, refresh_cells, root_table
+from pfslam.plugins.observation.field_search import pack_rows
 
-__all__ = ["EXACT_CUT", "FieldCache", "whole_field"]
+__all__ = ["EXACT_CUT", "FieldCache", "as_bytes", "whole_field"]
 
 # fields clipped below sqrt(37) cells refresh incrementally (see the module docstring)
 EXACT_CUT = 6.05
@@ -40,7 +44,7 @@ _OFFSETS = disc_offsets()
 _ROOTS = root_table()
 
 
-def _bytes(occupied: np.ndarray) -> np.ndarray:
+def as_bytes(occupied: np.ndarray) -> np.ndarray:
     """The bitmap as C-contiguous bytes (the view's contract: uint8, 0 or 1)."""
     if occupied.dtype == np.bool_:
         occupied = occupied.view(np.uint8)
@@ -65,34 +69,40 @@ class FieldCache:
         self.block = (0, 0, 0, 0)  # rows s0..s1, cols t0..t1 of the bitmap (half-open)
         self.snap = np.zeros((0, 0), dtype=np.uint8)  # the block's bitmap the field came from
         self.values = np.zeros((0, 0), dtype=np.float32)  # the block's field
+        self.lanes = 0  # the packed rows' cells per word (0: no packed rows)
+        self.packed = np.zeros((0, 0), dtype=np.uint64)  # the block's rows, packed (pack_rows)
         self._mark = np.zeros((0, 0), dtype=np.uint8)
         self._todo = np.zeros((0, 2), dtype=np.int64)
         self.rebuilds = 0  # whole transforms of a block (for tests and benchmarks)
 
     def field(self, view: MapView, box: tuple[int, int, int, int], key: tuple, cut: float,
-              incremental: bool = True) -> np.ndarray:
+              incremental: bool = True, refresh: bool = True, lanes: int = 0) -> np.ndarray:
         """The field of the bitmap's crop ``box`` (rows r0..r1, cols c0..c1, half-open) of
         ``view`` whose geometry is ``key``, clipped at ``cut`` cells; valid until the next call.
         With ``incremental`` (and ``cut`` < :data:`EXACT_CUT`), a view of the kept block's
-        field, refreshed where the bitmap changed; else the crop's own transform."""
+        field, refreshed where the bitmap changed (not with ``refresh``: the caller knows that
+        the bitmap has not changed since the last call), and the block's rows packed ``lanes``
+        cells a word (:attr:`packed`, for the whole-cell search; 0: none); else the crop's own
+        transform."""
         r0, r1, c0, c1 = box
         if not (incremental and cut < EXACT_CUT):
             self.key = None
             return whole_field(view.occupied[r0:r1, c0:c1], cut)
-        occ = _bytes(view.occupied)
+        occ = as_bytes(view.occupied)
         s0, s1, t0, t1 = self.block
-        if (self.key != (key, cut) or not (s0 <= r0 and r1 <= s1 and t0 <= c0 and c1 <= t1)
+        if (self.key != (key, cut, lanes) or not (s0 <= r0 and r1 <= s1 and t0 <= c0 and c1 <= t1)
                 or s1 > occ.shape[0] or t1 > occ.shape[1]):
-            self._rebuild(occ, box, key, cut)
-        elif refresh_cells(occ, s0, t0, self.snap, self.values, *_OFFSETS, _ROOTS,
-                           np.float32(cut), self._mark, self._todo) < 0:
+            self._rebuild(occ, box, key, cut, lanes)
+        elif refresh and refresh_cells(occ, s0, t0, self.snap, self.values, self.packed, lanes,
+                                       *_OFFSETS, _ROOTS, np.float32(cut), self._mark,
+                                       self._todo) < 0:
             self._mark[:] = 0
-            self._rebuild(occ, self.block, key, cut)
+            self._rebuild(occ, self.block, key, cut, lanes)
         s0, _, t0, _ = self.block
         return self.values[r0 - s0:r1 - s0, c0 - t0:c1 - t0]
 
     def _rebuild(self, occ: np.ndarray, box: tuple[int, int, int, int], key: tuple,
-                 cut: float) -> None:
+                 cut: float, lanes: int) -> None:
         r0, r1, c0, c1 = box
         g = max(_GROW, max(r1 - r0, c1 - c0) // 4)
         s0, s1 = max(0, r0 - g), min(occ.shape[0], r1 + g)
@@ -103,6 +113,12 @@ class FieldCache:
             self._mark = np.zeros(self.snap.shape, dtype=np.uint8)
         if self._todo.shape[0] == 0:
             self._todo = np.zeros((_TODO, 2), dtype=np.int64)
-        self.block, self.key = (s0, s1, t0, t1), (key, cut)
+        if lanes > 0:
+            if self.packed.shape != self.snap.shape:
+                self.packed = np.zeros(self.snap.shape, dtype=np.uint64)
+            pack_rows(self.snap, lanes, self.packed)
+        else:
+            self.packed = np.zeros((0, 0), dtype=np.uint64)
+        self.block, self.key, self.lanes = (s0, s1, t0, t1), (key, cut, lanes), lanes
         self.rebuilds += 1
 

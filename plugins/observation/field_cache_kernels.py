@@ -42,10 +42,11 @@ def root_table() -> np.ndarray:
 
 
 @njit(cache=True)
-def refresh_cells(occ, s0, t0, snap, field, di, dj, q, roots, cut, mark, todo):
+def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut, mark, todo):
     """Update ``field`` (float32, the clipped distance field of ``snap``) and ``snap`` (uint8, the
     copy of the bitmap block ``occ[s0:s0+rows, t0:t0+cols]`` it was computed from) to the live
-    ``occ``.
+    ``occ``; and ``packed`` (uint64, the block's rows packed ``lanes`` cells a word by
+    :func:`.field_search.pack_rows`; empty: none) with them.
 
     Each cell whose occupancy differs from ``snap`` is copied into ``snap`` and marks the cells
     of the block within ``MAX_Q`` (squared cells) of it; each marked cell then gets
@@ -62,6 +63,8 @@ def refresh_cells(occ, s0, t0, snap, field, di, dj, q, roots, cut, mark, todo):
     flat = occ.reshape(-1)
     sflat = snap.reshape(-1)
     n_off = di.shape[0]
+    if packed.size > 0 and (packed.shape[0] != rows or packed.shape[1] != cols):
+        return -1
     n_todo = 0
     changed = 0
     cap = todo.shape[0]
@@ -78,7 +81,15 @@ def refresh_cells(occ, s0, t0, snap, field, di, dj, q, roots, cut, mark, todo):
                 if flat[src + jj] == sflat[dst + jj]:
                     continue
                 changed += 1
-                sflat[dst + jj] = flat[src + jj]
+                v = flat[src + jj]
+                sflat[dst + jj] = v
+                if packed.size > 0:
+                    for b in range(min(lanes, jj + 1)):
+                        bit = np.uint64(1) << np.uint64(7 * b)
+                        w = packed[i, jj - b] & ~bit
+                        if v & 1:
+                            w |= bit
+                        packed[i, jj - b] = w
                 for o in range(n_off):
                     a = i + di[o]
                     b = jj + dj[o]

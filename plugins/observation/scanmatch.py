@@ -34,10 +34,13 @@ import numpy as np
 from pfslam.se2 import compose_poses
 from pfslam.types import MapView, Scan
 
-from pfslam.plugins.observation.correlation import CorrelationObservation, check_yaw_steps
-from pfslam.plugins.observation.field_cache import FieldCache
+from pfslam.plugins.observation.correlation import check_yaw_steps
+from pfslam.plugins.observation.field_cache import EXACT_CUT, FieldCache, as_bytes
 from pfslam.plugins.observation.field_kernels import (common_known, map_normals, refine,
                                                       refine_serial, scan_normals)
+from pfslam.plugins.observation.field_search import (MAX_PACKED_LANES, coarse_search,
+                                                     coarse_search_parallel)
+from pfslam.plugins.observation.kernels import candidate_ranks
 
 __all__ = ["FieldMatchSettings", "FieldMatcher", "StartsMatch", "match_from_starts",
            "surface_normals"]
@@ -94,8 +97,8 @@ class FieldMatcher:
     """Sub-cell scan-to-map matching on a likelihood field, for many poses at once.
 
     ``settings`` is a :class:`FieldMatchSettings` or any object with its attributes (the
-    ``likelihood-field`` model passes its ``Params``); it is read at every match. ``rng`` goes
-    to the whole-cell search, if any. The matcher caches the field between matches: use one
+    ``likelihood-field`` model passes its ``Params``); it is read at every match. ``rng`` is
+    the component's generator (the matching draws no random numbers). The matcher caches the field between matches: use one
     matcher per sequence of matches against one growing map.
     """
 
@@ -110,14 +113,21 @@ class FieldMatcher:
         self._scores = np.zeros(0, dtype=np.float64)
         self._use = np.zeros(0, dtype=np.uint8)
         self._normals = np.zeros((0, 2), dtype=np.float64)
-        self._coarse = None
+        # the whole-cell search's candidates, as the correlation model's: yaw offsets evenly
+        # spaced with zero in the middle, and their tie-break ranks
+        self._yaw_offsets: np.ndarray | None = None
         p = settings
         if p.coarse_search_xy > 0 or p.coarse_search_yaw_deg > 0:
-            cp = CorrelationObservation.Params(
-                search_xy=p.coarse_search_xy, search_yaw_deg=p.coarse_search_yaw_deg,
-                yaw_steps=p.coarse_yaw_steps, refine=True, refine_min_gain=p.coarse_min_gain,
-                parallel_min_particles=p.parallel_min_particles)
-            self._coarse = CorrelationObservation(cp, rng=rng)
+            check_yaw_steps(p.coarse_search_yaw_deg, p.coarse_yaw_steps,
+                            "coarse_search_yaw_deg", "coarse_yaw_steps")
+            if p.coarse_search_yaw_deg > 0.0:
+                half = math.radians(p.coarse_search_yaw_deg)
+                offs = np.linspace(-half, half, p.coarse_yaw_steps)
+                offs[(p.coarse_yaw_steps - 1) // 2] = 0.0
+            else:
+                offs = np.zeros(1)
+            self._yaw_offsets = np.ascontiguousarray(offs, dtype=np.float64)
+            self._rank = candidate_ranks(len(offs), int(p.coarse_search_xy))
 
     def _sigma_cells(self, res: float) -> float:
         return 1.0 if self.settings.sigma is None else float(self.settings.sigma) / res
@@ -139,12 +149,64 @@ class FieldMatcher:
                 max(0, math.floor((xmin - g.x0) / g.resolution)),
                 min(cols, math.ceil((xmax - g.x0) / g.resolution)))
 
-    def _update_field(self, poses: np.ndarray, scan: Scan, view: MapView) -> None:
+    def _packed_lanes(self, res: float) -> int:
+        """Cells per word of the packed bitmap rows the whole-cell search reads (0: it reads the
+        bitmap): with a window of at most 9 cells, a field refreshed incrementally at every
+        match (the packed rows are refreshed with it, so they are the live bitmap's)."""
+        p = self.settings
+        n = 2 * int(p.coarse_search_xy) + 1
+        if (self._yaw_offsets is None or not p.refine or n > MAX_PACKED_LANES
+                or p.refresh_every != 1 or not getattr(p, "incremental_field", False)
+                or self._cut(res) >= EXACT_CUT):
+            return 0
+        return n
+
+    def _reach(self, scan: Scan, res: float) -> float:
+        """Metres around a pose that its scan's field reads: the farthest endpoint, plus the
+        field's clip and two cells (see :mod:`.field_cache`)."""
+        return float(np.sqrt((scan.points ** 2).sum(axis=1)).max()) + (self._cut(res) + 2.0) * res
+
+    def _coarse_search(self, poses: np.ndarray, scan: Scan, view: MapView) -> bool:
+        """Move each pose to its best whole-cell candidate (:mod:`.field_search`). Where the
+        search can read packed rows, the field cache is refreshed first over the crop that the
+        moved poses can need (they move by ``coarse_search_xy`` cells at most); returns whether
+        it was."""
+        p = self.settings
         g = view.geometry
         res = float(g.resolution)
-        reach = float(np.sqrt((scan.points ** 2).sum(axis=1)).max()) + (self._cut(res) + 2.0) * res
+        lanes = self._packed_lanes(res)
+        packed = np.zeros((0, 0), dtype=np.uint64)
+        s0 = t0 = 0
+        synced = False
+        if lanes:
+            rows, cols = view.occupied.shape
+            need = self._needed_box(poses, self._reach(scan, res), view)
+            m = int(math.ceil(p.margin / res)) + int(p.coarse_search_xy) + 1
+            box = (max(0, need[0] - m), min(rows, need[1] + m),
+                   max(0, need[2] - m), min(cols, need[3] + m))
+            if box[1] - box[0] >= 2 and box[3] - box[2] >= 2:
+                self._cache.field(view, box, (float(g.x0), float(g.y0), res), self._cut(res),
+                                  True, True, lanes)
+                packed, (s0, _, t0, _) = self._cache.packed, self._cache.block
+                synced = True
+        work = np.ascontiguousarray(poses, dtype=np.float64)
+        parallel = poses.shape[0] >= p.parallel_min_particles and numba.get_num_threads() > 1
+        kernel = coarse_search_parallel if parallel else coarse_search
+        kernel(work, np.ascontiguousarray(scan.points, dtype=np.float64), as_bytes(view.occupied),
+               packed, s0, t0, float(g.x0), float(g.y0), res, self._yaw_offsets,
+               int(p.coarse_search_xy), self._rank, int(p.coarse_min_gain))
+        if work is not poses:
+            poses[:] = work
+        return synced
+
+    def _update_field(self, poses: np.ndarray, scan: Scan, view: MapView,
+                      synced: bool = False) -> None:
+        """Bring the field up to date for ``poses`` (``synced``: the cache was refreshed against
+        ``view`` in this match already)."""
+        g = view.geometry
+        res = float(g.resolution)
         rows, cols = view.occupied.shape
-        need = self._needed_box(poses, reach, view)
+        need = self._needed_box(poses, self._reach(scan, res), view)
         key = (float(g.x0), float(g.y0), res)
         r0, r1, c0, c1 = self._box
         fresh = (self._key == key and self._age < self.settings.refresh_every
@@ -161,7 +223,8 @@ class FieldMatcher:
             known = np.zeros((0, 0), dtype=np.uint8)
         else:
             field = self._cache.field(view, (r0, r1, c0, c1), key, self._cut(res),
-                                      getattr(self.settings, "incremental_field", False))
+                                      getattr(self.settings, "incremental_field", False),
+                                      not synced, self._packed_lanes(res))
             if view.known is not None:
                 # a view of the live cells is valid for this match; a field kept for later
                 # matches keeps the cells it was computed with
@@ -184,10 +247,11 @@ class FieldMatcher:
         if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
             return None
         p = self.settings
-        if self._coarse is not None and p.refine:
+        synced = False
+        if self._yaw_offsets is not None and p.refine:
             # moves only: the score comes from the field at the refined pose
-            self._coarse.update(poses, np.zeros(poses.shape[0]), scan, view)
-        self._update_field(poses, scan, view)
+            synced = self._coarse_search(poses, scan, view)
+        self._update_field(poses, scan, view, synced)
         if self._field.size == 0:
             return None
         g = view.geometry
