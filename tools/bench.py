@@ -17,7 +17,9 @@ its components built through ``pfslam.filter.build_components`` and stepped as
 
 * ``predict``     the config's motion model
 * ``project``     lidar ranges -> vehicle-frame endpoints
-* ``correlate``   the observation model (+ the motion model's correction hook, normalization)
+* ``correlate``   the observation model (+ the motion model's correction hook, normalization);
+                  for the likelihood-field model also by sub-stage: the whole-cell ``search``,
+                  the ``field`` refresh and the Gauss-Newton ``refine``
 * ``resample``    weights, N_eff, the map pose and, when due, resampling
 * ``map``         the mapper's update
 * ``bookkeeping`` the ``pfslam_step_end`` hook and the loop (what the stages do not measure)
@@ -122,6 +124,11 @@ def print_sweep(res: dict[str, Any], case, repeat: int, threads: int, layer: str
               + f" {tot['median_ms']:9.3f} {1e3 / tot['median_ms']:8.0f}"
               f" {tot['min_ms']:6.2f}-{tot['max_ms']:<6.2f} "
               + (f"{err:6.2f}" if err is not None else f"{'-':>6}"))
+    for n in ns:
+        sub = res["per_n"][str(n)].get("observation_stages") or {}
+        if sub:
+            print(f"{'':6s}   correlate of N={n}: " + ", ".join(
+                f"{name} {v['median_ms']:.3f}" for name, v in sub.items()))
     forced = res.get("n100_all_threads")
     if forced is not None:
         par = case.cfg.observation.params["parallel_min_particles"]

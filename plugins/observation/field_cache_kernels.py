@@ -2,7 +2,7 @@
 
 The cache holds the clipped distance field of a block ``S`` of the occupancy bitmap together with
 the copy of the block's bitmap it was computed from. :func:`refresh_cells` brings it up to date
-with the live bitmap: it finds the cells whose occupancy changed (eight bytes at a time), and
+with the live bitmap: it finds the cells whose occupancy changed (32 bytes at a time), and
 recomputes the field only at the cells within ``sqrt(36)`` cells of one of them, each from the
 occupied cells of ``S`` around it. That is the same field as OpenCV's exact transform of the
 whole block, clipped at ``cut`` < sqrt(37) cells: OpenCV returns the correctly rounded float32
@@ -73,10 +73,15 @@ def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut
         dst = i * cols
         j = 0
         while j < cols:
-            if j + 8 <= cols and _load_u64(flat, src + j) == _load_u64(sflat, dst + j):
-                j += 8
-                continue
-            stop = min(cols, j + 8)
+            if j + 32 <= cols:  # 32 bytes at a time: most of a row is unchanged
+                x = ((_load_u64(flat, src + j) ^ _load_u64(sflat, dst + j))
+                     | (_load_u64(flat, src + j + 8) ^ _load_u64(sflat, dst + j + 8))
+                     | (_load_u64(flat, src + j + 16) ^ _load_u64(sflat, dst + j + 16))
+                     | (_load_u64(flat, src + j + 24) ^ _load_u64(sflat, dst + j + 24)))
+                if x == 0:
+                    j += 32
+                    continue
+            stop = min(cols, j + 32)
             for jj in range(j, stop):
                 if flat[src + jj] == sflat[dst + jj]:
                     continue

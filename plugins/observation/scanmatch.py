@@ -24,6 +24,7 @@ little in a few scans), or until a pose's scan would leave it.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -113,6 +114,9 @@ class FieldMatcher:
         self._scores = np.zeros(0, dtype=np.float64)
         self._use = np.zeros(0, dtype=np.uint8)
         self._normals = np.zeros((0, 2), dtype=np.float64)
+        # seconds spent in the whole-cell search, the field's refreshes and the refinement (with
+        # the normals and the scores), summed over the matches: for benchmarks
+        self.stage_s = {"search": 0.0, "field": 0.0, "refine": 0.0}
         # the whole-cell search's candidates, as the correlation model's: yaw offsets evenly
         # spaced with zero in the middle, and their tie-break ranks
         self._yaw_offsets: np.ndarray | None = None
@@ -185,10 +189,13 @@ class FieldMatcher:
             box = (max(0, need[0] - m), min(rows, need[1] + m),
                    max(0, need[2] - m), min(cols, need[3] + m))
             if box[1] - box[0] >= 2 and box[3] - box[2] >= 2:
+                t = time.perf_counter()
                 self._cache.field(view, box, (float(g.x0), float(g.y0), res), self._cut(res),
                                   True, True, lanes)
+                self.stage_s["field"] += time.perf_counter() - t
                 packed, (s0, _, t0, _) = self._cache.packed, self._cache.block
                 synced = True
+        t = time.perf_counter()
         work = np.ascontiguousarray(poses, dtype=np.float64)
         parallel = poses.shape[0] >= p.parallel_min_particles and numba.get_num_threads() > 1
         kernel = coarse_search_parallel if parallel else coarse_search
@@ -197,6 +204,7 @@ class FieldMatcher:
                int(p.coarse_search_xy), self._rank, int(p.coarse_min_gain))
         if work is not poses:
             poses[:] = work
+        self.stage_s["search"] += time.perf_counter() - t
         return synced
 
     def _update_field(self, poses: np.ndarray, scan: Scan, view: MapView,
@@ -251,7 +259,10 @@ class FieldMatcher:
         if self._yaw_offsets is not None and p.refine:
             # moves only: the score comes from the field at the refined pose
             synced = self._coarse_search(poses, scan, view)
+        t = time.perf_counter()
         self._update_field(poses, scan, view, synced)
+        t1 = time.perf_counter()
+        self.stage_s["field"] += t1 - t
         if self._field.size == 0:
             return None
         g = view.geometry
@@ -292,6 +303,7 @@ class FieldMatcher:
                float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
                1.0 / math.radians(p.prior_yaw_deg) ** 2, iterations, p.max_step * res,
                math.radians(p.max_step_yaw_deg), scores)
+        self.stage_s["refine"] += time.perf_counter() - t1
         return scores.copy()
 
 

@@ -95,11 +95,20 @@ def position_error(filt: Filter) -> float | None:
     return float(np.max(np.hypot(*(traj.poses[inside, :2] - truth[:, :2]).T)))
 
 
+def observation_stages(filt: Filter) -> dict[str, float]:
+    """Seconds by sub-stage of the observation model, where it keeps them: the likelihood-field
+    matcher's ``stage_s`` (whole-cell search, field refresh, refinement); else empty."""
+    matcher = getattr(filt.c.observation, "matcher", None)
+    return dict(getattr(matcher, "stage_s", None) or {})
+
+
 def time_filter(case: Case, particles: int, scans: int | None, repeat: int,
                 observation_params: dict[str, Any] | None = None) -> dict[str, Any]:
     """Per-scan ms of each stage (median / min / max over ``repeat`` runs, after one discarded
-    warm-up run), the total, and the run's largest position error from the reference."""
+    warm-up run), the total, the observation's sub-stages where it times them
+    (:func:`observation_stages`), and the run's largest position error from the reference."""
     per: dict[str, list[float]] = {s: [] for s in (*STAGES, "total")}
+    sub: dict[str, list[float]] = {}
     errors: list[float] = []
     filt = None
     for rep in range(repeat + 1):
@@ -111,11 +120,14 @@ def time_filter(case: Case, particles: int, scans: int | None, repeat: int,
         for s in STAGES:
             per[s].append(ms[s])
         per["total"].append(sum(ms[s] for s in STAGES))
+        for name, v in observation_stages(filt).items():
+            sub.setdefault(name, []).append(1e3 * v / filt.k)
         err = position_error(filt)
         if err is not None:
             errors.append(err)
     assert filt is not None
     out: dict[str, Any] = {s: _stats(v) for s, v in per.items()}
+    out["observation_stages"] = {name: _stats(v) for name, v in sub.items()}
     out.update({"particles": particles, "scans": filt.k, "weight_updates": filt.updates,
                 "resamples": filt.resamples,
                 "max_position_error_m": float(np.median(errors)) if errors else None})
