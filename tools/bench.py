@@ -169,6 +169,11 @@ def print_end_to_end(rows: list[dict[str, Any]]) -> None:
               + (f" {t['loop_closure_s']:6.2f}" if "loop_closure_s" in t else f" {'-':>6}")
               + f" {r.get('cpu_s', float('nan')):7.1f} {r['peak_rss_MB']:7.0f}")
     for r in rows:
+        sub = r.get("observation_ms") or {}
+        if sub:
+            print(f"({r['config']}{' *' if r.get('overrides') else ''}: correlate by sub-stage, ms "
+                  "per scan: " + ", ".join(f"{k} {v:.3f}" for k, v in sub.items()) + ")")
+    for r in rows:
         if r.get("overrides"):
             print(f"(* {r['config']}: {' '.join(r['overrides'])})")
 

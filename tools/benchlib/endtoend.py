@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pfslam import hookimpl
+
 HERE = Path(__file__).resolve()
 REPO = HERE.parents[2]
 
@@ -35,6 +37,23 @@ def peak_rss_mb() -> float:
     return ru / 1e6 if sys.platform == "darwin" else ru * 1024 / 1e6  # bytes / KiB
 
 
+class _ObservationStages:
+    """A run observer that keeps the run's filter, to read its observation's sub-stage timers
+    (the likelihood-field matcher's ``stage_s``) once the run is over."""
+
+    def __init__(self) -> None:
+        self.filter = None
+
+    @hookimpl
+    def pfslam_run_start(self, info) -> None:
+        self.filter = info.filter
+
+    def per_scan_ms(self, scans: int) -> dict[str, float]:
+        obs = getattr(getattr(self.filter, "c", None), "observation", None)
+        stages = getattr(getattr(obs, "matcher", None), "stage_s", None) or {}
+        return {name: 1e3 * v / max(scans, 1) for name, v in stages.items()}
+
+
 def measure(config: str, overrides: list[str]) -> dict[str, Any]:
     """Run ``config`` through ``pfslam.runner.run`` and report its timing and memory."""
     from pfslam.config import load_config
@@ -42,7 +61,8 @@ def measure(config: str, overrides: list[str]) -> dict[str, Any]:
 
     t0, c0 = time.perf_counter(), time.process_time()
     cfg, source = load_config(config, overrides)
-    result = run(cfg, source=source, write=False)
+    stages = _ObservationStages()
+    result = run(cfg, source=source, write=False, observers=(stages,))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     m = result.metrics
     out = {"config": config, "overrides": overrides, "source": source, "dataset": m["dataset"],
@@ -50,7 +70,7 @@ def measure(config: str, overrides: list[str]) -> dict[str, Any]:
            "loop_closure": cfg.loop_closure.name, "wall_s": wall, "cpu_s": cpu,
            "load_average": os.getloadavg()[0], "timing": m["timing"],
            "weight_updates": m["weight_updates"], "resamples": m["resamples"],
-           "peak_rss_MB": peak_rss_mb()}
+           "peak_rss_MB": peak_rss_mb(), "observation_ms": stages.per_scan_ms(m["scans"])}
     acc = m.get("accuracy", {}).get("ate", {})
     if "rmse" in acc:
         out["ate_rmse_m"] = acc["rmse"]
