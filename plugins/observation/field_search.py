@@ -42,14 +42,15 @@ MAX_PACKED_LANES = 9  # 9 lanes of 7 bits fill a 64-bit word
 @njit(cache=True)
 def pack_rows(snap, lanes, packed):
     """``packed[i, j] = sum_b (snap[i, j + b] & 1) << (7 b)`` for ``b < lanes`` (``lanes <= 9``;
-    lanes past the right edge hold 0): a window row of ``lanes`` cells in one word."""
+    lanes past the right edge hold 0): a window row of ``lanes`` cells in one word. Each row is
+    packed from its right end, a word being the next one moved up a lane."""
     rows = snap.shape[0]
     cols = snap.shape[1]
+    mask = (np.uint64(1) << np.uint64(7 * lanes)) - np.uint64(1)
     for i in range(rows):
-        for j in range(cols):
-            w = np.uint64(0)
-            for b in range(min(lanes, cols - j)):
-                w |= np.uint64(snap[i, j + b] & 1) << np.uint64(7 * b)
+        w = np.uint64(0)
+        for j in range(cols - 1, -1, -1):
+            w = ((w << np.uint64(7)) | np.uint64(snap[i, j] & 1)) & mask
             packed[i, j] = w
 
 
