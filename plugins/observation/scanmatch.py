@@ -18,7 +18,8 @@ reaches into the other's internals.
 The field is the Euclidean distance (OpenCV's exact distance transform) from each cell centre of
 a crop of the map's bitmap to the nearest occupied cell centre, clipped at 3 sigma. The crop
 covers every pose's scan with a margin and is kept for ``refresh_every`` matches (the map changes
-little in a few scans), or until a pose's scan would leave it.
+little in a few scans), or until a pose's scan would leave it; a refresh recomputes only the
+cells near changed ones (:mod:`.field_cache`). The whole-cell search is :mod:`.field_search`.
 """
 
 from __future__ import annotations
@@ -45,7 +46,6 @@ from pfslam.plugins.observation.kernels import candidate_ranks
 
 __all__ = ["FieldMatchSettings", "FieldMatcher", "StartsMatch", "match_from_starts",
            "surface_normals"]
-
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -99,8 +99,9 @@ class FieldMatcher:
 
     ``settings`` is a :class:`FieldMatchSettings` or any object with its attributes (the
     ``likelihood-field`` model passes its ``Params``); it is read at every match. ``rng`` is
-    the component's generator (the matching draws no random numbers). The matcher caches the field between matches: use one
-    matcher per sequence of matches against one growing map.
+    the component's generator (the matching draws no random numbers). The matcher caches the
+    field between matches (:mod:`.field_cache`): use one matcher per sequence of matches against
+    one growing map.
     """
 
     def __init__(self, settings: Any, *, rng: np.random.Generator):
