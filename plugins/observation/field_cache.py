@@ -65,7 +65,7 @@ class FieldCache:
     """The clipped distance field of crops of one growing bitmap (see the module docstring)."""
 
     def __init__(self) -> None:
-        self.key: tuple | None = None  # (x0, y0, resolution) of the bitmap, and the cut
+        self.key: tuple | None = None  # ((x0, y0, resolution) of the bitmap, cut, lanes)
         self.block = (0, 0, 0, 0)  # rows s0..s1, cols t0..t1 of the bitmap (half-open)
         self.snap = np.zeros((0, 0), dtype=np.uint8)  # the block's bitmap the field came from
         self.values = np.zeros((0, 0), dtype=np.float32)  # the block's field
@@ -97,7 +97,7 @@ class FieldCache:
                                        *_OFFSETS, _ROOTS, np.float32(cut), self._mark,
                                        self._todo) < 0:
             self._mark[:] = 0
-            self._rebuild(occ, self.block, key, cut, lanes)
+            self._rebuild(occ, box, key, cut, lanes)
         s0, _, t0, _ = self.block
         return self.values[r0 - s0:r1 - s0, c0 - t0:c1 - t0]
 
