@@ -3,12 +3,14 @@
 The cache holds the clipped distance field of a block ``S`` of the occupancy bitmap together with
 the copy of the block's bitmap it was computed from. :func:`refresh_cells` brings it up to date
 with the live bitmap: it finds the cells whose occupancy changed (32 bytes at a time), and
-recomputes the field only at the cells within ``sqrt(36)`` cells of one of them, each from the
-occupied cells of ``S`` around it. That is the same field as OpenCV's exact transform of the
-whole block, clipped at ``cut`` < sqrt(37) cells: OpenCV returns the correctly rounded float32
-root of the exact squared distance wherever that is at most 36 (a value clipped below sqrt(37)
-cells is one function of the squared distance to the nearest occupied cell, wherever it is
-computed), so a cell's clipped value depends only on the occupied cells within six cells of it.
+updates the field only at the cells within ``sqrt(36)`` cells of one of them: a new occupied
+cell lowers their values to its distance; around a freed one, the cells whose nearest occupied
+cell it may have been are recomputed from the occupied cells of ``S`` around them. That is the
+same field as OpenCV's exact transform of the whole block, clipped at ``cut`` < sqrt(37) cells:
+OpenCV returns the correctly rounded float32 root of the exact squared distance wherever that is
+at most 36 (a value clipped below sqrt(37) cells is one function of the squared distance to the
+nearest occupied cell, wherever it is computed), so a cell's clipped value depends only on the
+occupied cells within six cells of it.
 """
 
 from __future__ import annotations
@@ -48,14 +50,16 @@ def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut
     ``occ``; and ``packed`` (uint64, the block's rows packed ``lanes`` cells a word by
     :func:`.field_search.pack_rows`; empty: none) with them.
 
-    Each cell whose occupancy differs from ``snap`` is copied into ``snap`` and marks the cells
-    of the block within ``MAX_Q`` (squared cells) of it; each marked cell then gets
-    ``min(roots[q], cut)`` for the smallest ``q`` of an occupied cell of the block around it
-    (offsets ``di, dj, q``, nearest first), or ``cut`` if there is none. ``mark`` (uint8, the
-    block's shape, all 0) and ``todo`` (``(M, 2)`` int64) are work buffers; ``mark`` is all 0
-    again on return. Returns the number of changed cells, or -1 when more than ``M`` cells would
-    have to be recomputed (``field`` is then stale, ``snap`` partly updated and ``mark`` not
-    cleared: recompute all three whole).
+    Each cell whose value differs from ``snap`` is copied into ``snap``. A cell that became
+    free marks the cells of the block within ``MAX_Q`` (squared cells) of it whose value it may
+    have given (``field >= roots[q]``: a cell with a smaller value has a nearer occupied cell);
+    each marked cell then gets ``min(roots[q], cut)`` for the smallest ``q`` of an occupied cell
+    of the block around it (offsets ``di, dj, q``, nearest first), or ``cut`` if there is none.
+    A cell that became occupied can only bring the cells around it nearer: they get
+    ``min(field, roots[q])``. ``mark`` (uint8, the block's shape, all 0) and ``todo`` (``(M, 2)``
+    int64) are work buffers; ``mark`` is all 0 again on return. Returns the number of changed
+    cells, or -1 when more than ``M`` cells would have to be recorded (``field`` is then stale,
+    ``snap`` partly updated and ``mark`` not cleared: recompute all three whole).
     """
     rows = snap.shape[0]
     cols = snap.shape[1]
@@ -66,6 +70,7 @@ def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut
     if packed.size > 0 and (packed.shape[0] != rows or packed.shape[1] != cols):
         return -1
     n_todo = 0
+    n_added = 0
     changed = 0
     cap = todo.shape[0]
     for i in range(rows):
@@ -87,6 +92,7 @@ def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut
                     continue
                 changed += 1
                 v = flat[src + jj]
+                old = sflat[dst + jj]
                 sflat[dst + jj] = v
                 if packed.size > 0:
                     for b in range(min(lanes, jj + 1)):
@@ -95,12 +101,23 @@ def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut
                         if v & 1:
                             w |= bit
                         packed[i, jj - b] = w
+                if (v != 0) == (old != 0):
+                    continue  # occupied before and after: the field does not change
+                if n_todo + n_added == cap:
+                    return -1
+                if v != 0:
+                    # became occupied: spread it after the recomputation (from the end of todo)
+                    n_added += 1
+                    todo[cap - n_added, 0] = i
+                    todo[cap - n_added, 1] = jj
+                    continue
                 for o in range(n_off):
                     a = i + di[o]
                     b = jj + dj[o]
-                    if a < 0 or b < 0 or a >= rows or b >= cols or mark[a, b] != 0:
+                    if (a < 0 or b < 0 or a >= rows or b >= cols or mark[a, b] != 0
+                            or field[a, b] < roots[q[o]]):
                         continue
-                    if n_todo == cap:
+                    if n_todo + n_added == cap:
                         return -1
                     mark[a, b] = 1
                     todo[n_todo, 0] = a
@@ -122,4 +139,15 @@ def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut
                 value = r
             break
         field[a, b] = value
+    for t in range(cap - n_added, cap):
+        i = todo[t, 0]
+        jj = todo[t, 1]
+        for o in range(n_off):
+            a = i + di[o]
+            b = jj + dj[o]
+            if a < 0 or b < 0 or a >= rows or b >= cols:
+                continue
+            r = roots[q[o]]
+            if r < field[a, b]:
+                field[a, b] = r
     return changed

@@ -11,7 +11,7 @@ import pytest
 from pfslam.types import GridGeometry, MapView
 
 from pfslam.plugins.observation.field_cache import EXACT_CUT, FieldCache
-from pfslam.plugins.observation.field_cache_kernels import disc_offsets, root_table
+from pfslam.plugins.observation.field_cache_kernels import disc_offsets, refresh_cells, root_table
 
 
 def _full(occ: np.ndarray, cut: float) -> np.ndarray:
@@ -78,7 +78,7 @@ def test_incremental_field_equals_whole_recomputation(sigma_cells):
     cut = 3.0 * sigma_cells
     box = (140, 260, 130, 240)
     for step in range(40):
-        n = 2000 if step == 20 else 30  # one refresh past the limit of cells recomputed
+        n = 30
         idx = rng.integers(0, shape[0], n), rng.integers(0, shape[1], n)
         bitmap[idx] ^= 1
         if step % 3 == 0:
@@ -106,9 +106,9 @@ def test_incremental_field_equals_whole_recomputation(sigma_cells):
             # the buffers), which is why wider fields are not refreshed incrementally
             np.testing.assert_array_max_ulp(field, expect, maxulp=1)
     # fields clipped at 3 sigma = 3 or 6 cells refresh incrementally: the block is transformed
-    # whole only when the crop leaves it (and after the refresh past the limit)
+    # whole only when the crop leaves it
     if cut < EXACT_CUT:
-        assert 2 <= cache.rebuilds <= 12
+        assert 1 <= cache.rebuilds <= 12
     else:
         assert cache.rebuilds == 0
 
@@ -163,3 +163,46 @@ def test_incremental_field_off_is_the_whole_recomputation():
                         (0.0, 0.0, 0.1), 3.0, incremental=False)
     np.testing.assert_array_equal(field, _full(bitmap[5:70, 3:88], 3.0))
     assert math.isclose(float(field.max()), 3.0) and cache.rebuilds == 0
+
+
+@pytest.mark.parametrize("cap", [4, 60, 1 << 14])
+def test_refresh_cells_against_opencv_and_its_limit(cap):
+    """Cells appear and disappear next to each other (a freed cell's neighbours recomputed, a new
+    one spread): the field is OpenCV's; with a small work buffer the refresh gives up (-1)."""
+    rng = np.random.default_rng(cap)
+    occ = (rng.random((90, 110)) < 0.04).astype(np.uint8)
+    occ[30:33, 10:100] = 1
+    snap = occ.copy()
+    field = _full(snap, 6.0)
+    live = occ.copy()
+    live[31, 20:60] = 0  # part of the wall goes
+    live[50:52, 40:45] = 1  # a new block appears
+    idx = rng.integers(0, 90, 40), rng.integers(0, 110, 40)
+    live[idx] ^= 1
+    mark = np.zeros(snap.shape, dtype=np.uint8)
+    todo = np.zeros((cap, 2), dtype=np.int64)
+    empty = np.zeros((0, 0), dtype=np.uint64)
+    n = refresh_cells(live, 0, 0, snap, field, empty, 0, *disc_offsets(), root_table(),
+                      np.float32(6.0), mark, todo)
+    if cap < 1000:
+        assert n == -1
+    else:
+        assert n == int((live != occ).sum())
+        np.testing.assert_array_equal(snap, live)
+        np.testing.assert_array_equal(field, _full(live, 6.0))
+        assert not mark.any()
+
+
+def test_a_refresh_past_the_limit_recomputes_the_block():
+    rng = np.random.default_rng(9)
+    bitmap = (rng.random((400, 400)) < 0.02).astype(np.uint8)
+    geom = GridGeometry(x0=0.0, y0=0.0, resolution=0.05, shape=bitmap.shape)
+    cache = FieldCache()
+    box, key = (50, 350, 50, 350), (0.0, 0.0, 0.05)
+    cache.field(MapView(geometry=geom, occupied=bitmap), box, key, 6.0)
+    bitmap[:] = (rng.random(bitmap.shape) < 0.5).astype(np.uint8)  # ~80,000 cells change
+    field = cache.field(MapView(geometry=geom, occupied=bitmap), box, key, 6.0)
+    assert cache.rebuilds == 2 and not cache._mark.any()
+    np.testing.assert_array_equal(cache.values, _full_of(bitmap, cache.block, 6.0))
+    inner = _interior(box, bitmap.shape, 6.0)
+    np.testing.assert_array_equal(field[inner], _full_of(bitmap, box, 6.0)[inner])
