@@ -18,12 +18,14 @@ reaches into the other's internals.
 The field is the Euclidean distance (OpenCV's exact distance transform) from each cell centre of
 a crop of the map's bitmap to the nearest occupied cell centre, clipped at 3 sigma. The crop
 covers every pose's scan with a margin and is kept for ``refresh_every`` matches (the map changes
-little in a few scans), or until a pose's scan would leave it.
+little in a few scans), or until a pose's scan would leave it; a refresh recomputes only the
+cells near changed ones (:mod:`.field_cache`). The whole-cell search is :mod:`.field_search`.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -34,15 +36,16 @@ import numpy as np
 from pfslam.se2 import compose_poses
 from pfslam.types import MapView, Scan
 
-from pfslam.plugins.observation.correlation import CorrelationObservation, check_yaw_steps
-from pfslam.plugins.observation.field_kernels import (common_known, dirty_tiles, map_normals,
-                                                      refine, refine_serial, scan_normals)
+from pfslam.plugins.observation.correlation import check_yaw_steps
+from pfslam.plugins.observation.field_cache import EXACT_CUT, FieldCache, as_bytes
+from pfslam.plugins.observation.field_kernels import (common_known, map_normals, refine,
+                                                      refine_serial, scan_normals)
+from pfslam.plugins.observation.field_search import (MAX_PACKED_LANES, coarse_search,
+                                                     coarse_search_parallel)
+from pfslam.plugins.observation.kernels import candidate_ranks
 
 __all__ = ["FieldMatchSettings", "FieldMatcher", "StartsMatch", "match_from_starts",
            "surface_normals"]
-
-_TILE = 32  # cells per side of the tiles an incremental field refresh recomputes
-_EXACT_CUT = 6.05  # fields clipped below sqrt(37) cells refresh incrementally (see _distance_field)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -67,7 +70,7 @@ class FieldMatchSettings:
     refresh_every: int = 10  # recompute the field after this many matches
     margin: float = 10.0  # extra metres of field around what the scans need
     parallel_min_particles: int = 256  # refine on all numba threads from this many poses on
-    incremental_field: bool = True  # recompute only the field tiles the map changed (same field)
+    incremental_field: bool = True  # recompute only the field cells the map changed (same field)
     coarse_search_xy: int = 0  # whole-cell correlation search half-width before refining
     coarse_search_yaw_deg: float = 0.0  # its yaw half-range, degrees
     coarse_yaw_steps: int = 5  # its yaw candidates (odd)
@@ -95,30 +98,41 @@ class FieldMatcher:
     """Sub-cell scan-to-map matching on a likelihood field, for many poses at once.
 
     ``settings`` is a :class:`FieldMatchSettings` or any object with its attributes (the
-    ``likelihood-field`` model passes its ``Params``); it is read at every match. ``rng`` goes
-    to the whole-cell search, if any. The matcher caches the field between matches: use one
-    matcher per sequence of matches against one growing map.
+    ``likelihood-field`` model passes its ``Params``); it is read at every match. ``rng`` is
+    the component's generator (the matching draws no random numbers). The matcher caches the
+    field between matches (:mod:`.field_cache`): use one matcher per sequence of matches against
+    one growing map.
     """
 
     def __init__(self, settings: Any, *, rng: np.random.Generator):
         self.settings = settings
         self._field = np.zeros((0, 0), dtype=np.float32)
         self._known = np.zeros((0, 0), dtype=np.uint8)
-        self._occ = np.zeros((0, 0), dtype=np.uint8)  # the bitmap crop the field came from
+        self._cache = FieldCache()
         self._box = (0, 0, 0, 0)  # field rows r0..r1, cols c0..c1 (bitmap cells, half-open)
         self._key: tuple | None = None  # (x0, y0, resolution) of the bitmap the field came from
         self._age = 0
         self._scores = np.zeros(0, dtype=np.float64)
         self._use = np.zeros(0, dtype=np.uint8)
         self._normals = np.zeros((0, 2), dtype=np.float64)
-        self._coarse = None
+        # seconds spent in the whole-cell search, the field's refreshes and the refinement (with
+        # the normals and the scores), summed over the matches: for benchmarks
+        self.stage_s = {"search": 0.0, "field": 0.0, "refine": 0.0}
+        # the whole-cell search's candidates, as the correlation model's: yaw offsets evenly
+        # spaced with zero in the middle, and their tie-break ranks
+        self._yaw_offsets: np.ndarray | None = None
         p = settings
         if p.coarse_search_xy > 0 or p.coarse_search_yaw_deg > 0:
-            cp = CorrelationObservation.Params(
-                search_xy=p.coarse_search_xy, search_yaw_deg=p.coarse_search_yaw_deg,
-                yaw_steps=p.coarse_yaw_steps, refine=True, refine_min_gain=p.coarse_min_gain,
-                parallel_min_particles=p.parallel_min_particles)
-            self._coarse = CorrelationObservation(cp, rng=rng)
+            check_yaw_steps(p.coarse_search_yaw_deg, p.coarse_yaw_steps,
+                            "coarse_search_yaw_deg", "coarse_yaw_steps")
+            if p.coarse_search_yaw_deg > 0.0:
+                half = math.radians(p.coarse_search_yaw_deg)
+                offs = np.linspace(-half, half, p.coarse_yaw_steps)
+                offs[(p.coarse_yaw_steps - 1) // 2] = 0.0
+            else:
+                offs = np.zeros(1)
+            self._yaw_offsets = np.ascontiguousarray(offs, dtype=np.float64)
+            self._rank = candidate_ranks(len(offs), int(p.coarse_search_xy))
 
     def _sigma_cells(self, res: float) -> float:
         return 1.0 if self.settings.sigma is None else float(self.settings.sigma) / res
@@ -140,12 +154,68 @@ class FieldMatcher:
                 max(0, math.floor((xmin - g.x0) / g.resolution)),
                 min(cols, math.ceil((xmax - g.x0) / g.resolution)))
 
-    def _update_field(self, poses: np.ndarray, scan: Scan, view: MapView) -> None:
+    def _packed_lanes(self, res: float) -> int:
+        """Cells per word of the packed bitmap rows the whole-cell search reads (0: it reads the
+        bitmap): with a window of at most 9 cells, a field refreshed incrementally at every
+        match (the packed rows are refreshed with it, so they are the live bitmap's)."""
+        p = self.settings
+        n = 2 * int(p.coarse_search_xy) + 1
+        if (self._yaw_offsets is None or not p.refine or n > MAX_PACKED_LANES
+                or p.refresh_every != 1 or not getattr(p, "incremental_field", False)
+                or self._cut(res) >= EXACT_CUT):
+            return 0
+        return n
+
+    def _reach(self, scan: Scan, res: float) -> float:
+        """Metres around a pose that its scan's field reads: the farthest endpoint, plus the
+        field's clip and two cells (see :mod:`.field_cache`)."""
+        return float(np.sqrt((scan.points ** 2).sum(axis=1)).max()) + (self._cut(res) + 2.0) * res
+
+    def _coarse_search(self, poses: np.ndarray, scan: Scan, view: MapView) -> bool:
+        """Move each pose to its best whole-cell candidate (:mod:`.field_search`). Where the
+        search can read packed rows, the field cache is refreshed first over the crop that the
+        moved poses can need (they move by ``coarse_search_xy`` cells at most); returns whether
+        it was."""
+        p = self.settings
         g = view.geometry
         res = float(g.resolution)
-        reach = float(np.sqrt((scan.points ** 2).sum(axis=1)).max()) + (self._cut(res) + 2.0) * res
+        lanes = self._packed_lanes(res)
+        packed = np.zeros((0, 0), dtype=np.uint64)
+        s0 = t0 = 0
+        synced = False
+        if lanes:
+            rows, cols = view.occupied.shape
+            need = self._needed_box(poses, self._reach(scan, res), view)
+            m = int(math.ceil(p.margin / res)) + int(p.coarse_search_xy) + 1
+            box = (max(0, need[0] - m), min(rows, need[1] + m),
+                   max(0, need[2] - m), min(cols, need[3] + m))
+            if box[1] - box[0] >= 2 and box[3] - box[2] >= 2:
+                t = time.perf_counter()
+                self._cache.field(view, box, (float(g.x0), float(g.y0), res), self._cut(res),
+                                  True, True, lanes)
+                self.stage_s["field"] += time.perf_counter() - t
+                packed, (s0, _, t0, _) = self._cache.packed, self._cache.block
+                synced = True
+        t = time.perf_counter()
+        work = np.ascontiguousarray(poses, dtype=np.float64)
+        parallel = poses.shape[0] >= p.parallel_min_particles and numba.get_num_threads() > 1
+        kernel = coarse_search_parallel if parallel else coarse_search
+        kernel(work, np.ascontiguousarray(scan.points, dtype=np.float64), as_bytes(view.occupied),
+               packed, s0, t0, float(g.x0), float(g.y0), res, self._yaw_offsets,
+               int(p.coarse_search_xy), self._rank, int(p.coarse_min_gain))
+        if work is not poses:
+            poses[:] = work
+        self.stage_s["search"] += time.perf_counter() - t
+        return synced
+
+    def _update_field(self, poses: np.ndarray, scan: Scan, view: MapView,
+                      synced: bool = False) -> None:
+        """Bring the field up to date for ``poses`` (``synced``: the cache was refreshed against
+        ``view`` in this match already)."""
+        g = view.geometry
+        res = float(g.resolution)
         rows, cols = view.occupied.shape
-        need = self._needed_box(poses, reach, view)
+        need = self._needed_box(poses, self._reach(scan, res), view)
         key = (float(g.x0), float(g.y0), res)
         r0, r1, c0, c1 = self._box
         fresh = (self._key == key and self._age < self.settings.refresh_every
@@ -161,85 +231,19 @@ class FieldMatcher:
             field = np.zeros((0, 0), dtype=np.float32)
             known = np.zeros((0, 0), dtype=np.uint8)
         else:
-            field = self._distance_field(view, (r0, r1, c0, c1), key, self._cut(res))
+            field = self._cache.field(view, (r0, r1, c0, c1), key, self._cut(res),
+                                      getattr(self.settings, "incremental_field", False),
+                                      not synced, self._packed_lanes(res))
             if view.known is not None:
-                known = np.ascontiguousarray(view.known[r0:r1, c0:c1])
+                # a view of the live cells is valid for this match; a field kept for later
+                # matches keeps the cells it was computed with
+                known = view.known[r0:r1, c0:c1]
+                if self.settings.refresh_every > 1:
+                    known = known.copy()
             else:
                 known = np.ones(field.shape, dtype=np.uint8)
         self._field, self._known = field, known
         self._box, self._key, self._age = (r0, r1, c0, c1), key, 1
-
-    def _distance_field(self, view: MapView, box: tuple[int, int, int, int], key: tuple,
-                        cut: float) -> np.ndarray:
-        """The clipped distance field of the bitmap's crop ``box``: exactly what OpenCV's exact
-        transform of the whole crop gives, but recomputed only where it can differ from the last
-        field (with ``incremental_field``, for a clip below sqrt(37) cells: 3 sigma, sigma up to
-        two cells; a wider field is recomputed whole).
-
-        A value clipped at ``cut`` depends only on the occupied cells within ``cut`` of its cell
-        inside the crop. So a tile of the new crop keeps the last field's values unless a cell
-        within ``R = ceil(cut) + 1`` of it changed occupancy, or it lies within ``R`` of an edge of
-        either crop that the two crops do not share (the last field did not see past its edge,
-        the new one must not see past its own). The other tiles are recomputed, a row of
-        consecutive tiles at a time, by the same transform on that row grown by ``R`` (within
-        the crop)."""
-        r0, r1, c0, c1 = box
-        # OpenCV's transform returns the correctly rounded root for squared distances up to 36
-        # cells and may be a bit off beyond, by where a cell is in the image; clipped below
-        # sqrt(37), a value is then one function of the exact distance, wherever it is computed
-        incremental = getattr(self.settings, "incremental_field", False) and cut < _EXACT_CUT
-        occ = view.occupied[r0:r1, c0:c1].copy()  # the live bitmap changes under the cache
-        prev, prev_occ, (p0, p1, q0, q1) = self._field, self._occ, self._box
-        if not (incremental and self._key == key
-                and prev.size and prev_occ.shape == prev.shape
-                and max(r0, p0) < min(r1, p1) and max(c0, q0) < min(c1, q1)):
-            field = cv2.distanceTransform((occ == 0).astype(np.uint8), cv2.DIST_L2,
-                                          cv2.DIST_MASK_PRECISE)
-            np.minimum(field, cut, out=field)
-            self._occ = occ if incremental else np.zeros((0, 0), dtype=np.uint8)
-            return field
-        R, T = int(math.ceil(cut)) + 1, _TILE
-        # the cells (new crop's indices) whose last value holds: the overlap, shrunk by R from
-        # every edge the two crops do not share
-        v0 = max(r0, p0) - r0 + (R if r0 != p0 else 0)
-        v1 = min(r1, p1) - r0 - (R if r1 != p1 else 0)
-        w0 = max(c0, q0) - c0 + (R if c0 != q0 else 0)
-        w1 = min(c1, q1) - c0 - (R if c1 != q1 else 0)
-        rows, cols = r1 - r0, c1 - c0
-        nti, ntj = -(-rows // T), -(-cols // T)
-        ti, tj = np.arange(nti), np.arange(ntj)
-        valid = (((ti * T >= v0) & (np.minimum((ti + 1) * T, rows) <= v1))[:, None]
-                 & ((tj * T >= w0) & (np.minimum((tj + 1) * T, cols) <= w1))[None, :]).astype(np.uint8)
-        dirty = np.empty((nti, ntj), dtype=np.uint8)
-        dirty_tiles(occ, prev_occ, r0 - p0, c0 - q0, R, T, valid, dirty)
-        field = np.empty((rows, cols), dtype=np.float32)
-        # kept tiles: copy the last field's values
-        a0, a1 = max(r0, p0), min(r1, p1)
-        b0, b1 = max(c0, q0), min(c1, q1)
-        field[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = prev[a0 - p0:a1 - p0, b0 - q0:b1 - q0]
-        free = None
-        for i in range(nti):
-            row = dirty[i]
-            j = 0
-            while j < ntj:
-                if not row[j]:
-                    j += 1
-                    continue
-                k = j
-                while k < ntj and row[k]:
-                    k += 1
-                y0, y1 = i * T, min((i + 1) * T, rows)
-                x0, x1 = j * T, min(k * T, cols)
-                gy0, gy1, gx0, gx1 = max(0, y0 - R), min(rows, y1 + R), max(0, x0 - R), min(cols, x1 + R)
-                if free is None:
-                    free = (occ == 0).astype(np.uint8)
-                sub = cv2.distanceTransform(np.ascontiguousarray(free[gy0:gy1, gx0:gx1]),
-                                            cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-                np.minimum(sub[y0 - gy0:y1 - gy0, x0 - gx0:x1 - gx0], cut,
-                           out=field[y0:y1, x0:x1])
-                j = k
-        self._occ = occ
-        return field
 
     def match(self, poses: np.ndarray, scan: Scan, view: MapView,
               log_weights: np.ndarray | None = None) -> np.ndarray | None:
@@ -252,10 +256,14 @@ class FieldMatcher:
         if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
             return None
         p = self.settings
-        if self._coarse is not None and p.refine:
+        synced = False
+        if self._yaw_offsets is not None and p.refine:
             # moves only: the score comes from the field at the refined pose
-            self._coarse.update(poses, np.zeros(poses.shape[0]), scan, view)
-        self._update_field(poses, scan, view)
+            synced = self._coarse_search(poses, scan, view)
+        t = time.perf_counter()
+        self._update_field(poses, scan, view, synced)
+        t1 = time.perf_counter()
+        self.stage_s["field"] += t1 - t
         if self._field.size == 0:
             return None
         g = view.geometry
@@ -296,6 +304,7 @@ class FieldMatcher:
                float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
                1.0 / math.radians(p.prior_yaw_deg) ** 2, iterations, p.max_step * res,
                math.radians(p.max_step_yaw_deg), scores)
+        self.stage_s["refine"] += time.perf_counter() - t1
         return scores.copy()
 
 
