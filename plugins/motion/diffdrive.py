@@ -224,6 +224,61 @@ class DiffDriveFog(Component):
                         "decays over about this many seconds (0: off; with gyro_bias_sigma = 0 every "
                         "particle starts at 0)",
         )
+        alpha_turn: float = Field(
+            0.0, ge=0.0,
+            description="yaw noise per radian turned, sqrt(rad): std alpha_turn*sqrt(|dyaw|) per "
+                        "step (a gyro's scale error shows in the turns, not on the straights)",
+        )
+        gyro_scale_adapt_angle: float = Field(
+            0.0, ge=0.0,
+            description="learn each particle's gyro scale factor from the matcher's yaw "
+                        "corrections while turning: a correction of c rad after turning A rad moves "
+                        "the factor by -c*sign(A)*w/gyro_scale_adapt_angle, w = the share of the "
+                        "step's expected yaw error the turn explains; an error decays over about "
+                        "this many radians turned (0: off)",
+        )
+        crab_adapt_distance: float = Field(
+            0.0, ge=0.0,
+            description="learn each particle's crab angle (the direction of travel minus the "
+                        "heading the scans fix: a lidar mounted off its calibrated yaw) from the "
+                        "matcher's corrections across the heading: a correction of c metres across "
+                        "after driving D metres moves the angle by c/crab_adapt_distance rad (sign "
+                        "of D); the error decays over about this many metres (0: off)",
+        )
+        crab_max_deg: float = Field(
+            0.0, ge=0.0, le=10.0,
+            description="bound of the learned crab angle, deg (0: unbounded)",
+        )
+        adapt_gate_m: float = Field(
+            0.0, ge=0.0,
+            description="learn only from corrections shorter than this (m, along the heading): a "
+                        "longer jump (the matcher snapping back after a stretch it could not "
+                        "correct, a wrong match) is not a calibration error (0: no gate)",
+        )
+        adapt_gate_deg: float = Field(
+            0.0, ge=0.0,
+            description="learn the gyro terms only from yaw corrections smaller than this (deg; "
+                        "0: no gate)",
+        )
+        adapt_degenerate_ratio: float = Field(
+            0.0, ge=0.0,
+            description="no scale learning while the particle cloud is at least this many times "
+                        "longer along the heading than across it (a straight street, a corridor: "
+                        "the scans do not fix the position along it, and the corrections there are "
+                        "the map's drift, not the wheels'); 0: always learn",
+        )
+        scale_max_error: float = Field(
+            0.0, ge=0.0, le=0.5,
+            description="bound of the learned wheel scale: |scale - 1| <= this (0: unbounded)",
+        )
+        gyro_bias_max: float = Field(
+            0.0, ge=0.0,
+            description="bound of the learned gyro bias, rad/s (0: unbounded; 1e-3 = 206 deg/h)",
+        )
+        gyro_scale_max_error: float = Field(
+            0.0, ge=0.0, le=0.5,
+            description="bound of the learned gyro scale error (0: unbounded; 0.02 = 2 %)",
+        )
 
     def __init__(self, params: "DiffDriveFog.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
@@ -236,19 +291,26 @@ class DiffDriveFog(Component):
         self._work = np.zeros((4, 0))
         self.scale = np.zeros(0)  # (N,) per-particle distance scale (with scale_sigma/walk)
         self.bias = np.zeros(0)  # (N,) per-particle yaw-rate bias, rad/s (with gyro_bias_*)
+        self.gscale = np.zeros(0)  # (N,) per-particle gyro scale error (turns dyaw / (1 + g))
+        self.crab = np.zeros(0)  # (N,) per-particle crab angle: travel direction - heading (rad)
         self._driven = 0.0  # nominal metres driven since the last correction
+        self._turned = 0.0  # nominal yaw turned since the last correction (rad)
+        self._elapsed = 0.0  # seconds since the last correction
 
     @property
     def _calibrates(self) -> bool:
         p = self.params
         return bool(p.scale_sigma or p.scale_walk or p.gyro_bias_sigma or p.gyro_bias_walk
-                    or p.scale_adapt_distance or p.bias_adapt_time)
+                    or p.scale_adapt_distance or p.bias_adapt_time or p.gyro_scale_adapt_angle
+                    or p.crab_adapt_distance)
 
     def resampled(self, indices: np.ndarray) -> None:
         """Follow the particles through resampling: particle ``i`` is now old ``indices[i]``."""
         if self.scale.shape[0]:
             self.scale = self.scale[indices].copy()
             self.bias = self.bias[indices].copy()
+            self.gscale = self.gscale[indices].copy()
+            self.crab = self.crab[indices].copy()
 
     def corrected(self, before: np.ndarray, after: np.ndarray) -> None:
         """The observation model moved the ``(N, 3)`` poses ``before`` to ``after``.
@@ -260,21 +322,67 @@ class DiffDriveFog(Component):
         """
         p = self.params
         driven, self._driven = self._driven, 0.0
+        turned, self._turned = self._turned, 0.0
+        elapsed, self._elapsed = self._elapsed, 0.0
         if self.scale.shape[0] != before.shape[0]:
             return  # no calibration drawn yet (or off)
         move = relative_poses(before, after)  # along, across the heading; yaw
-        if p.scale_adapt_distance > 0.0 and driven != 0.0:
-            self.scale += np.sign(driven) * move[:, 0] / p.scale_adapt_distance
+        along, across, yaw = move[:, 0], move[:, 1], move[:, 2]
+        if p.adapt_gate_m > 0.0:
+            along = np.where(np.abs(along) <= p.adapt_gate_m, along, 0.0)
+            across = np.where(np.abs(across) <= p.adapt_gate_m, across, 0.0)
+        if p.crab_adapt_distance > 0.0 and driven != 0.0:
+            self.crab += np.sign(driven) * across / p.crab_adapt_distance
+            if p.crab_max_deg > 0.0:
+                bound = np.deg2rad(p.crab_max_deg)
+                np.clip(self.crab, -bound, bound, out=self.crab)
+        if p.adapt_gate_deg > 0.0:
+            yaw = np.where(np.abs(yaw) <= np.deg2rad(p.adapt_gate_deg), yaw, 0.0)
+        if p.scale_adapt_distance > 0.0 and driven != 0.0 and not self._degenerate(after):
+            self.scale += np.sign(driven) * along / p.scale_adapt_distance
+            if p.scale_max_error > 0.0:
+                np.clip(self.scale, 1.0 - p.scale_max_error, 1.0 + p.scale_max_error,
+                        out=self.scale)
+        if p.gyro_scale_adapt_angle > 0.0 and turned != 0.0:
+            # The yaw error of the step is b*t + g*A: the turn's share of a correction is what a
+            # scale error explains next to the bias bound's (or a 10 deg/h bias's) share.
+            b_ref = p.gyro_bias_max or 5e-5
+            w = abs(turned) / (abs(turned) + b_ref * elapsed / (p.gyro_scale_max_error or 0.01))
+            self.gscale -= np.sign(turned) * w * yaw / p.gyro_scale_adapt_angle
+            if p.gyro_scale_max_error > 0.0:
+                np.clip(self.gscale, -p.gyro_scale_max_error, p.gyro_scale_max_error,
+                        out=self.gscale)
         if p.bias_adapt_time > 0.0:
-            self.bias -= move[:, 2] / p.bias_adapt_time
+            self.bias -= yaw / p.bias_adapt_time
+            if p.gyro_bias_max > 0.0:
+                np.clip(self.bias, -p.gyro_bias_max, p.gyro_bias_max, out=self.bias)
+
+    def _degenerate(self, poses: np.ndarray) -> bool:
+        """The cloud is ``adapt_degenerate_ratio`` times longer along the heading than across it
+        (and over 1 cm): the scans do not pin the position along the track."""
+        ratio = self.params.adapt_degenerate_ratio
+        if ratio <= 0.0 or poses.shape[0] < 2:
+            return False
+        h = float(np.arctan2(np.sin(poses[:, 2]).mean(), np.cos(poses[:, 2]).mean()))
+        d = poses[:, :2] - poses[:, :2].mean(axis=0)
+        c, s = np.cos(h), np.sin(h)
+        along = float(np.std(d[:, 0] * c + d[:, 1] * s))
+        across = float(np.std(d[:, 1] * c - d[:, 0] * s))
+        return along >= 0.01 and along >= ratio * across
 
     def state_dict(self) -> dict[str, Any]:
-        return {"scale": self.scale.copy(), "bias": self.bias.copy(), "driven": self._driven}
+        return {"scale": self.scale.copy(), "bias": self.bias.copy(), "gscale": self.gscale.copy(),
+                "crab": self.crab.copy(),
+                "driven": self._driven, "turned": self._turned, "elapsed": self._elapsed}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.scale = np.array(state.get("scale", np.zeros(0)), dtype=np.float64)
         self.bias = np.array(state.get("bias", np.zeros(0)), dtype=np.float64)
+        self.gscale = np.array(state.get("gscale", np.zeros(self.scale.shape[0])), dtype=np.float64)
+        self.crab = np.array(state.get("crab", np.zeros(self.scale.shape[0])), dtype=np.float64)
         self._driven = float(state.get("driven", 0.0))
+        self._turned = float(state.get("turned", 0.0))
+        self._elapsed = float(state.get("elapsed", 0.0))
 
     # ------------------------------------------------------------------ bind
 
@@ -326,7 +434,8 @@ class DiffDriveFog(Component):
         p = self.params
         self.ds, self.dyaw, self.dt = ds, dyaw, dt
         self._sd_ds = np.sqrt(p.sigma_v ** 2 * dt + p.alpha_v ** 2 * np.abs(ds))
-        self._sd_dyaw = np.sqrt(p.sigma_w ** 2 * dt + p.alpha_w ** 2 * np.abs(ds))
+        self._sd_dyaw = np.sqrt(p.sigma_w ** 2 * dt + p.alpha_w ** 2 * np.abs(ds)
+                                + p.alpha_turn ** 2 * np.abs(dyaw))
 
     # ------------------------------------------------------------------ predict
 
@@ -360,6 +469,8 @@ class DiffDriveFog(Component):
         a *= ds_p  # chord length
         np.multiply(dyaw_p, 0.5, out=b)
         b += poses[:, 2]  # mid-step heading
+        if self.crab.shape[0] == n and self.params.crab_adapt_distance:
+            b += self.crab  # the direction of travel
         poses[:, 0] += a * np.cos(b)
         poses[:, 1] += a * np.sin(b)
         poses[:, 2] = wrap_angle(poses[:, 2] + dyaw_p)
@@ -370,12 +481,18 @@ class DiffDriveFog(Component):
         if self.scale.shape[0] != n:
             self.scale = np.ones(n)
             self.bias = np.zeros(n)
+            self.gscale = np.zeros(n)
+            self.crab = np.zeros(n)
             if p.scale_sigma or p.gyro_bias_sigma:
                 self.scale += p.scale_sigma * self.rng.standard_normal(n)
                 self.bias += p.gyro_bias_sigma * self.rng.standard_normal(n)
         ds_nominal = self.ds[k]
         self._driven += ds_nominal
+        self._turned += self.dyaw[k]
+        self._elapsed += self.dt[k]
         ds_p += ds_nominal * (self.scale - 1.0)
+        if p.gyro_scale_adapt_angle:
+            dyaw_p -= self.dyaw[k] * self.gscale / (1.0 + self.gscale)
         dyaw_p -= self.bias * self.dt[k]
         if p.scale_walk > 0.0 and ds_nominal != 0.0:
             self.scale += p.scale_walk * np.sqrt(abs(ds_nominal)) * self.rng.standard_normal(n)
