@@ -67,6 +67,22 @@ matcher recovers at once (after a stretch it could not correct) also moves the c
 offset / scale_adapt_distance, so the distance should be longer than such stretches. Either can
 be used with ``scale_sigma = gyro_bias_sigma = 0`` (all particles start at 1 and 0).
 
+The same corrections can teach two more terms. ``gyro_scale_adapt_angle``: a gyro that reads
+``1 + g`` times the true turn leaves ``g * A`` of yaw error after turning ``A`` rad; the turn's
+share of a yaw correction (next to the bias's ``b * t``) moves each particle's ``g``, which then
+turns ``dyaw / (1 + g)``. ``crab_adapt_distance``: a lidar mounted ``d`` off its calibrated yaw
+sees the world turned by ``-d``, so in the frame of the map the vehicle travels at an angle to
+the heading the scans fix; the corrections across the heading, per metre driven, teach each
+particle that crab angle, and it drives along heading + crab. The corrections are gated
+(``adapt_gate_m`` / ``adapt_gate_deg``: a snap back after a stretch the matcher could not
+correct, or a wrong match, is no calibration error), the estimates bounded (``scale_max_error``,
+``gyro_bias_max``, ``gyro_scale_max_error``, ``crab_max_deg``), and with
+``adapt_degenerate_ratio`` the scale learns nothing while the particle cloud is that many times
+longer along the heading than across it (a straight street, a corridor: there the along-track
+corrections follow the map's drift, not the wheels). ``alpha_turn`` is yaw noise per radian
+turned, ``std = alpha_turn * sqrt(|dyaw|)``, for a gyro's scale error. All of these are off by
+default, and then draw no random numbers and change nothing.
+
 Outside the encoder's time span there is no motion and no noise.
 """
 
