@@ -206,6 +206,12 @@ class TsdfSurface(Component):
             cb = np.floor(v[tri].mean(axis=1) / block).astype(np.int64)
             sel = np.fromiter((tuple(c) in far_set for c in cb), bool, count=cb.shape[0])
             self._done.append(_compact(v, tri[sel], col))
+        # The hash map reuses an erased block's buffer slot for the next block it allocates
+        # without clearing it: a new block would start with the old block's distances and
+        # weights (surfaces of a street far away, re-meshed here). The slots are reset first.
+        slots = core.Tensor(idx.numpy()[far].astype(np.int64))
+        for name in ("tsdf", "weight", "color"):
+            self.grid.attribute(name)[slots] = 0
         hm.erase(core.Tensor(keys[far], core.int32))
         self.trims += 1
 

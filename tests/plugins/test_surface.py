@@ -79,6 +79,22 @@ def test_block_budget_meshes_and_erases_far_blocks():
     assert capped.triangles.shape[0] > 0.8 * full.triangles.shape[0]
 
 
+def test_blocks_allocated_after_a_trim_start_empty():
+    """The hash map hands an erased block's buffer slot to the next block it allocates: a drive
+    long enough to trim many times still meshes the plane alone (no surfaces carried over from
+    erased blocks, which sat 0.4-0.8 m below or above it before the slots were reset)."""
+    surf = TsdfSurface(TsdfSurface.Params(max_blocks=150, keep_radius=6.0), rng=np.random.default_rng(0))
+    surf.begin()
+    for x in np.arange(0.0, 60.0, 2.0):
+        T = _camera(float(x))
+        p, c = _ground_points(T)
+        surf.add_frame(p, c, T, INTR, (W, H))
+    mesh = surf.result()
+    assert mesh.stats["grid_trims"] >= 10
+    z = np.abs(mesh.vertices[:, 2])
+    assert np.percentile(z, 99.5) < 0.12 and np.mean(z > 0.2) == 0.0
+
+
 def test_fill_holes_fills_small_gaps_but_not_depth_edges():
     depth = np.full((20, 20), 5.0, np.float32)
     depth[:, 10:] = 10.0
