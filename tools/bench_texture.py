@@ -9,8 +9,11 @@ the frames' demosaiced, rectified gray images, i.e. the disparity alone. The tex
 :func:`pfslam.texturing.texture_pass` on the same frames: image reading, demosaicing,
 rectification, SGBM, reprojection, camera -> vehicle -> world, ground painting and the voxel
 cloud, the cloud's cleaning (outliers, normals) and, with ``--surface tsdf`` (the default), the
-TSDF fusion and its mesh. Target: texture pass, mesh included, <= 1.6 x bare SGBM. The best of ``--repeat`` runs is reported (the
-machine is shared); numba kernels are compiled before timing.
+TSDF fusion and its mesh. Target: texture pass, mesh included, <= 1.6 x bare SGBM. The pass is
+timed by its own clock (``timings["total_s"]``, ``["cpu_s"]``): on a simulated drive it then
+scores the mesh and the texture against the true world, which is evaluation and is printed apart.
+The best of ``--repeat`` runs is reported (the machine is shared); numba kernels are compiled
+before timing.
 """
 
 from __future__ import annotations
@@ -177,7 +180,7 @@ def main() -> int:
         texture_pass(seq, traj, geo, stereo, painter, max_frames=1, voxel_size=args.voxel)  # compile
 
         best_match = best_full = best_comp = best_pass = best_match_cpu = best_pass_cpu = np.inf
-        out = None
+        out, score_s = None, 0.0
         for _ in range(args.repeat):
             m, f, c, mc = bare_sgbm(seq, stereo, frames)
             best_match, best_full, best_comp = min(best_match, m), min(best_full, f), min(best_comp, c)
@@ -187,8 +190,11 @@ def main() -> int:
                                max_frames=len(frames), voxel_size=args.voxel,
                                pipeline=not args.no_pipeline, match_threads=args.match_threads,
                                opencv_threads=args.opencv_threads, surface=surface)
-            best_pass = min(best_pass, time.perf_counter() - t0)
-            best_pass_cpu = min(best_pass_cpu, time.process_time() - c0)
+            # the pass's own clock: its scores against a simulator's true world (computed after
+            # it, and only for a simulated drive) are evaluation, timed apart
+            best_pass = min(best_pass, out.timings["total_s"])
+            best_pass_cpu = min(best_pass_cpu, out.timings["cpu_s"])
+            score_s = time.perf_counter() - t0 - out.timings["total_s"]
         n = len(frames)
         tm = out.timings
         print(f"source: {seq.name}, {n} frames of {seq.calibration.stereo.left.width}x"
@@ -199,6 +205,8 @@ def main() -> int:
         print(f"read + stereo component (SGBM + 3D points) : {best_comp:8.3f} s  {1e3 * best_comp / n:7.1f} ms/frame")
         print(f"texture pass (everything)                  : {best_pass:8.3f} s  {1e3 * best_pass / n:7.1f} ms/frame")
         print(f"ratio texture pass / bare SGBM             : {best_pass / best_match:8.3f}  (target <= 1.6)")
+        if score_s > 0.01:
+            print(f"(then scoring against the true world, not in the pass: {score_s:.2f} s)")
         print(f"ratio texture pass / read+rectify+SGBM     : {best_pass / best_full:8.3f}")
         print(f"ratio texture pass / read+stereo component : {best_pass / best_comp:8.3f}")
         print(f"CPU time (all threads): bare SGBM {1e3 * best_match_cpu / n:.1f} ms/frame, texture pass "

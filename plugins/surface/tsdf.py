@@ -8,6 +8,11 @@ numba kernel), and integrates that depth and colour image into the voxel blocks 
 (``compute_unique_block_coordinates`` of the points, so the blocks in free space in front of the
 surfaces are never allocated). Any stereo component's points serve: the surface needs no image.
 
+A frame whose camera is within ``min_travel`` of the last fused frame's and turned less than
+``min_turn`` is not fused: at 10 Hz a car moves about 0.5 m between frames, and the next view
+repeats what the grid already holds at the cost of a whole integration (a stopped car would fuse
+the same view over and over).
+
 Memory on long drives is bounded by ``max_blocks``: when the grid holds more blocks, the blocks
 farther than ``keep_radius`` from the camera are meshed (marching cubes of the whole grid, of
 which the triangles in the far blocks are kept) and erased from the grid. A region that the
@@ -108,6 +113,11 @@ class TsdfSurface(Component):
                                 "beyond, the blocks far from the camera are meshed and erased")
         keep_radius: float = Field(40.0, gt=0.0, description="blocks within this distance of the "
                                    "camera stay in the grid when it is trimmed (m)")
+        min_travel: float = Field(1.0, ge=0.0, description="a frame is fused when its camera is this far "
+                                  "(m) from the last fused one's, or turned by min_turn; nearer views "
+                                  "repeat what the grid holds (0 = fuse every frame)")
+        min_turn: float = Field(5.0, ge=0.0, description="a frame whose camera turned by this much (deg) "
+                                "since the last fused one is fused however little it moved")
 
     def __init__(self, params: "TsdfSurface.Params", *, rng: np.random.Generator):
         super().__init__(params, rng=rng)
@@ -122,9 +132,11 @@ class TsdfSurface(Component):
         self._device = core.Device("CPU:0")
         self.grid = o3d.t.geometry.VoxelBlockGrid(
             ("tsdf", "weight", "color"), (core.float32, core.uint16, core.uint16), (1, 1, 3),
-            p.voxel_size, p.block_resolution, min(p.max_blocks, 20_000), self._device)
+            p.voxel_size, p.block_resolution, min(p.max_blocks, 4096), self._device)  # grows on demand
         self._done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # meshes of erased blocks
         self.frames = 0
+        self.skipped = 0  # frames within min_travel / min_turn of the last fused one
+        self._last: np.ndarray | None = None  # world_from_camera of the last fused frame
         self.trims = 0
         self.peak_blocks = 0
         self._depth = np.zeros((0, 0), np.float32)
@@ -139,6 +151,14 @@ class TsdfSurface(Component):
         if pts.shape[0] == 0:
             return
         o3d, core, p = self._o3d, self._o3d.core, self.params
+        T = np.asarray(world_from_camera, dtype=np.float64)
+        if self._last is not None and (p.min_travel > 0.0 or p.min_turn > 0.0):
+            moved = float(np.linalg.norm(T[:3, 3] - self._last[:3, 3]))
+            cos_turn = float(np.clip((np.trace(self._last[:3, :3].T @ T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+            if moved < p.min_travel and np.degrees(np.arccos(cos_turn)) < p.min_turn:
+                self.skipped += 1
+                return
+        self._last = T.copy()
         s = p.downsample
         w, h = int(size[0]) // s, int(size[1]) // s
         if self._depth.shape != (h, w):
@@ -146,7 +166,6 @@ class TsdfSurface(Component):
             self._color = np.zeros((h, w, 3), np.uint8)
         depth, color = self._depth, self._color
         depth[:] = 0.0
-        T = np.asarray(world_from_camera, dtype=np.float64)
         R_cw = np.ascontiguousarray(T[:3, :3].T)
         t_cw = np.ascontiguousarray(-R_cw @ T[:3, 3])
         fx, fy, cx, cy = (float(v) for v in intrinsics)
@@ -227,7 +246,8 @@ class TsdfSurface(Component):
         v = np.concatenate(verts) if verts else np.zeros((0, 3))
         return SurfaceMesh(vertices=v, triangles=np.concatenate(tris).astype(np.int32),
                            colors=np.concatenate(cols),
-                           stats={"frames": self.frames, "blocks_peak": self.peak_blocks,
+                           stats={"frames": self.frames, "frames_skipped": self.skipped,
+                                  "blocks_peak": self.peak_blocks,
                                   "grid_trims": self.trims,
                                   "grid_bytes_peak": self.peak_blocks * self.params.block_resolution ** 3 * 12})
 
