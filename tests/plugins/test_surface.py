@@ -95,6 +95,30 @@ def test_blocks_allocated_after_a_trim_start_empty():
     assert np.percentile(z, 99.5) < 0.12 and np.mean(z > 0.2) == 0.0
 
 
+def test_frames_near_the_last_fused_one_are_not_fused_unless_turned():
+    surf = TsdfSurface(TsdfSurface.Params(min_travel=1.0, min_turn=5.0), rng=np.random.default_rng(0))
+    surf.begin()
+    for x in (0.0, 0.5, 1.0, 1.5):
+        T = _camera(x)
+        p, c = _ground_points(T)
+        surf.add_frame(p, c, T, INTR, (W, H))
+    T = _camera(1.5)
+    yaw = np.radians(10.0)
+    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    T[:3, :3] = Rz @ T[:3, :3]
+    p, c = _ground_points(T)
+    surf.add_frame(p, c, T, INTR, (W, H))
+    stats = surf.result().stats
+    assert (stats["frames"], stats["frames_skipped"]) == (3, 2)  # x = 0, 1 and the turned view
+    every = TsdfSurface(TsdfSurface.Params(min_travel=0.0, min_turn=0.0), rng=np.random.default_rng(0))
+    every.begin()
+    for x in (0.0, 0.5):
+        T = _camera(x)
+        p, c = _ground_points(T)
+        every.add_frame(p, c, T, INTR, (W, H))
+    assert every.result().stats["frames"] == 2
+
+
 def test_fill_holes_fills_small_gaps_but_not_depth_edges():
     depth = np.full((20, 20), 5.0, np.float32)
     depth[:, 10:] = 10.0
