@@ -240,11 +240,12 @@ class TsdfSurface(Component):
         verts, tris, cols, base = [], [], [], 0
         for v, t, c in parts:
             verts.append(v)
-            tris.append(t + base)
+            tris.append(t.astype(np.int32) + np.int32(base))
             cols.append(c)
             base += v.shape[0]
         v = np.concatenate(verts) if verts else np.zeros((0, 3))
-        return SurfaceMesh(vertices=v, triangles=np.concatenate(tris).astype(np.int32),
+        return SurfaceMesh(vertices=v.astype(np.float64, copy=False),
+                           triangles=np.concatenate(tris) if tris else np.zeros((0, 3), np.int32),
                            colors=np.concatenate(cols),
                            stats={"frames": self.frames, "frames_skipped": self.skipped,
                                   "blocks_peak": self.peak_blocks,
@@ -253,9 +254,10 @@ class TsdfSurface(Component):
 
 
 def _compact(v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The vertices ``tri`` uses, renumbered."""
+    """The vertices ``tri`` uses, renumbered; float32 vertices and int32 triangles, half the
+    bytes of the grid's extraction: the meshes of erased blocks grow with the distance driven."""
     used, inv = np.unique(tri.ravel(), return_inverse=True)
-    return v[used], inv.reshape(-1, 3).astype(np.int64), col[used]
+    return v[used].astype(np.float32), inv.reshape(-1, 3).astype(np.int32), col[used]
 
 
 class NoSurface(Component):
