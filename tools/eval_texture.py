@@ -15,6 +15,12 @@ gets painted -- cells within ``--view-range`` metres (default 20) of the left ca
 frame and inside its horizontal field of view --, the cloud's size, and the filter's ATE for
 context. The lane-marking check (markings within one cell of their true place
 with the true trajectory) is a test: ``tests/framework/test_texturing.py``.
+
+The pass also builds the ``surface`` component's mesh, scored against the simulator's true world
+(``mesh_accuracy_median`` / ``_p90``, ``mesh_completeness``); ``--breakdown`` splits the vertices'
+distances to the true surfaces by the class of the nearest true triangle (ground, facade, other),
+by the range to the nearest camera and by height, for both trajectories: what the two share is
+the stereo and the fusion's error, what only the estimated one has is the SLAM pose error's.
 """
 
 from __future__ import annotations
@@ -65,6 +71,38 @@ def in_view(seq, traj, geometry, every: int, view_range: float) -> np.ndarray:
     return seen
 
 
+def mesh_error_breakdown(mesh, cams: np.ndarray, truth) -> list[tuple[str, int, float, float, float]]:
+    """``(group, vertices, median, p90, share of all vertices > 0.3 m off)`` of the mesh vertices'
+    distances to the true surfaces, by class of the nearest true triangle, range and height."""
+    from scipy.spatial import cKDTree
+
+    from pfslam.o3d import open3d
+
+    o3d = open3d()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(truth.vertices, np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(truth.triangles, np.uint32)))
+    v = np.asarray(mesh.vertices, np.float64)
+    hit = scene.compute_closest_points(o3d.core.Tensor(v.astype(np.float32)))
+    prim = hit["primitive_ids"].numpy().astype(np.int64)
+    dist = np.linalg.norm(v - hit["points"].numpy(), axis=1)
+    ground = truth.ground[prim]
+    facade = truth.scored[prim] & ~ground
+    rng, _ = cKDTree(cams[:, 9:]).query(v)
+    z, bad = v[:, 2], dist > 0.3
+    groups = [("ground", ground), ("facade", facade), ("other", ~ground & ~facade)]
+    groups += [(f"range {a}-{b} m", (rng >= a) & (rng < b)) for a, b in ((0, 5), (5, 10), (10, 15), (15, 99))]
+    groups += [(f"height {a}..{b} m", (z >= a) & (z < b))
+               for a, b in ((-9, -0.1), (-0.1, 0.1), (0.1, 1), (1, 3), (3, 99))]
+    out = []
+    for name, sel in groups:
+        d = dist[sel]
+        out.append((name, int(sel.sum()), float(np.median(d)) if d.size else float("nan"),
+                    float(np.percentile(d, 90)) if d.size else float("nan"),
+                    float(np.sum(bad & sel) / max(1, np.sum(bad)))))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="default", help="run config (a simulator data set)")
@@ -73,6 +111,8 @@ def main() -> int:
     ap.add_argument("--view-range", type=float, default=20.0,
                     help="ground within this distance of a camera (m) counts as in view")
     ap.add_argument("--json", default=None, help="write the results here")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="the mesh vertices' error by class, range and height, per trajectory")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="config override KEY=VALUE")
     a = ap.parse_args()
 
@@ -87,14 +127,23 @@ def main() -> int:
         sys.exit(f"{seq.name}: needs a simulated drive with stereo frames, a true trajectory and a "
                  "true ground texture")
     ate = res.metrics.get("accuracy", {}).get("ate", {}).get("rmse")
-    rows = {}
+    rows, breakdowns = {}, {}
     for name, traj in (("true trajectory", seq.reference), ("estimated trajectory", res.trajectory)):
-        comps = build_components(res.config, plugins, src, roles=("stereo", "texture"))
+        comps = build_components(res.config, plugins, src, roles=("stereo", "texture", "surface"))
         t1 = time.perf_counter()
-        out = texture_pass(seq, traj, res.grid.geometry, comps["stereo"], comps["texture"], every=a.every)
+        out = texture_pass(seq, traj, res.grid.geometry, comps["stereo"], comps["texture"], every=a.every,
+                           surface=comps["surface"])
         m = out.metrics
         rows[name] = {k: m.get(k) for k in ("frames", "color_mae", "color_mae_rgb", "painted_fraction",
-                                            "painted_cells", "drivable_cells", "points", "voxel_size")}
+                                            "painted_cells", "drivable_cells", "points", "voxel_size",
+                                            "mesh_accuracy_median", "mesh_accuracy_p90",
+                                            "mesh_completeness", "sky_points_fraction")}
+        if a.breakdown and out.mesh is not None:
+            from pfslam.plugins.surface.truth import true_surface
+
+            truth = true_surface(seq.source)
+            if truth is not None:
+                breakdowns[name] = mesh_error_breakdown(out.mesh, out.camera_path, truth)
         rows[name]["texture_s"] = time.perf_counter() - t1
         # the truth's uncovered ground, sampled at the texture's cells, within view of a camera
         ground, inside = resample_nearest(np.asarray(seq.truth.drivable, dtype=bool),
@@ -116,9 +165,21 @@ def main() -> int:
         mae = "-" if r["color_mae"] is None else f"{r['color_mae']:.1f}"
         print(f"{name:22s} {r['frames']:6d} {mae:>10s} {pct(r['painted_fraction']):>15s} "
               f"{pct(r['painted_in_view']):>17s} {r['points']:10d} {r['texture_s']:6.1f}s")
+    def num(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    print(f"{'trajectory':22s} {'mesh median':>11s} {'mesh p90':>9s} {'complete':>9s} {'sky pts':>8s}")
+    for name, r in rows.items():
+        print(f"{name:22s} {num(r['mesh_accuracy_median'], '.3f'):>11s} {num(r['mesh_accuracy_p90'], '.3f'):>9s} "
+              f"{pct(r['mesh_completeness']):>9s} {pct(r['sky_points_fraction']):>8s}")
+    for name, table in breakdowns.items():
+        print(f"\nmesh vertex error, {name}: {'vertices':>9s} {'median':>7s} {'p90':>6s} {'of > 0.3 m':>10s}")
+        for group, n, med, p90, share in table:
+            print(f"  {group:34s} {n:9d} {med:7.3f} {p90:6.3f} {100 * share:9.1f} %")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"sequence": seq.name, "seed": a.seed, "ate_rmse": ate, "rows": rows}, f, indent=2)
+            json.dump({"sequence": seq.name, "seed": a.seed, "ate_rmse": ate, "rows": rows,
+                       "breakdown": breakdowns}, f, indent=2)
     return 0
 
 
