@@ -2,7 +2,8 @@
 # (~1.5 % each), slip bursts, a lidar bracket fitted by eye. sim-degraded's filter: each particle
 # learns its wheel scale and gyro bias from the matcher's corrections; here a correction over 5 cm
 # or 0.2 deg (a snap back, a wrong match) teaches nothing, and the estimates stay within 3 % and
-# 100 deg/h. Learning the crab angle (crab_adapt_distance) was worse on the training drives.
+# 100 deg/h. The crab angle (crab_adapt_distance) is not learned: a lidar's mounting yaw turns the
+# first map with the scans, and a crab learned later only pulls the path away from that map.
 extends: sim-degraded
 dataset:     {params: {noise: consumer}}
 motion:
