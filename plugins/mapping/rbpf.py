@@ -15,14 +15,16 @@ back from it (:meth:`RbpfMapper.particle_path`); ``trajectory.tum`` is that path
 The filter drives it through the mapper's per-particle members (``per_particle``,
 ``update_particles``, ``view_of``, ``resampled``, ``particle_path``); the observation model scores
 each particle against :meth:`RbpfMapper.view_of` (a crop of that particle's occupancy around its
-scan). :meth:`update` / :meth:`view` / :meth:`grid` (the single-map contract, used by a loop
+scan, whose ``fields`` give the particle's likelihood field: each tile's own field is built once
+and shared by the particles that hold the tile, :mod:`.rbpf_field`). :meth:`update` / :meth:`view` / :meth:`grid` (the single-map contract, used by a loop
 closure's rebuild and by outputs) act on the best particle's map.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -33,10 +35,20 @@ from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 
 from pfslam.plugins.mapping.kernels import scan_cells
 from pfslam.plugins.mapping.logodds import LogOddsMapper, tiled_grid
+from pfslam.plugins.mapping.rbpf_field import (F_BUILT, F_HIGH, F_LIVE, F_NFREE, NONE, TileFields,
+                                               build_fields, disk, fields_needed, sqrt_table)
 from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
                                                  retable, tiles_needed)
 
 _STATE_VERSION = 1
+
+
+@dataclass
+class ParticleView(MapView):
+    """A crop of one particle's map (:meth:`RbpfMapper.view_of`); ``fields(cut)`` is that
+    particle's likelihood field around the crop (:meth:`RbpfMapper.fields_of`)."""
+
+    fields: Callable[[float], TileFields] | None = None
 
 
 class RbpfMapper(Component):
@@ -93,6 +105,23 @@ class RbpfMapper(Component):
         self._pending = None  # parents of the next recorded scan (set by resampled)
         self._cells = np.zeros((0, 2), dtype=np.int64)
         self._no_free = np.zeros((0, 2), dtype=np.float64)
+        self._reset_fields(0)
+
+    def _reset_fields(self, halo: int) -> None:
+        """No likelihood field built (a tile known to be empty stays ``EMPTY``); the next ones
+        get ``halo`` cells around their tile."""
+        self.halo = halo
+        t = self.tile + 2 * halo
+        if not hasattr(self, "field_of") or self.field_of.shape[0] != self.tiles.shape[0]:
+            self.field_of = np.full(self.tiles.shape[0], NONE, dtype=np.int32)
+        else:
+            self.field_of[self.field_of >= 0] = NONE
+        self.fields = np.zeros((0, t, t), dtype=np.uint8)
+        self.frc = np.zeros(0, dtype=np.int32)
+        self.ffree = np.zeros(0, dtype=np.int32)
+        self.fmeta = np.zeros(4, dtype=np.int64)  # [high, n_free, live, built]
+        self._disk = disk(halo)
+        self._luts: dict[float, np.ndarray] = {}
 
     @property
     def live_tiles(self) -> int:
@@ -104,9 +133,12 @@ class RbpfMapper(Component):
         return int(np.count_nonzero(self.tables >= 0))
 
     def nbytes(self) -> int:
-        """Bytes held: tile pool capacity (log-odds + occupancy), tables, counts, ancestry."""
+        """Bytes held: tile pool capacity (log-odds + occupancy), tables, counts, ancestry, the
+        tiles' likelihood fields."""
         return int(self.tiles.nbytes + self.occ.nbytes + self.tables.nbytes + self.refcount.nbytes
-                   + self.free.nbytes + self._hist_poses.nbytes + self._hist_parents.nbytes)
+                   + self.free.nbytes + self._hist_poses.nbytes + self._hist_parents.nbytes
+                   + self.field_of.nbytes + self.fields.nbytes + self.frc.nbytes
+                   + self.ffree.nbytes)
 
     def memory(self) -> dict[str, Any]:
         """Sharing figures for metrics: distinct tiles against N x tiles per particle."""
@@ -114,6 +146,7 @@ class RbpfMapper(Component):
         return {"particles": self.n, "distinct_tiles": self.live_tiles, "table_tiles": refs,
                 "sharing": refs / max(self.live_tiles, 1), "peak_distinct_tiles": self.peak_live,
                 "tile_copies": int(self.meta[COPIES]), "pool_slots": int(self.tiles.shape[0]),
+                "fields": int(self.fmeta[F_LIVE]), "fields_built": int(self.fmeta[F_BUILT]),
                 "mbytes": self.nbytes() / 1e6}
 
     def _ensure_tables(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int) -> None:
@@ -154,7 +187,25 @@ class RbpfMapper(Component):
         refcount[:cap] = self.refcount
         free = np.zeros(new_cap, dtype=np.int32)
         free[:cap] = self.free
+        field_of = np.full(new_cap, NONE, dtype=np.int32)
+        field_of[:cap] = self.field_of
         self.tiles, self.occ, self.refcount, self.free = tiles, occ, refcount, free
+        self.field_of = field_of
+
+    def _ensure_field_pool(self, needed: int) -> None:
+        """Room for ``needed`` more fields."""
+        cap = self.fields.shape[0]
+        avail = int(self.fmeta[F_NFREE]) + cap - int(self.fmeta[F_HIGH])
+        if needed <= avail:
+            return
+        new_cap = max(cap + needed - avail, cap + cap // 2, 64)
+        fields = np.zeros((new_cap,) + self.fields.shape[1:], dtype=np.uint8)
+        fields[:cap] = self.fields
+        frc = np.zeros(new_cap, dtype=np.int32)
+        frc[:cap] = self.frc
+        ffree = np.zeros(new_cap, dtype=np.int32)
+        ffree[:cap] = self.ffree
+        self.fields, self.frc, self.ffree = fields, frc, ffree
 
     def _set_particles(self, n: int) -> None:
         """The first per-particle call fixes the particle count (all start from particle 0's map)."""
@@ -164,7 +215,7 @@ class RbpfMapper(Component):
             raise PluginError(f"mapper {self.name!r}: {n} particles, but the maps hold {self.n}")
         counts = np.zeros(self.n, dtype=np.int64)
         counts[0] = n
-        retable(self.tables, counts, self.refcount, self.free, self.meta)
+        self._retable(counts)
         self.tables = np.ascontiguousarray(self.tables[np.zeros(n, dtype=np.int64)])
         hist = self._hist_poses.shape[0]
         self._hist_poses = np.repeat(self._hist_poses[:, :1], n, axis=1)
@@ -201,7 +252,8 @@ class RbpfMapper(Component):
         i0, j0 = rt0 - self.tr0, ct0 - self.tc0
         self._ensure_pool(tiles_needed(table, self.refcount, i0, rt1 - self.tr0, j0, ct1 - self.tc0))
         p = self.params
-        integrate_cow(self.tiles, self.occ, table, self.refcount, self.free, self.meta, self._cells,
+        integrate_cow(self.tiles, self.occ, table, self.refcount, self.free, self.meta,
+                      self.field_of, self.frc, self.ffree, self.fmeta, self._cells,
                       points.shape[0], free.shape[0], self.tr0, self.tc0, s, float(p.l_occ),
                       float(p.l_free), float(p.clip_min), float(p.clip_max), self._thr)
         self.n_updates += 1
@@ -238,7 +290,7 @@ class RbpfMapper(Component):
         idx = np.asarray(indices, dtype=np.int64)
         self._set_particles(idx.shape[0])
         counts = np.bincount(idx, minlength=self.n).astype(np.int64)
-        retable(self.tables, counts, self.refcount, self.free, self.meta)
+        self._retable(counts)
         self.tables = np.ascontiguousarray(self.tables[idx])
         prev = (np.arange(self.n, dtype=np.int32) if self._pending is None else self._pending)
         self._pending = np.ascontiguousarray(prev[idx], dtype=np.int32)
@@ -256,8 +308,12 @@ class RbpfMapper(Component):
 
     def release(self) -> None:
         """Drop every particle's map: all tiles return to the free list (their counts to 0)."""
-        retable(self.tables, np.zeros(self.n, dtype=np.int64), self.refcount, self.free, self.meta)
+        self._retable(np.zeros(self.n, dtype=np.int64))
         self.tables[:] = -1
+
+    def _retable(self, counts: np.ndarray) -> None:
+        retable(self.tables, counts, self.refcount, self.free, self.meta, self.field_of, self.frc,
+                self.ffree, self.fmeta)
 
     # ------------------------------------------------------------------ reading
 
@@ -289,7 +345,33 @@ class RbpfMapper(Component):
         crop(self.occ, self.tables[i], self.shift, r0, c0, out)
         geom = GridGeometry(x0=(self.tc0 * t + c0) * r, y0=(self.tr0 * t + r0) * r, resolution=r,
                             shape=(h, w))
-        return MapView(geometry=geom, occupied=out, empty=False)
+        return ParticleView(geometry=geom, occupied=out, empty=False,
+                            fields=lambda cut: self.fields_of(i, (r0, r0 + h - 1, c0, c0 + w - 1),
+                                                              cut))
+
+    def fields_of(self, i: int, cells: tuple[int, int, int, int], cut: float) -> TileFields:
+        """Particle ``i``'s likelihood field (clipped at ``cut`` cells) around the table-relative
+        cells ``(r0, r1, c0, c1)`` (inclusive): every tile's own field there built if it has
+        none. Valid until the maps change."""
+        halo = max(1, math.ceil(cut - 1e-9))
+        if halo > min(self.tile, 15):
+            raise PluginError(f"mapper {self.name!r}: a likelihood field clipped at {cut:g} cells "
+                              f"needs a halo of {halo} cells; at most {min(self.tile, 15)} "
+                              "(tile_size and 15): use a smaller sigma or a coarser resolution")
+        if halo != self.halo:
+            self._reset_fields(halo)
+        s = self.shift
+        table = self.tables[i]
+        rt0, rt1 = (cells[0] >> s) - 1, (cells[1] >> s) + 1
+        ct0, ct1 = (cells[2] >> s) - 1, (cells[3] >> s) + 1
+        self._ensure_field_pool(fields_needed(table, self.field_of, rt0, rt1, ct0, ct1))
+        build_fields(table, rt0, rt1, ct0, ct1, self.occ, self.field_of, self.fields, self.frc,
+                     self.ffree, self.fmeta, self._disk, halo)
+        lut = self._luts.get(cut)
+        if lut is None:
+            lut = self._luts[cut] = sqrt_table(cut)
+        return TileFields(table, self.field_of, self.fields, s, halo, lut,
+                          (self.tr0 * self.tile, self.tc0 * self.tile), self.resolution, cut)
 
     def view(self) -> MapView:
         """The best particle's whole bitmap (a fresh array)."""

@@ -12,6 +12,10 @@ hold the same tiles) and copied on the first write by a particle that does not o
 ``>= high`` were never handed out), the length of the free list (``free[:n_free]``), tiles held
 by at least one table, and tiles copied on write so far.
 
+``field_of, frc, ffree, fmeta`` are the tiles' likelihood fields (:mod:`.rbpf_field`): a copy
+on write shares its source's field, a change of a cell's occupancy drops the tile's field, and a
+tile that returns to the free list lets go of its field.
+
 Cells are global integer indices as in :mod:`.kernels` (``gr = floor(y / res)``,
 ``gc = floor(x / res)``), and rays follow :func:`.kernels.integrate`'s rule exactly.
 """
@@ -20,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+from pfslam.plugins.mapping.rbpf_field import EMPTY, drop_field, share_field
 
 HIGH, N_FREE, LIVE, COPIES = 0, 1, 2, 3
 
@@ -38,7 +44,7 @@ def tiles_needed(table, refcount, rt0, rt1, ct0, ct1):
 
 
 @njit(cache=True)
-def _own_tile(tiles, occ, table, refcount, free, meta, tr, tc):
+def _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc):
     """Pool index of table entry ``(tr, tc)`` that this table owns alone: a missing tile is
     allocated (zeroed), a shared one copied (its reference count drops by one)."""
     t = table[tr, tc]
@@ -53,9 +59,11 @@ def _own_tile(tiles, occ, table, refcount, free, meta, tr, tc):
     if t < 0:
         tiles[nt] = 0.0
         occ[nt] = 0
+        field_of[nt] = EMPTY
     else:
         tiles[nt] = tiles[t]
         occ[nt] = occ[t]
+        share_field(field_of, frc, t, nt)
         refcount[t] -= 1
         meta[COPIES] += 1
     refcount[nt] = 1
@@ -65,15 +73,16 @@ def _own_tile(tiles, occ, table, refcount, free, meta, tr, tc):
 
 
 @njit(cache=True)
-def integrate_cow(tiles, occ, table, refcount, free, meta, cells, n_pts, n_free, tr0, tc0, shift,
-                  l_occ, l_free, lmin, lmax, thr):
+def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, frc, ffree, fmeta, cells,
+                  n_pts, n_free, tr0, tc0, shift, l_occ, l_free, lmin, lmax, thr):
     """Integrate one scan (cells from :func:`.kernels.scan_cells`) into one particle's table.
 
     The same updates as :func:`.kernels.integrate` (hit rays free up to the endpoint, no-return
     rays free including their end, then every endpoint ``l_occ``; clipped to ``[lmin, lmax]``),
     written to tiles the table owns: a missing or shared tile is allocated or copied when the
-    scan first touches it. The caller guarantees that the table covers the scan and that the pool
-    has a free slot for every tile :func:`tiles_needed` counts.
+    scan first touches it; a tile whose occupancy changes drops its field. The caller guarantees
+    that the table covers the scan and that the pool has a free slot for every tile
+    :func:`tiles_needed` counts.
     """
     tsize = np.int64(1) << shift
     mask = tsize - 1
@@ -107,12 +116,16 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, cells, n_pts, n_free,
             tc = (c >> shift) - tc0
             t = table[tr, tc]
             if t < 0 or refcount[t] > 1:
-                t = _own_tile(tiles, occ, table, refcount, free, meta, tr, tc)
+                t = _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc)
             lr = r & mask
             lc = c & mask
             v = min(max(np.float64(tiles[t, lr, lc]) + inc, lmin), lmax)
             tiles[t, lr, lc] = v
-            occ[t, lr, lc] = np.uint8(1) if np.float64(tiles[t, lr, lc]) > thr else np.uint8(0)
+            o = np.uint8(1) if np.float64(tiles[t, lr, lc]) > thr else np.uint8(0)
+            if o != occ[t, lr, lc]:
+                occ[t, lr, lc] = o
+                if field_of[t] != -1:
+                    drop_field(field_of, frc, ffree, fmeta, t)
             e += 2 * small
             minor = e >= 0
             if minor:
@@ -128,12 +141,13 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, cells, n_pts, n_free,
 
 
 @njit(cache=True)
-def retable(tables, counts, refcount, free, meta):
+def retable(tables, counts, refcount, free, meta, field_of, frc, ffree, fmeta):
     """Reference counts after resampling: old particle ``j`` is now held ``counts[j]`` times.
 
     Each tile of particle ``j`` gains ``counts[j] - 1`` holders. The gains are applied before
-    the losses, so that a count reaching zero is final: that tile goes on the free list. The
-    caller then sets ``tables = tables[indices]``. ``free`` has room for every pool slot.
+    the losses, so that a count reaching zero is final: that tile goes on the free list (and
+    lets go of its field). The caller then sets ``tables = tables[indices]``. ``free`` has room
+    for every pool slot.
     """
     n, rows, cols = tables.shape
     for j in range(n):
@@ -152,6 +166,7 @@ def retable(tables, counts, refcount, free, meta):
                     if t >= 0:
                         refcount[t] -= 1
                         if refcount[t] == 0:
+                            drop_field(field_of, frc, ffree, fmeta, t)
                             free[meta[N_FREE]] = t
                             meta[N_FREE] += 1
                             meta[LIVE] -= 1

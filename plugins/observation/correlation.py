@@ -32,10 +32,12 @@ Sub-cell refinement (``subcell``). A whole-cell search moves a pose by whole cel
 steps; the remainder (up to half a cell, half a step) is left in the pose, the map is extended
 from it, and the next scan is matched against that map: on a long run the heading error adds up
 and the map bends. With ``subcell``, each pose is then refined from its best offset by a few
-Gauss-Newton steps on the likelihood field of the same crop (:class:`.scanmatch.FieldMatcher`:
-the clipped distance transform of the crop, recomputed for every particle, whose crop is its own
-map), and the particle is weighted by the field score at the refined pose (its endpoints on
-occupied cells, counted smoothly) in place of the whole-cell hit count.
+Gauss-Newton steps on the likelihood field of its own map, and the particle is weighted by the
+field score at the refined pose (its endpoints on occupied cells, counted smoothly) in place of
+the whole-cell hit count. A view that carries its mapper's own field (``view.fields(cut)``, as
+the ``rbpf`` mapper's do: built once per copy-on-write tile and shared by the particles holding
+the tile, :mod:`pfslam.plugins.mapping.rbpf_field`) is refined on that; any other view on the
+clipped distance transform of its crop (:class:`.scanmatch.FieldMatcher`, recomputed per crop).
 
 The view's bitmap is read as bytes of 0 or 1 (``MapView``'s contract); bool bitmaps are viewed
 as bytes and other dtypes converted (``!= 0``) per call.
@@ -265,6 +267,7 @@ class CorrelationObservation(Component):
         radius = float(np.sqrt(np.max(np.sum(pts * pts, axis=1))))
         half_yaw = float(np.max(np.abs(self.yaw_offsets)))
         fine = self._subcell_scan(scan)
+        fine_pts = np.ascontiguousarray(fine.points, dtype=np.float64)
         # a one-cell crop tells the maps' resolution (and whether they hold anything yet)
         probe = view_of(0, (float(poses[0, 0]), float(poses[0, 1])) * 2)
         if probe.empty:
@@ -283,7 +286,27 @@ class CorrelationObservation(Component):
             if view.empty:
                 continue
             best = self.score(poses[i:i + 1], scan, view)
-            self._apply(poses[i:i + 1], log_weights[i:i + 1], best, fine, view)
+            fields = getattr(view, "fields", None) if self.matcher is not None else None
+            if fields is None:
+                self._apply(poses[i:i + 1], log_weights[i:i + 1], best, fine, view)
+            else:
+                self._apply_tiled(poses, log_weights, i, best, fine_pts, res, fields)
+
+    def _apply_tiled(self, poses: np.ndarray, log_weights: np.ndarray, i: int, best: np.ndarray,
+                     points: np.ndarray, res: float, fields) -> None:
+        """:meth:`_apply` for particle ``i`` on the mapper's own likelihood field of its map
+        (``fields(cut)``, built per map tile and shared between the particles that hold the
+        tile) instead of a distance transform of its crop."""
+        p, m = self.params, self.matcher.settings
+        cell = np.zeros(1)
+        apply_best(poses[i:i + 1], cell, best, self.yaw_offsets, res, self.inv_temperature, True,
+                   int(p.refine_min_gain))
+        sigma = float(m.sigma) / res
+        score = fields(3.0 * sigma).refine(
+            poses[i], points, sigma_cells=sigma, iterations=int(m.iterations),
+            prior_xy=float(m.prior_xy), prior_yaw=math.radians(m.prior_yaw_deg),
+            max_step_xy=float(m.max_step) * res, max_step_yaw=math.radians(m.max_step_yaw_deg))
+        log_weights[i] += score * self.inv_temperature
 
 
 class NoObservation(Component):

@@ -217,12 +217,22 @@ def test_retable_equals_numpy_recount():
         free = np.zeros(30, dtype=np.int32)
         meta = np.array([30, 0, np.count_nonzero(refcount), 0], dtype=np.int64)
         was = refcount > 0
-        retable(tables, counts, refcount, free, meta)
+        # every live tile has a field of its own (field f = tile f)
+        field_of = np.where(was, np.arange(30), -1).astype(np.int32)
+        frc = was.astype(np.int32)
+        ffree = np.zeros(30, dtype=np.int32)
+        fmeta = np.array([30, 0, np.count_nonzero(was), 0], dtype=np.int64)
+        retable(tables, counts, refcount, free, meta, field_of, frc, ffree, fmeta)
         new = tables[idx]
         expect = np.bincount(new[new >= 0], minlength=30)
         np.testing.assert_array_equal(refcount, expect)
-        assert sorted(free[:meta[N_FREE]].tolist()) == np.flatnonzero(was & (expect == 0)).tolist()
+        dead = np.flatnonzero(was & (expect == 0))
+        assert sorted(free[:meta[N_FREE]].tolist()) == dead.tolist()
         assert meta[LIVE] == np.count_nonzero(expect)
+        # a freed tile lets go of its field, which returns to the field free list
+        assert np.all(field_of[dead] == -1) and np.all(frc[dead] == 0)
+        assert sorted(ffree[:fmeta[1]].tolist()) == dead.tolist()
+        assert fmeta[2] == np.count_nonzero(expect)
 
 
 # --------------------------------------------------------------------------- the filter
@@ -293,3 +303,20 @@ def test_filter_refuses_an_observation_model_without_per_particle_scoring():
 
 def test_contract_kit_checks_the_per_particle_members():
     testing.check_component("mapper", RbpfMapper)
+
+
+def test_filter_with_subcell_refinement_resumes_identically():
+    """The tiles' likelihood fields are not checkpointed: a resumed run rebuilds them from the
+    occupancy and continues bit for bit."""
+    sub = ["observation.params.search_yaw_deg=2.0", "observation.params.yaw_steps=5",
+           "observation.params.refine_min_gain=1", "observation.params.subcell=true",
+           "observation.params.subcell_sigma=0.15"]
+    f = _filter(observation=sub, k=40)
+    assert f.c.mapper.memory()["fields_built"] > 0
+    g = _filter(observation=sub, k=20)
+    h = _filter(observation=sub, k=0)
+    h.restore(copy.deepcopy(g.state()))
+    for _ in range(20):
+        h.step()
+    np.testing.assert_array_equal(h.trajectory().poses, f.trajectory().poses)
+    np.testing.assert_array_equal(h.particles.log_weights, f.particles.log_weights)
