@@ -36,7 +36,7 @@ from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 from pfslam.plugins.mapping.kernels import scan_cells
 from pfslam.plugins.mapping.logodds import LogOddsMapper, tiled_grid
 from pfslam.plugins.mapping.rbpf_field import (F_BUILT, F_HIGH, F_LIVE, F_NFREE, NONE, TileFields,
-                                               build_fields, disk, fields_needed, sqrt_table)
+                                               disk, fields_needed, sqrt_table)
 from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
                                                  retable, tiles_needed)
 
@@ -253,9 +253,10 @@ class RbpfMapper(Component):
         self._ensure_pool(tiles_needed(table, self.refcount, i0, rt1 - self.tr0, j0, ct1 - self.tc0))
         p = self.params
         integrate_cow(self.tiles, self.occ, table, self.refcount, self.free, self.meta,
-                      self.field_of, self.frc, self.ffree, self.fmeta, self._cells,
-                      points.shape[0], free.shape[0], self.tr0, self.tc0, s, float(p.l_occ),
-                      float(p.l_free), float(p.clip_min), float(p.clip_max), self._thr)
+                      self.field_of, self.fields, self.frc, self.ffree, self.fmeta, self._disk,
+                      self.halo, self._cells, points.shape[0], free.shape[0], self.tr0, self.tc0,
+                      s, float(p.l_occ), float(p.l_free), float(p.clip_min), float(p.clip_max),
+                      self._thr)
         self.n_updates += 1
 
     def update_particles(self, poses: np.ndarray, scan: Scan, best: int) -> None:
@@ -351,8 +352,9 @@ class RbpfMapper(Component):
 
     def fields_of(self, i: int, cells: tuple[int, int, int, int], cut: float) -> TileFields:
         """Particle ``i``'s likelihood field (clipped at ``cut`` cells) around the table-relative
-        cells ``(r0, r1, c0, c1)`` (inclusive): every tile's own field there built if it has
-        none. Valid until the maps change."""
+        cells ``(r0, r1, c0, c1)`` (inclusive): the field pool gets room for the own field of
+        every tile there (and one tile around) that has none, built when a refinement needs it.
+        Valid until the maps change."""
         halo = max(1, math.ceil(cut - 1e-9))
         if halo > min(self.tile, 15):
             raise PluginError(f"mapper {self.name!r}: a likelihood field clipped at {cut:g} cells "
@@ -365,12 +367,12 @@ class RbpfMapper(Component):
         rt0, rt1 = (cells[0] >> s) - 1, (cells[1] >> s) + 1
         ct0, ct1 = (cells[2] >> s) - 1, (cells[3] >> s) + 1
         self._ensure_field_pool(fields_needed(table, self.field_of, rt0, rt1, ct0, ct1))
-        build_fields(table, rt0, rt1, ct0, ct1, self.occ, self.field_of, self.fields, self.frc,
-                     self.ffree, self.fmeta, self._disk, halo)
         lut = self._luts.get(cut)
         if lut is None:
             lut = self._luts[cut] = sqrt_table(cut)
-        return TileFields(table, self.field_of, self.fields, s, halo, lut,
+        fs = (self.field_of, self.fields, self.occ, self.frc, self.ffree, self.fmeta, self._disk)
+        rect = np.array([rt0, rt1, ct0, ct1], dtype=np.int64)
+        return TileFields(table, rect, fs, s, halo, lut,
                           (self.tr0 * self.tile, self.tc0 * self.tile), self.resolution, cut)
 
     def view(self) -> MapView:

@@ -25,7 +25,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from pfslam.plugins.mapping.rbpf_field import EMPTY, drop_field, share_field
+from pfslam.plugins.mapping.rbpf_field import (EMPTY, NONE, drop_field, occupancy_changed,
+                                               share_field)
 
 HIGH, N_FREE, LIVE, COPIES = 0, 1, 2, 3
 
@@ -73,14 +74,16 @@ def _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc):
 
 
 @njit(cache=True)
-def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, frc, ffree, fmeta, cells,
-                  n_pts, n_free, tr0, tc0, shift, l_occ, l_free, lmin, lmax, thr):
+def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc, ffree, fmeta,
+                  span, halo, cells, n_pts, n_free, tr0, tc0, shift, l_occ, l_free, lmin, lmax,
+                  thr):
     """Integrate one scan (cells from :func:`.kernels.scan_cells`) into one particle's table.
 
     The same updates as :func:`.kernels.integrate` (hit rays free up to the endpoint, no-return
     rays free including their end, then every endpoint ``l_occ``; clipped to ``[lmin, lmax]``),
     written to tiles the table owns: a missing or shared tile is allocated or copied when the
-    scan first touches it; a tile whose occupancy changes drops its field. The caller guarantees
+    scan first touches it; a change of occupancy updates or drops the tile's field
+    (:func:`.rbpf_field.occupancy_changed`). The caller guarantees
     that the table covers the scan and that the pool has a free slot for every tile
     :func:`tiles_needed` counts.
     """
@@ -89,6 +92,9 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, frc, ffree,
     sr0 = cells[0, 0]
     sc0 = cells[0, 1]
     n_rays = n_pts + n_free
+    cur_r = np.int64(-1)  # the table entry last written, and its (owned) tile
+    cur_c = np.int64(-1)
+    cur_t = np.int32(-1)
     for q in range(n_rays + n_pts):
         if q < n_rays:
             r = sr0
@@ -114,18 +120,27 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, frc, ffree,
         for _ in range(n_steps):
             tr = (r >> shift) - tr0
             tc = (c >> shift) - tc0
-            t = table[tr, tc]
-            if t < 0 or refcount[t] > 1:
-                t = _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc)
+            if tr != cur_r or tc != cur_c:
+                # a tile this table owns stays its own for the rest of the scan
+                t = table[tr, tc]
+                if t < 0 or refcount[t] > 1:
+                    t = _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc)
+                cur_r = tr
+                cur_c = tc
+                cur_t = t
+            t = cur_t
             lr = r & mask
             lc = c & mask
-            v = min(max(np.float64(tiles[t, lr, lc]) + inc, lmin), lmax)
-            tiles[t, lr, lc] = v
-            o = np.uint8(1) if np.float64(tiles[t, lr, lc]) > thr else np.uint8(0)
-            if o != occ[t, lr, lc]:
-                occ[t, lr, lc] = o
-                if field_of[t] != -1:
-                    drop_field(field_of, frc, ffree, fmeta, t)
+            old = tiles[t, lr, lc]
+            v = np.float32(min(max(np.float64(old) + inc, lmin), lmax))
+            if v != old:
+                tiles[t, lr, lc] = v
+                o = np.uint8(1) if np.float64(v) > thr else np.uint8(0)
+                if o != occ[t, lr, lc]:
+                    occ[t, lr, lc] = o
+                    if field_of[t] != NONE:
+                        occupancy_changed(field_of, fields, frc, ffree, fmeta, span, halo, t, lr,
+                                          lc, o != 0)
             e += 2 * small
             minor = e >= 0
             if minor:

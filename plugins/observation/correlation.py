@@ -264,8 +264,6 @@ class CorrelationObservation(Component):
         if n_pts == 0 or poses.shape[0] == 0:
             return
         pts = np.ascontiguousarray(scan.points, dtype=np.float64)
-        radius = float(np.sqrt(np.max(np.sum(pts * pts, axis=1))))
-        half_yaw = float(np.max(np.abs(self.yaw_offsets)))
         fine = self._subcell_scan(scan)
         fine_pts = np.ascontiguousarray(fine.points, dtype=np.float64)
         # a one-cell crop tells the maps' resolution (and whether they hold anything yet)
@@ -273,16 +271,18 @@ class CorrelationObservation(Component):
         if probe.empty:
             return
         res = float(probe.geometry.resolution)
-        # the search moves a point by up to `search` cells (plus the 8-byte word the kernel
-        # reads at once) and the yaw search by up to the chord of its arc
-        m = (self.search + 9) * res + radius * 2.0 * math.sin(0.5 * half_yaw) + res
+        # every particle's crop: its endpoints under each yaw candidate, widened by the x/y
+        # search (plus the 8-byte word the kernel reads at once and a cell of rounding)
+        m = (self.search + 9) * res + res
+        yaw = poses[:, 2:3] + self.yaw_offsets[None, :]
+        c, s = np.cos(yaw)[:, :, None], np.sin(yaw)[:, :, None]
+        wx = c * pts[:, 0] - s * pts[:, 1]
+        wy = s * pts[:, 0] + c * pts[:, 1]
+        boxes = np.stack([wx.min(axis=(1, 2)) - m, wy.min(axis=(1, 2)) - m,
+                          wx.max(axis=(1, 2)) + m, wy.max(axis=(1, 2)) + m], axis=1)
+        boxes += np.concatenate([poses[:, :2], poses[:, :2]], axis=1)
         for i in range(poses.shape[0]):
-            x, y, yaw = poses[i]
-            c, s = math.cos(yaw), math.sin(yaw)
-            wx = c * pts[:, 0] - s * pts[:, 1] + x
-            wy = s * pts[:, 0] + c * pts[:, 1] + y
-            view = view_of(i, (float(wx.min()) - m, float(wy.min()) - m,
-                               float(wx.max()) + m, float(wy.max()) + m))
+            view = view_of(i, tuple(boxes[i].tolist()))
             if view.empty:
                 continue
             best = self.score(poses[i:i + 1], scan, view)

@@ -51,9 +51,9 @@ def ref_sqdist(occ_tile: np.ndarray, halo: int) -> np.ndarray:
 def test_tile_sqdist_equals_brute_force(halo):
     rng = np.random.default_rng(halo)
     off = disk(halo)
-    assert np.all(off[:, 2] <= halo * halo) and off.shape[0] == np.count_nonzero(
-        (np.arange(-halo, halo + 1)[:, None] ** 2 + np.arange(-halo, halo + 1)[None, :] ** 2)
-        <= halo * halo)
+    d = np.arange(-halo, halo + 1)
+    inside = d[:, None] ** 2 + d[None, :] ** 2 <= halo * halo
+    np.testing.assert_array_equal(off, np.abs(np.where(inside, d[None, :], 0)).max(axis=1))
     for density in (0.0, 0.02, 0.2):
         occ = (rng.random((16, 16)) < density).astype(np.uint8)
         out = np.zeros((16 + 2 * halo,) * 2, dtype=np.uint8)
@@ -112,6 +112,21 @@ def check_fields(m: RbpfMapper) -> None:
     assert free.size + int(m.fmeta[F_LIVE]) == high
 
 
+def whole_field(m: RbpfMapper, i: int, cut: float) -> np.ndarray:
+    """Particle i's field sampled at every cell centre of its table (which builds the fields
+    that the samples read), and the same from OpenCV's transform of its bitmap."""
+    h, w = m.tables.shape[1] * m.tile, m.tables.shape[2] * m.tile
+    r, c = np.mgrid[0:h, 0:w]
+    xy = np.stack([(c.ravel() + m.tc0 * m.tile + 0.5) * m.resolution,
+                   (r.ravel() + m.tr0 * m.tile + 0.5) * m.resolution], axis=1)
+    got = m.fields_of(i, (0, h - 1, 0, w - 1), cut).values(xy).reshape(h, w)
+    occ = dense_occ(m, i)
+    ref = np.minimum(cv2.distanceTransform((occ == 0).astype(np.uint8), cv2.DIST_L2,
+                                           cv2.DIST_MASK_PRECISE), np.float32(cut))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
+    return got
+
+
 def test_fields_are_shared_after_resampling_and_dropped_on_an_occupancy_change():
     rng = np.random.default_rng(2)
     m = make(3)
@@ -119,43 +134,58 @@ def test_fields_are_shared_after_resampling_and_dropped_on_an_occupancy_change()
         m.update_one(0, np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), 0.0]),
                      random_scan(rng, 40))
     m.resampled(np.array([0, 0, 0]))
-    h, w = m.tables.shape[1:]
-    box = (0, h * m.tile - 1, 0, w * m.tile - 1)
-    m.fields_of(0, box, 3.0)
+    ref0 = whole_field(m, 0, 3.0)
     built = int(m.fmeta[3])
     assert built > 0
-    ref = [m.fields_of(i, box, 3.0).values(np.zeros((1, 2))) for i in range(3)]
-    # the copies hold the same tiles, so building for them builds nothing more
-    assert int(m.fmeta[3]) == built
     check_fields(m)
-    shared = m.field_of[m.tables[0][m.tables[0] >= 0]]
-    assert np.all((shared >= 0) | (shared == EMPTY))
+    # the copies hold the same tiles: sampling their fields builds nothing more
+    for i in (1, 2):
+        whole_field(m, i, 3.0)
+    assert int(m.fmeta[3]) == built
+    held = m.field_of[m.tables[0][m.tables[0] >= 0]]
+    assert np.all((held >= 0) | (held == EMPTY))
     # particle 1 writes: its copied tiles share the fields until a cell changes occupancy
     m.update_one(1, np.array([0.3, -0.2, 0.5]), random_scan(rng, 40))
     check_fields(m)
     changed = (m.tables[1] != m.tables[0]) & (m.tables[0] >= 0)
+    assert changed.any()
     occ0, occ1 = m.occ[m.tables[0][changed]], m.occ[m.tables[1][changed]]
     same = np.all(occ0 == occ1, axis=(1, 2))
     f0, f1 = m.field_of[m.tables[0][changed]], m.field_of[m.tables[1][changed]]
-    assert np.all(f1[same] == f0[same]) and np.all(f1[~same] == NONE)
-    # particle 0's fields are untouched, and a rebuild of particle 1's equals its transform
-    np.testing.assert_array_equal(m.fields_of(0, box, 3.0).values(np.zeros((1, 2))), ref[0])
-    m.fields_of(1, box, 3.0)
+    assert np.all(f1[same] == f0[same]) and np.all(f1[~same] == NONE) and (~same).any()
+    # particle 0's field is untouched; particle 1's rebuilt field is its map's transform
+    np.testing.assert_array_equal(whole_field(m, 0, 3.0), ref0)
+    whole_field(m, 1, 3.0)
     check_fields(m)
-    occ = dense_occ(m, 1)
-    hh, ww = occ.shape
-    dt = np.minimum(cv2.distanceTransform((occ == 0).astype(np.uint8), cv2.DIST_L2,
-                                          cv2.DIST_MASK_PRECISE), np.float32(3.0))
-    r, c = np.mgrid[0:hh, 0:ww]
-    xy = np.stack([(c.ravel() + m.tc0 * m.tile + 0.5) * m.resolution,
-                   (r.ravel() + m.tr0 * m.tile + 0.5) * m.resolution], axis=1)
-    np.testing.assert_allclose(m.fields_of(1, box, 3.0).values(xy).reshape(hh, ww), dt, atol=1e-5)
     # particles dying return their tiles' fields to the free list
     m.resampled(np.array([2, 2, 2]))
     check_fields(m)
     m.release()
     check_fields(m)
     assert int(m.fmeta[F_LIVE]) == 0
+
+
+def test_newly_occupied_cells_are_stamped_into_a_field_held_alone():
+    """A tile that alone holds its field keeps it through cells becoming occupied (they are
+    stamped in), and the field still equals the transform of the map."""
+    rng = np.random.default_rng(4)
+    m = make(1)
+    m.update_one(0, np.zeros(3), random_scan(rng, 60))
+    whole_field(m, 0, 3.0)
+    for _ in range(3):
+        slots = np.unique(m.tables[0][m.tables[0] >= 0])
+        kept, before = m.field_of[slots].copy(), m.occ[slots].copy()
+        built = int(m.fmeta[3])
+        m.update_one(0, np.array([rng.uniform(-.5, .5), rng.uniform(-.5, .5), 0.0]),
+                     random_scan(rng, 60))
+        check_fields(m)
+        gained = np.any((m.occ[slots] == 1) & (before == 0), axis=(1, 2))
+        lost = np.any((m.occ[slots] == 0) & (before == 1), axis=(1, 2))
+        stamped = gained & ~lost & (kept >= 0)
+        assert stamped.any() and np.all(m.field_of[slots][stamped] == kept[stamped])
+        assert np.all(m.field_of[slots][lost] == NONE)
+        whole_field(m, 0, 3.0)
+        assert int(m.fmeta[3]) - built <= np.count_nonzero(m.field_of[slots] >= 0)
 
 
 def test_a_field_wider_than_the_halo_allows_is_a_clear_error():
