@@ -36,7 +36,7 @@ from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 from pfslam.plugins.mapping.kernels import scan_cells
 from pfslam.plugins.mapping.logodds import LogOddsMapper, tiled_grid
 from pfslam.plugins.mapping.rbpf_field import (F_BUILT, F_HIGH, F_LIVE, F_NFREE, NONE, TileFields,
-                                               disk, fields_needed, sqrt_table)
+                                               disk, fields_needed_all, sqrt_table)
 from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
                                                  retable, tiles_needed)
 
@@ -46,9 +46,12 @@ _STATE_VERSION = 1
 @dataclass
 class ParticleView(MapView):
     """A crop of one particle's map (:meth:`RbpfMapper.view_of`); ``fields(cut)`` is that
-    particle's likelihood field around the crop (:meth:`RbpfMapper.fields_of`)."""
+    particle's likelihood field around the crop (:meth:`RbpfMapper.fields_of`); ``maps`` the
+    mapper, whose tiles a model may match all particles on at once
+    (:func:`pfslam.plugins.observation.tilematch.match_particles`)."""
 
     fields: Callable[[float], TileFields] | None = None
+    maps: "RbpfMapper | None" = None
 
 
 class RbpfMapper(Component):
@@ -348,13 +351,26 @@ class RbpfMapper(Component):
                             shape=(h, w))
         return ParticleView(geometry=geom, occupied=out, empty=False,
                             fields=lambda cut: self.fields_of(i, (r0, r0 + h - 1, c0, c0 + w - 1),
-                                                              cut))
+                                                              cut), maps=self)
 
     def fields_of(self, i: int, cells: tuple[int, int, int, int], cut: float) -> TileFields:
         """Particle ``i``'s likelihood field (clipped at ``cut`` cells) around the table-relative
         cells ``(r0, r1, c0, c1)`` (inclusive): the field pool gets room for the own field of
         every tile there (and one tile around) that has none, built when a refinement needs it.
         Valid until the maps change."""
+        s = self.shift
+        rect = np.array([[(cells[0] >> s) - 1, (cells[1] >> s) + 1,
+                          (cells[2] >> s) - 1, (cells[3] >> s) + 1]], dtype=np.int64)
+        fs, halo, lut = self.reserve_fields(cut, np.array([i]), rect)
+        return TileFields(self.tables[i], rect[0], fs, s, halo, lut,
+                          (self.tr0 * self.tile, self.tc0 * self.tile), self.resolution, cut)
+
+    def reserve_fields(self, cut: float, particles: np.ndarray,
+                       rects: np.ndarray) -> tuple[tuple, int, np.ndarray]:
+        """Room in the field pool for every tile without a field in tile rectangle ``rects[k]``
+        (table rows ``r0..r1``, columns ``c0..c1``, inclusive) of particle ``particles[k]``'s
+        table, for fields clipped at ``cut`` cells; returns the kernels' ``fs`` tuple
+        (:class:`.rbpf_field.TileFields`), the halo and the value table."""
         halo = max(1, math.ceil(cut - 1e-9))
         if halo > min(self.tile, 15):
             raise PluginError(f"mapper {self.name!r}: a likelihood field clipped at {cut:g} cells "
@@ -362,18 +378,17 @@ class RbpfMapper(Component):
                               "(tile_size and 15): use a smaller sigma or a coarser resolution")
         if halo != self.halo:
             self._reset_fields(halo)
-        s = self.shift
-        table = self.tables[i]
-        rt0, rt1 = (cells[0] >> s) - 1, (cells[1] >> s) + 1
-        ct0, ct1 = (cells[2] >> s) - 1, (cells[3] >> s) + 1
-        self._ensure_field_pool(fields_needed(table, self.field_of, rt0, rt1, ct0, ct1))
+        self._ensure_field_pool(fields_needed_all(
+            self.tables, np.ascontiguousarray(particles, dtype=np.int64),
+            np.ascontiguousarray(rects, dtype=np.int64), self.field_of))
         lut = self._luts.get(cut)
         if lut is None:
             lut = self._luts[cut] = sqrt_table(cut)
-        fs = (self.field_of, self.fields, self.occ, self.frc, self.ffree, self.fmeta, self._disk)
-        rect = np.array([rt0, rt1, ct0, ct1], dtype=np.int64)
-        return TileFields(table, rect, fs, s, halo, lut,
-                          (self.tr0 * self.tile, self.tc0 * self.tile), self.resolution, cut)
+        return self.field_state(), halo, lut
+
+    def field_state(self) -> tuple:
+        """The field kernels' ``fs``: ``(field_of, fields, occ, frc, ffree, fmeta, span)``."""
+        return (self.field_of, self.fields, self.occ, self.frc, self.ffree, self.fmeta, self._disk)
 
     def view(self) -> MapView:
         """The best particle's whole bitmap (a fresh array)."""

@@ -141,6 +141,16 @@ def fields_needed(table, field_of, r0, r1, c0, c1):
 
 
 @njit(cache=True)
+def fields_needed_all(tables, particles, rects, field_of):
+    """:func:`fields_needed` summed over table ``particles[k]``'s rectangle ``rects[k]``."""
+    n = 0
+    for k in range(particles.shape[0]):
+        n += fields_needed(tables[particles[k]], field_of, rects[k, 0], rects[k, 1], rects[k, 2],
+                           rects[k, 3])
+    return n
+
+
+@njit(cache=True)
 def build_field(t, occ, field_of, fields, frc, ffree, fmeta, span, halo):
     """Tile ``t``'s own field, built if it has none (``NONE``): into a free field slot, or
     ``EMPTY`` for a tile with no occupied cell. Returns ``field_of[t]`` (``EMPTY`` also when

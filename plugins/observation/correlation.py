@@ -62,6 +62,7 @@ from pfslam.plugins.observation.kernels import (
     correlate,
     correlate_serial,
 )
+from pfslam.plugins.observation.tilematch import match_particles
 
 
 def check_yaw_steps(half_range_deg: float, steps: int, range_key: str, steps_key: str) -> None:
@@ -167,6 +168,7 @@ class CorrelationObservation(Component):
         self._acc = np.zeros((0, n, self.width), dtype=np.int32)
         self._base = np.zeros((0, 0), dtype=np.int64)
         self._best = np.zeros((0, 5), dtype=np.int32)
+        self._crop = np.zeros(0, dtype=np.uint8)  # the tiled path's crop of one particle's map
         self.matcher = None
         if p.subcell:
             # imported here: scanmatch builds on this module (its whole-cell search)
@@ -281,6 +283,10 @@ class CorrelationObservation(Component):
         boxes = np.stack([wx.min(axis=(1, 2)) - m, wy.min(axis=(1, 2)) - m,
                           wx.max(axis=(1, 2)) + m, wy.max(axis=(1, 2)) + m], axis=1)
         boxes += np.concatenate([poses[:, :2], poses[:, :2]], axis=1)
+        maps = getattr(probe, "maps", None)
+        if maps is not None:
+            self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, boxes, res)
+            return
         for i in range(poses.shape[0]):
             view = view_of(i, tuple(boxes[i].tolist()))
             if view.empty:
@@ -291,6 +297,44 @@ class CorrelationObservation(Component):
                 self._apply(poses[i:i + 1], log_weights[i:i + 1], best, fine, view)
             else:
                 self._apply_tiled(poses, log_weights, i, best, fine_pts, res, fields)
+
+    def _match_on_tiles(self, maps, poses: np.ndarray, log_weights: np.ndarray, pts: np.ndarray,
+                        fine_pts: np.ndarray, boxes: np.ndarray, res: float) -> None:
+        """The loop of :meth:`update_per_particle` in one kernel call
+        (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``)."""
+        p = self.params
+        n = poses.shape[0]
+        t = maps.tile
+        org_r, org_c = maps.tr0 * t, maps.tc0 * t
+        # view_of's cells of each world box
+        c0 = np.floor(boxes[:, 0] / res).astype(np.int64) - org_c
+        r0 = np.floor(boxes[:, 1] / res).astype(np.int64) - org_r
+        w = np.maximum(1, np.floor(boxes[:, 2] / res).astype(np.int64) - org_c - c0 + 1)
+        h = np.maximum(1, np.floor(boxes[:, 3] / res).astype(np.int64) - org_r - r0 + 1)
+        cells = np.ascontiguousarray(np.stack([r0, c0, h, w], axis=1))
+        size = int((h * w).max())
+        if self._crop.shape[0] < size:
+            self._crop = np.zeros(max(size, 2 * self._crop.shape[0]), dtype=np.uint8)
+        acc, base, best = self._buffers(n, pts.shape[0])
+        s = maps.shift
+        rects = np.ascontiguousarray(np.stack([(r0 >> s) - 1, ((r0 + h - 1) >> s) + 1,
+                                               (c0 >> s) - 1, ((c0 + w - 1) >> s) + 1], axis=1))
+        m = self.matcher.settings if self.matcher is not None else None
+        sigma = float(m.sigma) / res if m is not None else 1.0
+        if m is not None:
+            fs, halo, lut = maps.reserve_fields(3.0 * sigma, np.arange(n), rects)
+        else:
+            fs, halo, lut = maps.field_state(), 1, np.zeros(256, dtype=np.float32)
+        rebuilds = np.zeros(1, dtype=np.int64)
+        match_particles(
+            poses, log_weights, pts, fine_pts, maps.tables, maps.occ, s, org_r, org_c, res,
+            cells, self._crop, self.yaw_offsets, self.search, self.rank, acc[:1], base[:1],
+            best, self.inv_temperature, bool(p.refine), int(p.refine_min_gain), m is not None,
+            rects, fs, halo, lut, 0.5 / (sigma * sigma), 3.0 * sigma,
+            1.0 / float(m.prior_xy) ** 2 if m else 1.0,
+            1.0 / math.radians(m.prior_yaw_deg) ** 2 if m else 1.0,
+            int(m.iterations) if m else 0, float(m.max_step) * res if m else 0.0,
+            math.radians(m.max_step_yaw_deg) if m else 0.0, rebuilds)
 
     def _apply_tiled(self, poses: np.ndarray, log_weights: np.ndarray, i: int, best: np.ndarray,
                      points: np.ndarray, res: float, fields) -> None:

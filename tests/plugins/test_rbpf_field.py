@@ -229,3 +229,36 @@ def test_refine_on_tiles_equals_the_dense_field_refinement():
         assert score == pytest.approx(scores[k], abs=1e-8)
     # and it aligns: every start ends near the true pose (the origin)
     assert np.max(np.abs(dense[:, :2])) < 0.03
+
+
+@pytest.mark.parametrize("subcell", [True, False])
+def test_one_kernel_call_equals_the_loop_over_view_of(subcell):
+    """The correlation model's tiled path (all particles in one kernel) gives, bit for bit,
+    the poses and weights of its loop over ``view_of`` one particle at a time."""
+    import copy
+    import dataclasses
+
+    from pfslam.plugins.observation.correlation import CorrelationObservation
+
+    rng = np.random.default_rng(7)
+    m = make(6, resolution=0.05, tile_size=16)
+    scan = room_scan()
+    for _ in range(3):
+        m.update_particles(np.tile([0.0, 0.0, 0.0], (6, 1)) + rng.normal(0, 0.02, (6, 3)), scan, 0)
+    m.resampled(np.array([0, 0, 1, 2, 2, 5]))
+    obs = CorrelationObservation(CorrelationObservation.Params(
+        search_xy=4, search_yaw_deg=3.0, yaw_steps=7, refine_min_gain=1, temperature=10.0,
+        subcell=subcell), rng=np.random.default_rng(0))
+    poses = np.column_stack([rng.uniform(-0.1, 0.1, 6), rng.uniform(-0.1, 0.1, 6),
+                             rng.uniform(-0.03, 0.03, 6)])
+    probe = room_scan(180)
+    a_poses, a_w = poses.copy(), np.zeros(6)
+    ma = copy.deepcopy(m)
+    obs.update_per_particle(a_poses, a_w, probe, ma.view_of)
+    b_poses, b_w = poses.copy(), np.zeros(6)
+    mb = copy.deepcopy(m)
+    obs.update_per_particle(b_poses, b_w, probe,
+                            lambda i, box: dataclasses.replace(mb.view_of(i, box), maps=None))
+    np.testing.assert_array_equal(a_poses, b_poses)
+    np.testing.assert_array_equal(a_w, b_w)
+    assert np.any(a_poses != poses) and np.all(a_w > 0)
