@@ -38,6 +38,9 @@ the whole-cell hit count. A view that carries its mapper's own field (``view.fie
 the ``rbpf`` mapper's do: built once per copy-on-write tile and shared by the particles holding
 the tile, :mod:`pfslam.plugins.mapping.rbpf_field`) is refined on that; any other view on the
 clipped distance transform of its crop (:class:`.scanmatch.FieldMatcher`, recomputed per crop).
+A view that names its mapper (``view.maps``, as the ``rbpf`` mapper's do) has all particles
+matched in one kernel call on the mapper's tiles (:mod:`.tilematch`), with the result of the
+loop over ``view_of``.
 
 The view's bitmap is read as bytes of 0 or 1 (``MapView``'s contract); bool bitmaps are viewed
 as bytes and other dtypes converted (``!= 0``) per call.
