@@ -144,6 +144,7 @@ class Filter:
                 if k > 0:  # the maps are empty before the first scan is integrated
                     self._observe(k, lambda: c.observation.update_per_particle(
                         p.poses, p.log_weights, obs_scan, c.mapper.view_of))
+                    matched = True
             elif not (view := c.mapper.view()).empty:
                 self._observe(k, lambda: c.observation.update(p.poses, p.log_weights, obs_scan, view))
                 matched = True

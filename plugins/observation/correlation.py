@@ -265,6 +265,7 @@ class CorrelationObservation(Component):
         """:meth:`update` with particle ``i`` scored against ``view_of(i, box)``, a crop of its
         own map that holds every candidate cell of its scan. A particle whose map is empty is
         left alone."""
+        self._quality = None
         n_pts = scan.points.shape[0]
         if n_pts == 0 or poses.shape[0] == 0:
             return
@@ -288,23 +289,28 @@ class CorrelationObservation(Component):
         boxes += np.concatenate([poses[:, :2], poses[:, :2]], axis=1)
         maps = getattr(probe, "maps", None)
         if maps is not None:
-            self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, boxes, res)
+            hits = self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, boxes, res)
+            self._quality = hits / n_pts
             return
+        hits = 0
         for i in range(poses.shape[0]):
             view = view_of(i, tuple(boxes[i].tolist()))
             if view.empty:
                 continue
             best = self.score(poses[i:i + 1], scan, view)
+            hits = max(hits, int(best[0, 0]))
             fields = getattr(view, "fields", None) if self.matcher is not None else None
             if fields is None:
                 self._apply(poses[i:i + 1], log_weights[i:i + 1], best, fine, view)
             else:
                 self._apply_tiled(poses, log_weights, i, best, fine_pts, res, fields)
+        self._quality = hits / n_pts
 
     def _match_on_tiles(self, maps, poses: np.ndarray, log_weights: np.ndarray, pts: np.ndarray,
-                        fine_pts: np.ndarray, boxes: np.ndarray, res: float) -> None:
+                        fine_pts: np.ndarray, boxes: np.ndarray, res: float) -> int:
         """The loop of :meth:`update_per_particle` in one kernel call
-        (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``)."""
+        (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``); returns
+        the best whole-cell hit count over the particles."""
         p = self.params
         n = poses.shape[0]
         t = maps.tile
@@ -338,6 +344,7 @@ class CorrelationObservation(Component):
             1.0 / math.radians(m.prior_yaw_deg) ** 2 if m else 1.0,
             int(m.iterations) if m else 0, float(m.max_step) * res if m else 0.0,
             math.radians(m.max_step_yaw_deg) if m else 0.0, rebuilds)
+        return int(best[:n, 0].max())
 
     def _apply_tiled(self, poses: np.ndarray, log_weights: np.ndarray, i: int, best: np.ndarray,
                      points: np.ndarray, res: float, fields) -> None:
