@@ -387,8 +387,10 @@ class RbpfMapper(Component):
         return self.field_state(), halo, lut
 
     def field_state(self) -> tuple:
-        """The field kernels' ``fs``: ``(field_of, fields, occ, frc, ffree, fmeta, span)``."""
-        return (self.field_of, self.fields, self.occ, self.frc, self.ffree, self.fmeta, self._disk)
+        """The field kernels' ``fs``: ``(field_of, fields, occ, frc, ffree, fmeta, span,
+        logodds)``."""
+        return (self.field_of, self.fields, self.occ, self.frc, self.ffree, self.fmeta, self._disk,
+                self.tiles)
 
     def view(self) -> MapView:
         """The best particle's whole bitmap (a fresh array)."""

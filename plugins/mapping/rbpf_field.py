@@ -242,13 +242,30 @@ def _sample(table, field_of, fields, shift, halo, lut, u, v, miss):
 def build_rect(table, rect, fs, halo):
     """:func:`build_field` for every tile on table rows ``rect[0]..rect[1]``, columns
     ``rect[2]..rect[3]`` (inclusive, clipped). ``fs = (field_of, fields, occ, frc, ffree, fmeta,
-    span)``; the pool has room for :func:`fields_needed` more fields."""
+    span, logodds)``; the pool has room for :func:`fields_needed` more fields."""
     rows, cols = table.shape
     for a in range(max(rect[0], 0), min(rect[1], rows - 1) + 1):
         for b in range(max(rect[2], 0), min(rect[3], cols - 1) + 1):
             t = table[a, b]
             if t >= 0 and fs[0][t] == NONE:
                 build_field(t, fs[2], fs[0], fs[1], fs[3], fs[4], fs[5], fs[6], halo)
+
+
+@njit(cache=True, inline="always")
+def _known(table, logodds, shift, u, v):
+    """Whether the cell under table-relative fractional coordinates ``(v, u)`` was ever observed
+    (its log-odds are not 0; a missing tile was not)."""
+    i = np.int64(math.floor(v + 0.5))
+    j = np.int64(math.floor(u + 0.5))
+    a = i >> shift
+    b = j >> shift
+    if a < 0 or b < 0 or a >= table.shape[0] or b >= table.shape[1]:
+        return False
+    t = table[a, b]
+    if t < 0:
+        return False
+    mask = (np.int64(1) << shift) - 1
+    return logodds[t, i & mask, j & mask] != 0.0
 
 
 @njit(cache=True)
@@ -296,9 +313,10 @@ def _build_near(table, pose, points, u0, v0, inv_res, rect, fs, shift, halo):
 
 
 @njit(cache=True)
-def _score(pose, points, table, field_of, fields, shift, halo, lut, u0, v0, inv_res,
-           inv_two_sigma2, cut, miss):
-    """``sum_k exp(-d_k^2 / (2 sigma^2))`` over the endpoints nearer than ``cut`` cells."""
+def _score(pose, points, table, field_of, fields, logodds, known_only, shift, halo, lut, u0, v0,
+           inv_res, inv_two_sigma2, cut, miss):
+    """``sum_k exp(-d_k^2 / (2 sigma^2))`` over the endpoints nearer than ``cut`` cells (with
+    ``known_only``: and on observed cells)."""
     c = math.cos(pose[2])
     s = math.sin(pose[2])
     total = 0.0
@@ -309,6 +327,8 @@ def _score(pose, points, table, field_of, fields, shift, halo, lut, u0, v0, inv_
         v = (s * px + c * py + pose[1]) * inv_res - v0
         if not (abs(u) < _LIMIT and abs(v) < _LIMIT):
             continue
+        if known_only and not _known(table, logodds, shift, u, v):
+            continue
         d = _sample(table, field_of, fields, shift, halo, lut, u, v, miss)[0]
         if d < cut:
             total += math.exp(-d * d * inv_two_sigma2)
@@ -316,8 +336,8 @@ def _score(pose, points, table, field_of, fields, shift, halo, lut, u0, v0, inv_
 
 
 @njit(cache=True)
-def refine_one(pose, points, table, rect, fs, shift, halo, lut, u0, v0, inv_res, inv_two_sigma2,
-               cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw):
+def refine_one(pose, points, table, rect, fs, known_only, shift, halo, lut, u0, v0, inv_res,
+               inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw):
     """:func:`_refine` with the fields it reads: those around the endpoints are built first;
     should the refinement read a tile without one (it moved the scan by most of a tile), all of
     ``rect``'s are built and it starts again, so the result is that of fields built everywhere
@@ -325,31 +345,34 @@ def refine_one(pose, points, table, rect, fs, shift, halo, lut, u0, v0, inv_res,
     start = pose.copy()
     _build_near(table, pose, points, u0, v0, inv_res, rect, fs, shift, halo)
     miss = np.zeros(1, dtype=np.int64)
-    score = _refine(pose, points, table, fs[0], fs[1], shift, halo, lut, u0, v0, inv_res,
-                    inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw,
-                    miss)
+    score = _refine(pose, points, table, fs[0], fs[1], fs[7], known_only, shift, halo, lut, u0,
+                    v0, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy,
+                    max_step_yaw, miss)
     if miss[0] == 0:
         return score, 0
     build_rect(table, rect, fs, halo)
     pose[:] = start
     miss[0] = 0
-    score = _refine(pose, points, table, fs[0], fs[1], shift, halo, lut, u0, v0, inv_res,
-                    inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw,
-                    miss)
+    score = _refine(pose, points, table, fs[0], fs[1], fs[7], known_only, shift, halo, lut, u0,
+                    v0, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy,
+                    max_step_yaw, miss)
     return score, 1
 
 
 @njit(cache=True)
-def _refine(pose, points, table, field_of, fields, shift, halo, lut, u0, v0, inv_res,
-            inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, miss):
+def _refine(pose, points, table, field_of, fields, logodds, known_only, shift, halo, lut, u0, v0,
+            inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw,
+            miss):
     """Gauss-Newton on one pose (in place) against one particle's tile fields; returns the field
     score at the final pose.
 
     ``(u0, v0)``: the world-to-table offset in cells (a point ``(x, y)`` is at ``u = x / res -
     u0``, ``v = y / res - v0``; ``u0 = tc0 * T + 0.5`` puts cell centres on integers). Minimises
     ``sum_k w_k d_k^2 + (xi - xi0)' diag(lam_xy, lam_xy, lam_yaw) (xi - xi0)``, ``w_k =
-    exp(-d_k^2 / (2 sigma^2))`` recomputed at each step, endpoints at ``cut`` or more left out;
-    a step is limited to ``max_step_xy`` metres and ``max_step_yaw`` radians.
+    exp(-d_k^2 / (2 sigma^2))`` recomputed at each step, endpoints at ``cut`` or more left out
+    (with ``known_only`` also those on cells never observed, at every step: an endpoint beyond
+    the mapped end of a wall would pull the pose back along it, toward the mapped part); a step
+    is limited to ``max_step_xy`` metres and ``max_step_yaw`` radians.
     """
     x0 = pose[0]
     y0 = pose[1]
@@ -374,6 +397,8 @@ def _refine(pose, points, table, field_of, fields, shift, halo, lut, u0, v0, inv
             u = (rx + pose[0]) * inv_res - u0
             v = (ry + pose[1]) * inv_res - v0
             if not (abs(u) < _LIMIT and abs(v) < _LIMIT):
+                continue
+            if known_only and not _known(table, logodds, shift, u, v):
                 continue
             d, du, dv = _sample(table, field_of, fields, shift, halo, lut, u, v, miss)
             if d >= cut:
@@ -426,14 +451,14 @@ def _refine(pose, points, table, field_of, fields, shift, halo, lut, u0, v0, inv
             break
     a = pose[2] + math.pi
     pose[2] = a - 2.0 * math.pi * math.floor(a / (2.0 * math.pi)) - math.pi
-    return _score(pose, points, table, field_of, fields, shift, halo, lut, u0, v0, inv_res,
-                  inv_two_sigma2, cut, miss)
+    return _score(pose, points, table, field_of, fields, logodds, known_only, shift, halo, lut,
+                  u0, v0, inv_res, inv_two_sigma2, cut, miss)
 
 
 class TileFields:
     """One particle's likelihood field on its tiles (from :meth:`RbpfMapper.fields_of`), valid
     until the maps change: what the correlation model's sub-cell refinement matches against.
-    ``fs`` is the mapper's ``(field_of, fields, occ, frc, ffree, fmeta, span)``; the tiles of
+    ``fs`` is the mapper's ``(field_of, fields, occ, frc, ffree, fmeta, span, logodds)``; the tiles of
     ``rect`` (table rows ``rect[0]..rect[1]``, columns ``rect[2]..rect[3]``) get their fields
     when a refinement needs them (the pool has room for all of them)."""
 
@@ -457,11 +482,13 @@ class TileFields:
         return out
 
     def refine(self, pose: np.ndarray, points: np.ndarray, *, sigma_cells: float, iterations: int,
-               prior_xy: float, prior_yaw: float, max_step_xy: float, max_step_yaw: float) -> float:
+               prior_xy: float, prior_yaw: float, max_step_xy: float, max_step_yaw: float,
+               known_only: bool = False) -> float:
         """Refine the ``(3,)`` ``pose`` in place (:func:`refine_one`; priors in metres and
-        radians, steps in metres and radians) and return its field score."""
-        score, again = refine_one(pose, points, self.table, self.rect, self.fs, self.shift,
-                                  self.halo, self.lut, self.u0, self.v0, 1.0 / self.resolution,
+        radians, steps in metres and radians; with ``known_only``, on the endpoints that fall on
+        observed cells) and return its field score."""
+        score, again = refine_one(pose, points, self.table, self.rect, self.fs, known_only,
+                                  self.shift, self.halo, self.lut, self.u0, self.v0, 1.0 / self.resolution,
                                   0.5 / (sigma_cells * sigma_cells), self.cut,
                                   1.0 / prior_xy ** 2, 1.0 / prior_yaw ** 2, iterations,
                                   max_step_xy, max_step_yaw)

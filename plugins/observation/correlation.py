@@ -130,6 +130,12 @@ class CorrelationObservation(Component):
         subcell_prior_yaw_deg: float = Field(
             1.0, gt=0.0, description="subcell: damping toward the whole-cell yaw, degrees",
         )
+        subcell_known: bool = Field(
+            True,
+            description="subcell on a mapper's own fields (rbpf): refine and score on the endpoints "
+                        "that fall on observed cells only; an endpoint beyond the mapped end of a "
+                        "wall would pull the pose back toward the mapped part at every scan",
+        )
         subcell_max_range: float | None = Field(
             None, gt=0.0,
             description="subcell: refine on the endpoints within this many metres only (None: "
@@ -339,7 +345,7 @@ class CorrelationObservation(Component):
             poses, log_weights, pts, fine_pts, maps.tables, maps.occ, s, org_r, org_c, res,
             cells, self._crop, self.yaw_offsets, self.search, self.rank, acc[:1], base[:1],
             best, self.inv_temperature, bool(p.refine), int(p.refine_min_gain), m is not None,
-            rects, fs, halo, lut, 0.5 / (sigma * sigma), 3.0 * sigma,
+            rects, fs, bool(p.subcell_known), halo, lut, 0.5 / (sigma * sigma), 3.0 * sigma,
             1.0 / float(m.prior_xy) ** 2 if m else 1.0,
             1.0 / math.radians(m.prior_yaw_deg) ** 2 if m else 1.0,
             int(m.iterations) if m else 0, float(m.max_step) * res if m else 0.0,
@@ -359,7 +365,8 @@ class CorrelationObservation(Component):
         score = fields(3.0 * sigma).refine(
             poses[i], points, sigma_cells=sigma, iterations=int(m.iterations),
             prior_xy=float(m.prior_xy), prior_yaw=math.radians(m.prior_yaw_deg),
-            max_step_xy=float(m.max_step) * res, max_step_yaw=math.radians(m.max_step_yaw_deg))
+            max_step_xy=float(m.max_step) * res, max_step_yaw=math.radians(m.max_step_yaw_deg),
+            known_only=bool(p.subcell_known))
         log_weights[i] += score * self.inv_temperature
 
 

@@ -25,15 +25,16 @@ from pfslam.plugins.observation.kernels import _score_chunk, apply_best
 @njit(cache=True)
 def match_particles(poses, log_weights, points, fine, tables, occ, shift, org_r, org_c, res,
                     boxes, buf, yaw_offsets, search, rank, acc, base, best, inv_temperature,
-                    refine, min_gain, subcell, rects, fs, halo, lut, inv_two_sigma2, cut, lam_xy,
-                    lam_yaw, iterations, max_step_xy, max_step_yaw, rebuilds):
+                    refine, min_gain, subcell, rects, fs, known_only, halo, lut, inv_two_sigma2,
+                    cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, rebuilds):
     """Match every particle against its own map (in place: ``poses``, ``log_weights``).
 
     ``boxes[i] = (r0, c0, h, w)``: particle ``i``'s crop in table-relative cells (``buf`` holds
     at least ``h * w`` bytes); ``(org_r, org_c)``: the global cell of table cell ``(0, 0)``.
     ``acc``, ``base``, ``best`` are the correlation's work buffers (one chunk). With
     ``subcell``, ``rects[i]`` is the tile rectangle whose fields the refinement may build
-    (``fs``, ``halo``, ``lut`` as in :class:`pfslam.plugins.mapping.rbpf_field.TileFields`);
+    (``fs``, ``halo``, ``lut`` as in :class:`pfslam.plugins.mapping.rbpf_field.TileFields`;
+    ``known_only``: on the endpoints on observed cells);
     ``rebuilds[0]`` counts the refinements that had to build all of it.
     """
     n_pts = points.shape[0]
@@ -63,8 +64,8 @@ def match_particles(poses, log_weights, points, fine, tables, occ, shift, org_r,
         cell[0] = 0.0
         apply_best(poses[i:i + 1], cell, best[i:i + 1], yaw_offsets, res, inv_temperature, True,
                    min_gain)
-        score, again = refine_one(poses[i], fine, tables[i], rects[i], fs, shift, halo, lut, u0,
-                                  v0, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw, iterations,
-                                  max_step_xy, max_step_yaw)
+        score, again = refine_one(poses[i], fine, tables[i], rects[i], fs, known_only, shift,
+                                  halo, lut, u0, v0, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
+                                  iterations, max_step_xy, max_step_yaw)
         rebuilds[0] += again
         log_weights[i] += score * inv_temperature

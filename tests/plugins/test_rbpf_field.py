@@ -195,7 +195,20 @@ def test_a_field_wider_than_the_halo_allows_is_a_clear_error():
         m.fields_of(0, (0, 1, 0, 1), 9.5)
 
 
-def test_refine_on_tiles_equals_the_dense_field_refinement():
+def dense_logodds(m: RbpfMapper, i: int) -> np.ndarray:
+    """Particle i's log-odds over the whole table (0 where a tile is missing)."""
+    rows, cols = m.tables.shape[1:]
+    t = m.tile
+    out = np.zeros((rows * t, cols * t), dtype=np.float32)
+    for a in range(rows):
+        for b in range(cols):
+            if m.tables[i, a, b] >= 0:
+                out[a * t:(a + 1) * t, b * t:(b + 1) * t] = m.tiles[m.tables[i, a, b]]
+    return out
+
+
+@pytest.mark.parametrize("known_only", [False, True])
+def test_refine_on_tiles_equals_the_dense_field_refinement(known_only):
     """The Gauss-Newton refinement on a particle's tile fields gives the pose and score of the
     likelihood-field kernel on the dense clipped distance transform of the same map."""
     m = make(1, resolution=0.05, tile_size=16)
@@ -216,7 +229,9 @@ def test_refine_on_tiles_equals_the_dense_field_refinement():
                               rng.uniform(-0.05, 0.05, 12)])
     dense = starts.copy()
     scores = np.zeros(len(starts))
-    known = np.ones(field.shape, dtype=np.uint8)
+    known = ((dense_logodds(m, 0) != 0) if known_only else np.ones(field.shape)).astype(np.uint8)
+    if known_only:  # the room's walls, but not the pillar's far side, were observed
+        assert 0 < known.mean() < 1
     refine_serial(dense, pts, np.zeros_like(pts), np.ones(len(pts), np.uint8), known, True, field,
                   ox, oy, 1 / res, 0.5 / sigma ** 2, cut, 1 / 0.1 ** 2, 1 / math.radians(1) ** 2,
                   10, 0.5 * res, math.radians(0.5), scores)
@@ -224,7 +239,7 @@ def test_refine_on_tiles_equals_the_dense_field_refinement():
         pose = start.copy()
         score = tf.refine(pose, pts, sigma_cells=sigma, iterations=10, prior_xy=0.1,
                           prior_yaw=math.radians(1), max_step_xy=0.5 * res,
-                          max_step_yaw=math.radians(0.5))
+                          max_step_yaw=math.radians(0.5), known_only=known_only)
         np.testing.assert_allclose(pose, dense[k], rtol=0, atol=1e-9)
         assert score == pytest.approx(scores[k], abs=1e-8)
     # and it aligns: every start ends near the true pose (the origin)

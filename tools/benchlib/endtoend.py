@@ -59,7 +59,7 @@ def measure(config: str, overrides: list[str]) -> dict[str, Any]:
 
 # ``bench.py --all-configs``: one row per shipped config (the long simulator drives capped at
 # 2,000 scans so that the set runs in minutes; CARMEN's Intel log also at 30 particles, the
-# particle count GMapping is compared at). ``rosbag`` is not in it: it needs a bag of your own
+# particle count GMapping is compared at; rbpf, a map per particle, at its 30 and at 100). ``rosbag`` is not in it: it needs a bag of your own
 # (``pfslam convert`` writes one from any data set).
 ALL_CONFIGS: tuple[str, ...] = (
     "default max_scans=2000",
@@ -71,6 +71,7 @@ ALL_CONFIGS: tuple[str, ...] = (
     "carmen dataset.params.path=../shared/data/carmen_radish_corrected/aces-corrected.log.gz",
     "carmen dataset.params.path=../shared/data/carmen_radish_corrected/freiburg-079-corrected.log.gz",
     "rbpf",
+    "rbpf particles=100",
     "breezy-mines",
 )
 
