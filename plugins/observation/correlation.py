@@ -178,6 +178,9 @@ class CorrelationObservation(Component):
         self._base = np.zeros((0, 0), dtype=np.int64)
         self._best = np.zeros((0, 5), dtype=np.int32)
         self._crop = np.zeros(0, dtype=np.uint8)  # the tiled path's crop of one particle's map
+        # refinements on rbpf's tiles that read a tile without a field and started again with
+        # every field of the crop built (a diagnostic: the result is the same either way)
+        self.field_rebuilds = 0
         self.matcher = None
         if p.subcell:
             # imported here: scanmatch builds on this module (its whole-cell search)
@@ -350,6 +353,7 @@ class CorrelationObservation(Component):
             1.0 / math.radians(m.prior_yaw_deg) ** 2 if m else 1.0,
             int(m.iterations) if m else 0, float(m.max_step) * res if m else 0.0,
             math.radians(m.max_step_yaw_deg) if m else 0.0, rebuilds)
+        self.field_rebuilds += int(rebuilds[0])
         return int(best[:n, 0].max())
 
     def _apply_tiled(self, poses: np.ndarray, log_weights: np.ndarray, i: int, best: np.ndarray,

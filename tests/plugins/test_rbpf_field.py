@@ -277,3 +277,19 @@ def test_one_kernel_call_equals_the_loop_over_view_of(subcell):
     np.testing.assert_array_equal(a_poses, b_poses)
     np.testing.assert_array_equal(a_w, b_w)
     assert np.any(a_poses != poses) and np.all(a_w > 0)
+
+
+def test_fields_needed_equals_numpy_count():
+    from pfslam.plugins.mapping.rbpf_field import fields_needed, fields_needed_all
+
+    rng = np.random.default_rng(8)
+    tables = rng.integers(-1, 20, (3, 5, 6)).astype(np.int32)
+    field_of = rng.choice([NONE, EMPTY, 0, 1, 2], 20).astype(np.int32)
+    rects = np.array([[-1, 2, 1, 9], [0, 4, 0, 5], [3, 3, -2, 0]], dtype=np.int64)
+    total = 0
+    for k, (a0, a1, b0, b1) in enumerate(rects):
+        sub = tables[k, max(a0, 0):min(a1, 4) + 1, max(b0, 0):min(b1, 5) + 1]
+        expect = int(np.count_nonzero((sub >= 0) & (field_of[np.maximum(sub, 0)] == NONE)))
+        assert fields_needed(tables[k], field_of, a0, a1, b0, b1) == expect
+        total += expect
+    assert fields_needed_all(tables, np.arange(3), rects, field_of) == total
