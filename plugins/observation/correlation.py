@@ -32,10 +32,15 @@ Sub-cell refinement (``subcell``). A whole-cell search moves a pose by whole cel
 steps; the remainder (up to half a cell, half a step) is left in the pose, the map is extended
 from it, and the next scan is matched against that map: on a long run the heading error adds up
 and the map bends. With ``subcell``, each pose is then refined from its best offset by a few
-Gauss-Newton steps on the likelihood field of the same crop (:class:`.scanmatch.FieldMatcher`:
-the clipped distance transform of the crop, recomputed for every particle, whose crop is its own
-map), and the particle is weighted by the field score at the refined pose (its endpoints on
-occupied cells, counted smoothly) in place of the whole-cell hit count.
+Gauss-Newton steps on the likelihood field of its own map, and the particle is weighted by the
+field score at the refined pose (its endpoints on occupied cells, counted smoothly) in place of
+the whole-cell hit count. A view that carries its mapper's own field (``view.fields(cut)``, as
+the ``rbpf`` mapper's do: built once per copy-on-write tile and shared by the particles holding
+the tile, :mod:`pfslam.plugins.mapping.rbpf_field`) is refined on that; any other view on the
+clipped distance transform of its crop (:class:`.scanmatch.FieldMatcher`, recomputed per crop).
+A view that names its mapper (``view.maps``, as the ``rbpf`` mapper's do) has all particles
+matched in one kernel call on the mapper's tiles (:mod:`.tilematch`), with the result of the
+loop over ``view_of``.
 
 The view's bitmap is read as bytes of 0 or 1 (``MapView``'s contract); bool bitmaps are viewed
 as bytes and other dtypes converted (``!= 0``) per call.
@@ -60,6 +65,7 @@ from pfslam.plugins.observation.kernels import (
     correlate,
     correlate_serial,
 )
+from pfslam.plugins.observation.tilematch import match_particles
 
 
 def check_yaw_steps(half_range_deg: float, steps: int, range_key: str, steps_key: str) -> None:
@@ -124,6 +130,12 @@ class CorrelationObservation(Component):
         subcell_prior_yaw_deg: float = Field(
             1.0, gt=0.0, description="subcell: damping toward the whole-cell yaw, degrees",
         )
+        subcell_known: bool = Field(
+            True,
+            description="subcell on a mapper's own fields (rbpf): refine and score on the endpoints "
+                        "that fall on observed cells only; an endpoint beyond the mapped end of a "
+                        "wall would pull the pose back toward the mapped part at every scan",
+        )
         subcell_max_range: float | None = Field(
             None, gt=0.0,
             description="subcell: refine on the endpoints within this many metres only (None: "
@@ -165,6 +177,10 @@ class CorrelationObservation(Component):
         self._acc = np.zeros((0, n, self.width), dtype=np.int32)
         self._base = np.zeros((0, 0), dtype=np.int64)
         self._best = np.zeros((0, 5), dtype=np.int32)
+        self._crop = np.zeros(0, dtype=np.uint8)  # the tiled path's crop of one particle's map
+        # refinements on rbpf's tiles that read a tile without a field and started again with
+        # every field of the crop built (a diagnostic: the result is the same either way)
+        self.field_rebuilds = 0
         self.matcher = None
         if p.subcell:
             # imported here: scanmatch builds on this module (its whole-cell search)
@@ -258,32 +274,104 @@ class CorrelationObservation(Component):
         """:meth:`update` with particle ``i`` scored against ``view_of(i, box)``, a crop of its
         own map that holds every candidate cell of its scan. A particle whose map is empty is
         left alone."""
+        self._quality = None
         n_pts = scan.points.shape[0]
         if n_pts == 0 or poses.shape[0] == 0:
             return
         pts = np.ascontiguousarray(scan.points, dtype=np.float64)
-        radius = float(np.sqrt(np.max(np.sum(pts * pts, axis=1))))
-        half_yaw = float(np.max(np.abs(self.yaw_offsets)))
         fine = self._subcell_scan(scan)
+        fine_pts = np.ascontiguousarray(fine.points, dtype=np.float64)
         # a one-cell crop tells the maps' resolution (and whether they hold anything yet)
         probe = view_of(0, (float(poses[0, 0]), float(poses[0, 1])) * 2)
         if probe.empty:
             return
         res = float(probe.geometry.resolution)
-        # the search moves a point by up to `search` cells (plus the 8-byte word the kernel
-        # reads at once) and the yaw search by up to the chord of its arc
-        m = (self.search + 9) * res + radius * 2.0 * math.sin(0.5 * half_yaw) + res
+        # every particle's crop: its endpoints under each yaw candidate, widened by the x/y
+        # search (plus the 8-byte word the kernel reads at once and a cell of rounding)
+        m = (self.search + 9) * res + res
+        yaw = poses[:, 2:3] + self.yaw_offsets[None, :]
+        c, s = np.cos(yaw)[:, :, None], np.sin(yaw)[:, :, None]
+        wx = c * pts[:, 0] - s * pts[:, 1]
+        wy = s * pts[:, 0] + c * pts[:, 1]
+        boxes = np.stack([wx.min(axis=(1, 2)) - m, wy.min(axis=(1, 2)) - m,
+                          wx.max(axis=(1, 2)) + m, wy.max(axis=(1, 2)) + m], axis=1)
+        boxes += np.concatenate([poses[:, :2], poses[:, :2]], axis=1)
+        maps = getattr(probe, "maps", None)
+        if maps is not None:
+            hits = self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, boxes, res)
+            self._quality = hits / n_pts
+            return
+        hits = 0
         for i in range(poses.shape[0]):
-            x, y, yaw = poses[i]
-            c, s = math.cos(yaw), math.sin(yaw)
-            wx = c * pts[:, 0] - s * pts[:, 1] + x
-            wy = s * pts[:, 0] + c * pts[:, 1] + y
-            view = view_of(i, (float(wx.min()) - m, float(wy.min()) - m,
-                               float(wx.max()) + m, float(wy.max()) + m))
+            view = view_of(i, tuple(boxes[i].tolist()))
             if view.empty:
                 continue
             best = self.score(poses[i:i + 1], scan, view)
-            self._apply(poses[i:i + 1], log_weights[i:i + 1], best, fine, view)
+            hits = max(hits, int(best[0, 0]))
+            fields = getattr(view, "fields", None) if self.matcher is not None else None
+            if fields is None:
+                self._apply(poses[i:i + 1], log_weights[i:i + 1], best, fine, view)
+            else:
+                self._apply_tiled(poses, log_weights, i, best, fine_pts, res, fields)
+        self._quality = hits / n_pts
+
+    def _match_on_tiles(self, maps, poses: np.ndarray, log_weights: np.ndarray, pts: np.ndarray,
+                        fine_pts: np.ndarray, boxes: np.ndarray, res: float) -> int:
+        """The loop of :meth:`update_per_particle` in one kernel call
+        (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``); returns
+        the best whole-cell hit count over the particles."""
+        p = self.params
+        n = poses.shape[0]
+        t = maps.tile
+        org_r, org_c = maps.tr0 * t, maps.tc0 * t
+        # view_of's cells of each world box
+        c0 = np.floor(boxes[:, 0] / res).astype(np.int64) - org_c
+        r0 = np.floor(boxes[:, 1] / res).astype(np.int64) - org_r
+        w = np.maximum(1, np.floor(boxes[:, 2] / res).astype(np.int64) - org_c - c0 + 1)
+        h = np.maximum(1, np.floor(boxes[:, 3] / res).astype(np.int64) - org_r - r0 + 1)
+        cells = np.ascontiguousarray(np.stack([r0, c0, h, w], axis=1))
+        size = int((h * w).max())
+        if self._crop.shape[0] < size:
+            self._crop = np.zeros(max(size, 2 * self._crop.shape[0]), dtype=np.uint8)
+        acc, base, best = self._buffers(n, pts.shape[0])
+        s = maps.shift
+        rects = np.ascontiguousarray(np.stack([(r0 >> s) - 1, ((r0 + h - 1) >> s) + 1,
+                                               (c0 >> s) - 1, ((c0 + w - 1) >> s) + 1], axis=1))
+        m = self.matcher.settings if self.matcher is not None else None
+        sigma = float(m.sigma) / res if m is not None else 1.0
+        if m is not None:
+            fs, halo, lut = maps.reserve_fields(3.0 * sigma, np.arange(n), rects)
+        else:
+            fs, halo, lut = maps.field_state(), 1, np.zeros(256, dtype=np.float32)
+        rebuilds = np.zeros(1, dtype=np.int64)
+        match_particles(
+            poses, log_weights, pts, fine_pts, maps.tables, maps.occ, s, org_r, org_c, res,
+            cells, self._crop, self.yaw_offsets, self.search, self.rank, acc[:1], base[:1],
+            best, self.inv_temperature, bool(p.refine), int(p.refine_min_gain), m is not None,
+            rects, fs, bool(p.subcell_known), halo, lut, 0.5 / (sigma * sigma), 3.0 * sigma,
+            1.0 / float(m.prior_xy) ** 2 if m else 1.0,
+            1.0 / math.radians(m.prior_yaw_deg) ** 2 if m else 1.0,
+            int(m.iterations) if m else 0, float(m.max_step) * res if m else 0.0,
+            math.radians(m.max_step_yaw_deg) if m else 0.0, rebuilds)
+        self.field_rebuilds += int(rebuilds[0])
+        return int(best[:n, 0].max())
+
+    def _apply_tiled(self, poses: np.ndarray, log_weights: np.ndarray, i: int, best: np.ndarray,
+                     points: np.ndarray, res: float, fields) -> None:
+        """:meth:`_apply` for particle ``i`` on the mapper's own likelihood field of its map
+        (``fields(cut)``, built per map tile and shared between the particles that hold the
+        tile) instead of a distance transform of its crop."""
+        p, m = self.params, self.matcher.settings
+        cell = np.zeros(1)
+        apply_best(poses[i:i + 1], cell, best, self.yaw_offsets, res, self.inv_temperature, True,
+                   int(p.refine_min_gain))
+        sigma = float(m.sigma) / res
+        score = fields(3.0 * sigma).refine(
+            poses[i], points, sigma_cells=sigma, iterations=int(m.iterations),
+            prior_xy=float(m.prior_xy), prior_yaw=math.radians(m.prior_yaw_deg),
+            max_step_xy=float(m.max_step) * res, max_step_yaw=math.radians(m.max_step_yaw_deg),
+            known_only=bool(p.subcell_known))
+        log_weights[i] += score * self.inv_temperature
 
 
 class NoObservation(Component):
