@@ -149,6 +149,15 @@ class LikelihoodFieldObservation(Component):
                         "more than its pose (as correlation's refine_min_gain)",
         )
 
+        degenerate_ratio: float = Field(
+            0.0, ge=0.0, lt=1.0,
+            description="degenerate geometry (a corridor): where the scan's information on the "
+                        "position along its weakest direction (yaw free) is below this fraction "
+                        "of that along the strongest, a particle keeps its predicted position "
+                        "along that direction (the odometry's), and the whole-cell search's move "
+                        "along it is undone; 0: off",
+        )
+
         @model_validator(mode="after")
         def _odd_yaw_steps(self):
             check_yaw_steps(self.coarse_search_yaw_deg, self.coarse_yaw_steps,

@@ -155,10 +155,53 @@ def field_score(pose, points, normals, use, known, own, field, ox, oy, inv_res, 
     return total
 
 
+@njit(cache=True, inline="always")
+def weak_direction(a00, a01, a02, a11, a12, a22, ratio):
+    """The translation direction the endpoints leave open, from their Gauss-Newton normal matrix
+    ``A = J' W J`` (without the prior; rows x, y in metres, yaw in radians).
+
+    The translation's information with the yaw free is the Schur complement
+    ``S = A_tt - a_t a_t' / a22`` (``a_t = (a02, a12)``); ``S``'s eigenvalues share one unit, so
+    their ratio is a property of the geometry alone (a straight corridor: ~0; a room: ~1).
+    Returns ``(vx, vy)``, the unit eigenvector of the smaller eigenvalue when that is below
+    ``ratio`` times the larger one, else ``(0, 0)`` (also when the endpoints give no
+    information). This is the degeneracy test of Zhang, Kaess and Singh (2016) on the
+    translation block."""
+    s00 = a00
+    s01 = a01
+    s11 = a11
+    if a22 > 0.0:
+        s00 -= a02 * a02 / a22
+        s01 -= a02 * a12 / a22
+        s11 -= a12 * a12 / a22
+    half_tr = 0.5 * (s00 + s11)
+    root = math.sqrt(max(0.0, 0.25 * (s00 - s11) ** 2 + s01 * s01))
+    big = half_tr + root
+    small = half_tr - root
+    if not big > 0.0 or small >= ratio * big:
+        return 0.0, 0.0
+    # eigenvector of the small eigenvalue: (s01, small - s00) or (small - s11, s01)
+    vx = s01
+    vy = small - s00
+    if abs(s00 - small) < abs(s11 - small):
+        vx = small - s11
+        vy = s01
+    norm = math.sqrt(vx * vx + vy * vy)
+    if norm <= 0.0:
+        return 0.0, 0.0
+    return vx / norm, vy / norm
+
+
 @njit(cache=True)
-def _refine_one(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
-                iterations, max_step_xy, max_step_yaw):
-    """Gauss-Newton on one pose (in place); returns the field score at the final pose."""
+def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
+                lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio):
+    """Gauss-Newton on one pose (in place); returns the field score at the final pose.
+
+    With ``degenerate_ratio > 0``, after each step the pose's position along the endpoints'
+    weak direction (:func:`weak_direction`, at the pose of that step) is put back to that of
+    ``anchor`` (the motion model's prediction, before any whole-cell search): along a
+    corridor the scan says nothing, and the pose keeps the odometry's position there rather
+    than following the field's noise (or the search's move) along the walls."""
     x0 = pose[0]
     y0 = pose[1]
     t0 = pose[2]
@@ -174,6 +217,13 @@ def _refine_one(pose, points, normals, use, known, own, field, ox, oy, inv_res, 
         g0 = -lam_xy * (pose[0] - x0)
         g1 = -lam_xy * (pose[1] - y0)
         g2 = -lam_yaw * (pose[2] - t0)
+        # the endpoints' own normal matrix (no prior), for the degeneracy test
+        a00 = 0.0
+        a01 = 0.0
+        a02 = 0.0
+        a11 = 0.0
+        a12 = 0.0
+        a22 = 0.0
         for k in range(points.shape[0]):
             if not own and use[k] == 0:
                 continue
@@ -201,6 +251,12 @@ def _refine_one(pose, points, normals, use, known, own, field, ox, oy, inv_res, 
             h11 += w * jy * jy
             h12 += w * jy * jt
             h22 += w * jt * jt
+            a00 += w * jx * jx
+            a01 += w * jx * jy
+            a02 += w * jx * jt
+            a11 += w * jy * jy
+            a12 += w * jy * jt
+            a22 += w * jt * jt
         # solve the symmetric 3x3 system H e = g (Cholesky; H is positive definite: lam > 0)
         l00 = math.sqrt(h00)
         l10 = h01 / l00
@@ -228,6 +284,14 @@ def _refine_one(pose, points, normals, use, known, own, field, ox, oy, inv_res, 
             e2 = max_step_yaw
         elif e2 < -max_step_yaw:
             e2 = -max_step_yaw
+        if degenerate_ratio > 0.0:
+            vx, vy = weak_direction(a00, a01, a02, a11, a12, a22, degenerate_ratio)
+            if vx != 0.0 or vy != 0.0:
+                # the new position's offset from the anchor, less its part along (vx, vy)
+                along = (pose[0] + e0 - anchor[0]) * vx + (pose[1] + e1 - anchor[1]) * vy
+                e0 -= along * vx
+                e1 -= along * vy
+                n = math.sqrt(e0 * e0 + e1 * e1)
         pose[0] += e0
         pose[1] += e1
         pose[2] += e2
@@ -239,21 +303,24 @@ def _refine_one(pose, points, normals, use, known, own, field, ox, oy, inv_res, 
 
 
 @njit(cache=True, parallel=True)
-def refine(poses, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
-           iterations, max_step_xy, max_step_yaw, scores):
-    """:func:`_refine_one` for every particle (in parallel); ``scores[p]`` = field score."""
+def refine(poses, anchors, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
+           lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio, scores):
+    """:func:`_refine_one` for every particle (in parallel); ``scores[p]`` = field score.
+    ``anchors`` ``(N, 3)``: each pose's prediction (read only with ``degenerate_ratio > 0``)."""
     for p in prange(poses.shape[0]):
-        scores[p] = _refine_one(poses[p], points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
-                                lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)
+        scores[p] = _refine_one(poses[p], anchors[p], points, normals, use, known, own, field, ox, oy, inv_res,
+                                inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw,
+                                degenerate_ratio)
 
 
 @njit(cache=True)
-def refine_serial(poses, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
-                  iterations, max_step_xy, max_step_yaw, scores):
+def refine_serial(poses, anchors, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2,
+                  cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio, scores):
     """:func:`refine` on the calling thread (the same result)."""
     for p in range(poses.shape[0]):
-        scores[p] = _refine_one(poses[p], points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
-                                lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw)
+        scores[p] = _refine_one(poses[p], anchors[p], points, normals, use, known, own, field, ox, oy, inv_res,
+                                inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw,
+                                degenerate_ratio)
 
 
 @njit(cache=True, inline="always")
