@@ -157,6 +157,12 @@ class LikelihoodFieldObservation(Component):
                         "along that direction (the odometry's), and the whole-cell search's move "
                         "along it is undone; 0: off",
         )
+        degenerate_min_endpoints: float = Field(
+            0.0, ge=0.0,
+            description="the same test on the weakest direction's information itself, in "
+                        "endpoints (n endpoints on a wall square to that direction give n): "
+                        "below it, the particle keeps its predicted position along it; 0: off",
+        )
 
         @model_validator(mode="after")
         def _odd_yaw_steps(self):

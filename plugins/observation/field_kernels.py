@@ -156,7 +156,7 @@ def field_score(pose, points, normals, use, known, own, field, ox, oy, inv_res, 
 
 
 @njit(cache=True, inline="always")
-def weak_direction(a00, a01, a02, a11, a12, a22, ratio):
+def weak_direction(a00, a01, a02, a11, a12, a22, ratio, min_info):
     """The translation direction the endpoints leave open, from their Gauss-Newton normal matrix
     ``A = J' W J`` (without the prior; rows x, y in metres, yaw in radians).
 
@@ -164,9 +164,10 @@ def weak_direction(a00, a01, a02, a11, a12, a22, ratio):
     ``S = A_tt - a_t a_t' / a22`` (``a_t = (a02, a12)``); ``S``'s eigenvalues share one unit, so
     their ratio is a property of the geometry alone (a straight corridor: ~0; a room: ~1).
     Returns ``(vx, vy)``, the unit eigenvector of the smaller eigenvalue when that is below
-    ``ratio`` times the larger one, else ``(0, 0)`` (also when the endpoints give no
-    information). This is the degeneracy test of Zhang, Kaess and Singh (2016) on the
-    translation block."""
+    ``ratio`` times the larger one or below ``min_info`` (per square metre: ``n / res^2`` is the
+    information of ``n`` endpoints on a wall square to the direction), else ``(0, 0)`` (also
+    when the endpoints give no information). This is the degeneracy test of Zhang, Kaess and
+    Singh (2016) on the translation block."""
     s00 = a00
     s01 = a01
     s11 = a11
@@ -178,7 +179,7 @@ def weak_direction(a00, a01, a02, a11, a12, a22, ratio):
     root = math.sqrt(max(0.0, 0.25 * (s00 - s11) ** 2 + s01 * s01))
     big = half_tr + root
     small = half_tr - root
-    if not big > 0.0 or small >= ratio * big:
+    if not big > 0.0 or (small >= ratio * big and small >= min_info):
         return 0.0, 0.0
     # eigenvector of the small eigenvalue: (s01, small - s00) or (small - s11, s01)
     vx = s01
@@ -193,15 +194,56 @@ def weak_direction(a00, a01, a02, a11, a12, a22, ratio):
 
 
 @njit(cache=True)
+def _normal_matrix(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut):
+    """The endpoints' Gauss-Newton normal matrix ``J' W J`` at ``pose`` (no prior), as
+    :func:`_refine_one` builds it: ``(a00, a01, a02, a11, a12, a22)``, rows x, y (per metre) and
+    yaw (per radian), residuals in cells."""
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    a00 = 0.0
+    a01 = 0.0
+    a02 = 0.0
+    a11 = 0.0
+    a12 = 0.0
+    a22 = 0.0
+    for k in range(points.shape[0]):
+        if not own and use[k] == 0:
+            continue
+        px = points[k, 0]
+        py = points[k, 1]
+        rx = c * px - s * py
+        ry = s * px + c * py
+        u = (rx + pose[0] - ox) * inv_res
+        v = (ry + pose[1] - oy) * inv_res
+        if own and not _known(known, u, v):
+            continue
+        d, r, jx, jy, jt = _residual(field, u, v, cut, rx, ry, c, s, normals[k, 0], normals[k, 1],
+                                     inv_res)
+        if d >= cut:
+            continue
+        w = math.exp(-r * r * inv_two_sigma2)
+        a00 += w * jx * jx
+        a01 += w * jx * jy
+        a02 += w * jx * jt
+        a11 += w * jy * jy
+        a12 += w * jy * jt
+        a22 += w * jt * jt
+    return a00, a01, a02, a11, a12, a22
+
+
+@njit(cache=True)
 def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
-                lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio):
+                lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio, degenerate_min_info):
     """Gauss-Newton on one pose (in place); returns the field score at the final pose.
 
-    With ``degenerate_ratio > 0``, after each step the pose's position along the endpoints'
-    weak direction (:func:`weak_direction`, at the pose of that step) is put back to that of
-    ``anchor`` (the motion model's prediction, before any whole-cell search): along a
+    With ``degenerate_ratio > 0`` or ``degenerate_min_info > 0``, the endpoints' normal matrix is taken at the refined pose
+    (:func:`_normal_matrix`; at the optimum, where the weights mean what they say: away from it,
+    endpoints beyond the field's clip make any pose look degenerate), and where it has a weak
+    direction (:func:`weak_direction`) the pose's position along that direction is put back to
+    that of ``anchor`` (the motion model's prediction, before any whole-cell search): along a
     corridor the scan says nothing, and the pose keeps the odometry's position there rather
-    than following the field's noise (or the search's move) along the walls."""
+    than following the field's noise (or the search's move) along the walls. Across it, and in
+    yaw, the refined values stay (in a degenerate geometry the cost does not change along it)."""
     x0 = pose[0]
     y0 = pose[1]
     t0 = pose[2]
@@ -217,13 +259,6 @@ def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, i
         g0 = -lam_xy * (pose[0] - x0)
         g1 = -lam_xy * (pose[1] - y0)
         g2 = -lam_yaw * (pose[2] - t0)
-        # the endpoints' own normal matrix (no prior), for the degeneracy test
-        a00 = 0.0
-        a01 = 0.0
-        a02 = 0.0
-        a11 = 0.0
-        a12 = 0.0
-        a22 = 0.0
         for k in range(points.shape[0]):
             if not own and use[k] == 0:
                 continue
@@ -251,12 +286,6 @@ def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, i
             h11 += w * jy * jy
             h12 += w * jy * jt
             h22 += w * jt * jt
-            a00 += w * jx * jx
-            a01 += w * jx * jy
-            a02 += w * jx * jt
-            a11 += w * jy * jy
-            a12 += w * jy * jt
-            a22 += w * jt * jt
         # solve the symmetric 3x3 system H e = g (Cholesky; H is positive definite: lam > 0)
         l00 = math.sqrt(h00)
         l10 = h01 / l00
@@ -284,19 +313,22 @@ def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, i
             e2 = max_step_yaw
         elif e2 < -max_step_yaw:
             e2 = -max_step_yaw
-        if degenerate_ratio > 0.0:
-            vx, vy = weak_direction(a00, a01, a02, a11, a12, a22, degenerate_ratio)
-            if vx != 0.0 or vy != 0.0:
-                # the new position's offset from the anchor, less its part along (vx, vy)
-                along = (pose[0] + e0 - anchor[0]) * vx + (pose[1] + e1 - anchor[1]) * vy
-                e0 -= along * vx
-                e1 -= along * vy
-                n = math.sqrt(e0 * e0 + e1 * e1)
         pose[0] += e0
         pose[1] += e1
         pose[2] += e2
         if n < 1e-4 and abs(e2) < 1e-6:
             break
+    if (degenerate_ratio > 0.0 or degenerate_min_info > 0.0) and iterations > 0:
+        a00, a01, a02, a11, a12, a22 = _normal_matrix(pose, points, normals, use, known, own, field, ox, oy,
+                                                      inv_res, inv_two_sigma2, cut)
+        vx, vy = weak_direction(a00, a01, a02, a11, a12, a22, degenerate_ratio,
+                                degenerate_min_info)
+        if vx != 0.0 or vy != 0.0:
+            # back to the anchor along the open direction: the position's offset from it, less
+            # its part along (vx, vy)
+            along = (pose[0] - anchor[0]) * vx + (pose[1] - anchor[1]) * vy
+            pose[0] -= along * vx
+            pose[1] -= along * vy
     a = pose[2] + math.pi
     pose[2] = a - 2.0 * math.pi * math.floor(a / (2.0 * math.pi)) - math.pi
     return field_score(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut)
@@ -304,23 +336,25 @@ def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, i
 
 @njit(cache=True, parallel=True)
 def refine(poses, anchors, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
-           lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio, scores):
+           lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio, degenerate_min_info,
+           scores):
     """:func:`_refine_one` for every particle (in parallel); ``scores[p]`` = field score.
-    ``anchors`` ``(N, 3)``: each pose's prediction (read only with ``degenerate_ratio > 0``)."""
+    ``anchors`` ``(N, 3)``: each pose's prediction (read only with the degeneracy test on)."""
     for p in prange(poses.shape[0]):
         scores[p] = _refine_one(poses[p], anchors[p], points, normals, use, known, own, field, ox, oy, inv_res,
                                 inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw,
-                                degenerate_ratio)
+                                degenerate_ratio, degenerate_min_info)
 
 
 @njit(cache=True)
 def refine_serial(poses, anchors, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2,
-                  cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio, scores):
+                  cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio,
+                  degenerate_min_info, scores):
     """:func:`refine` on the calling thread (the same result)."""
     for p in range(poses.shape[0]):
         scores[p] = _refine_one(poses[p], anchors[p], points, normals, use, known, own, field, ox, oy, inv_res,
                                 inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw,
-                                degenerate_ratio)
+                                degenerate_ratio, degenerate_min_info)
 
 
 @njit(cache=True, inline="always")

@@ -76,6 +76,7 @@ class FieldMatchSettings:
     coarse_yaw_steps: int = 5  # its yaw candidates (odd)
     coarse_min_gain: int = 1  # hits the search's best offset must gain to move a pose
     degenerate_ratio: float = 0.0  # weak/strong translation information below it: keep odometry
+    degenerate_min_endpoints: float = 0.0  # weak information below this many endpoints: the same
 
     def __post_init__(self) -> None:
         check_yaw_steps(self.coarse_search_yaw_deg, self.coarse_yaw_steps,
@@ -259,8 +260,10 @@ class FieldMatcher:
         p = self.settings
         synced = False
         ratio = float(getattr(p, "degenerate_ratio", 0.0))
+        min_info = (float(getattr(p, "degenerate_min_endpoints", 0.0))
+                    / float(view.geometry.resolution) ** 2)
         # the predictions, to which a pose returns along a direction the scan leaves open
-        anchors = poses.copy() if ratio > 0.0 and p.refine else poses
+        anchors = poses.copy() if (ratio > 0.0 or min_info > 0.0) and p.refine else poses
         if self._yaw_offsets is not None and p.refine:
             # moves only: the score comes from the field at the refined pose
             synced = self._coarse_search(poses, scan, view)
@@ -307,7 +310,7 @@ class FieldMatcher:
         kernel(work, anchors, points, normals, use, self._known, own, self._field,
                float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
                1.0 / math.radians(p.prior_yaw_deg) ** 2, iterations, p.max_step * res,
-               math.radians(p.max_step_yaw_deg), ratio, scores)
+               math.radians(p.max_step_yaw_deg), ratio, min_info, scores)
         self.stage_s["refine"] += time.perf_counter() - t1
         return scores.copy()
 

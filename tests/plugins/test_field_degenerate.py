@@ -19,12 +19,13 @@ from pfslam.types import GridGeometry, MapView, Scan
 RES = 0.05
 
 
-def reference_weak(a, ratio):
+def reference_weak(a, ratio, min_info=0.0):
     """Unit eigenvector of the small eigenvalue of the translation's Schur complement, numpy;
-    ``None`` when that eigenvalue is not below ``ratio`` times the large one."""
+    ``None`` when that eigenvalue is neither below ``ratio`` times the large one nor below
+    ``min_info``."""
     s = a[:2, :2] - np.outer(a[:2, 2], a[:2, 2]) / a[2, 2]
     w, v = np.linalg.eigh(s)
-    return v[:, 0] if w[0] < ratio * w[1] else None
+    return v[:, 0] if (w[0] < ratio * w[1] or w[0] < min_info) else None
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -38,8 +39,9 @@ def test_weak_direction_equals_numpy(seed):
             j[:, :2] -= np.outer(j[:, :2] @ d, d) * rng.uniform(0.9, 1.0)
         a = j.T @ j
         ratio = rng.uniform(0.01, 0.5)
-        vx, vy = weak_direction(a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2], ratio)
-        want = reference_weak(a, ratio)
+        min_info = 0.0 if rng.uniform() < 0.5 else rng.uniform(0.0, 2.0) * np.trace(a[:2, :2])
+        vx, vy = weak_direction(a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2], ratio, min_info)
+        want = reference_weak(a, ratio, min_info)
         if want is None:
             assert (vx, vy) == (0.0, 0.0)
         else:
@@ -67,7 +69,6 @@ def reference_refine(pose, anchor, points, field, ox, oy, res, sigma, cut, lam, 
     for _ in range(iterations):
         c, s = math.cos(pose[2]), math.sin(pose[2])
         h = np.diag(lam).astype(np.float64)
-        a = np.zeros((3, 3))
         g = -lam * (pose - start)
         for px, py in points:
             rx, ry = c * px - s * py, s * px + c * py
@@ -77,19 +78,27 @@ def reference_refine(pose, anchor, points, field, ox, oy, res, sigma, cut, lam, 
             jac = np.array([du / res, dv / res, du / res * -ry + dv / res * rx])
             w = math.exp(-d * d / (2 * sigma * sigma))
             g -= jac * w * d
-            a += w * np.outer(jac, jac)
-        e = np.linalg.solve(h + a, g)
+            h += w * np.outer(jac, jac)
+        e = np.linalg.solve(h, g)
         n = math.hypot(e[0], e[1])
         if n > max_xy:
             e[:2] *= max_xy / n
         e[2] = min(max(e[2], -max_yaw), max_yaw)
-        weak = reference_weak(a, ratio) if a[2, 2] > 0 else None
-        if weak is not None:
-            e[:2] -= ((pose[:2] + e[:2] - anchor[:2]) @ weak) * weak
-            n = math.hypot(e[0], e[1])
         pose += e
         if n < 1e-4 and abs(e[2]) < 1e-6:
             break
+    if ratio > 0 and iterations > 0:
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        a = np.zeros((3, 3))
+        for px, py in points:
+            rx, ry = c * px - s * py, s * px + c * py
+            d, du, dv = _sample(field, (rx + pose[0] - ox) / res, (ry + pose[1] - oy) / res, cut)
+            if d < cut:
+                jac = np.array([du / res, dv / res, du / res * -ry + dv / res * rx])
+                a += math.exp(-d * d / (2 * sigma * sigma)) * np.outer(jac, jac)
+        weak = reference_weak(a, ratio) if a[2, 2] > 0 else None
+        if weak is not None:
+            pose[:2] -= ((pose[:2] - anchor[:2]) @ weak) * weak
     pose[2] = (pose[2] + math.pi) % (2 * math.pi) - math.pi
     return pose
 
@@ -142,7 +151,7 @@ def test_refine_kernel_equals_numpy_reference(ratio):
     refine_serial(work, anchors, points, np.zeros((n, 2)), np.ones(n, np.uint8),
                   np.ones(field.shape, np.uint8), False, field, 0.5 * RES, 0.5 * RES, 1.0 / RES,
                   0.5 / sigma ** 2, cut, lam[0], lam[2], 10, 0.5 * RES, math.radians(0.5), ratio,
-                  scores)
+                  0.0, scores)
     for p in range(6):
         want = reference_refine(poses[p], anchors[p], points, field, 0.5 * RES, 0.5 * RES, RES,
                                 sigma, cut, lam, 10, 0.5 * RES, math.radians(0.5), ratio)
@@ -162,7 +171,8 @@ def _corridor_view(doors=()):
     return MapView(GridGeometry(0.0, 0.0, RES, occ.shape), occ), occ
 
 
-def test_corridor_keeps_the_predicted_position_along_and_corrects_across():
+@pytest.mark.parametrize("test", [{"degenerate_ratio": 0.05}, {"degenerate_min_endpoints": 2.0}])
+def test_corridor_keeps_the_predicted_position_along_and_corrects_across(test):
     view, occ = _corridor_view()
     true = np.array([20.0, 3.0, 0.0])
     scan = Scan(t=0, points=_wall_scan(true, occ), origin=np.zeros(2), free=np.zeros((0, 2)))
@@ -170,9 +180,9 @@ def test_corridor_keeps_the_predicted_position_along_and_corrects_across():
     free = start.copy()
     _model().update(free, np.zeros(3), scan, view)
     kept = start.copy()
-    _model(degenerate_ratio=0.05).update(kept, np.zeros(3), scan, view)
+    _model(**test).update(kept, np.zeros(3), scan, view)
     # along the corridor (x) the prediction stays; across (y) and in yaw the walls correct it
-    np.testing.assert_array_equal(kept[:, 0], start[:, 0])
+    np.testing.assert_allclose(kept[:, 0], start[:, 0], atol=1e-9)
     np.testing.assert_allclose(kept[:, 1:], free[:, 1:], atol=1e-3)
     # (the scan's endpoints are where the beams enter a wall cell: half a cell off its centre)
     assert np.abs(free[:, 1] - true[1]).max() < RES
@@ -200,7 +210,7 @@ def test_well_constrained_scan_matches_as_without_the_test():
     free, kept = start.copy(), start.copy()
     w_free, w_kept = np.zeros(2), np.zeros(2)
     _model().update(free, w_free, scan, view)
-    _model(degenerate_ratio=0.02).update(kept, w_kept, scan, view)
+    _model(degenerate_ratio=0.02, degenerate_min_endpoints=2.0).update(kept, w_kept, scan, view)
     np.testing.assert_array_equal(kept, free)
     np.testing.assert_array_equal(w_kept, w_free)
     assert np.abs(kept[:, :2] - true[:2]).max() < RES
@@ -235,6 +245,8 @@ def test_ratio_is_checked():
         LikelihoodFieldObservation.Params(degenerate_ratio=1.0)
     with pytest.raises(ValidationError):
         LikelihoodFieldObservation.Params(degenerate_ratio=-0.1)
+    with pytest.raises(ValidationError):
+        LikelihoodFieldObservation.Params(degenerate_min_endpoints=-1.0)
 
 
 def test_kernels_agree_parallel_serial_directly():
@@ -249,8 +261,8 @@ def test_kernels_agree_parallel_serial_directly():
         work, scores = poses.copy(), np.zeros(40)
         kernel(work, poses, points, np.zeros((n, 2)), np.ones(n, np.uint8),
                np.ones(field.shape, np.uint8), False, field, 0.5 * RES, 0.5 * RES, 1.0 / RES,
-               0.125, 6.0, 100.0, 3283.0, 10, 0.5 * RES, math.radians(0.5), 0.05, scores)
+               0.125, 6.0, 100.0, 3283.0, 10, 0.5 * RES, math.radians(0.5), 0.05, 0.0, scores)
         out.append((work, scores))
     np.testing.assert_array_equal(out[0][0], out[1][0])
     np.testing.assert_array_equal(out[0][1], out[1][1])
-    np.testing.assert_array_equal(out[0][0][:, 0], poses[:, 0])
+    np.testing.assert_allclose(out[0][0][:, 0], poses[:, 0], atol=1e-9)
