@@ -37,6 +37,8 @@ import math
 import numpy as np
 from numba import njit
 
+from pfslam.plugins.observation.field_kernels import gauss_newton_step
+
 NONE, EMPTY = -1, -2
 _LIMIT = 4.0e15  # |coordinate / res| above this is not a cell (non-finite or absurd input)
 F_HIGH, F_NFREE, F_LIVE, F_BUILT = 0, 1, 2, 3
@@ -417,33 +419,10 @@ def _refine(pose, points, table, field_of, fields, logodds, known_only, shift, h
             h11 += w * jy * jy
             h12 += w * jy * jt
             h22 += w * jt * jt
-        # H e = g by Cholesky (H is positive definite: lam > 0)
-        l00 = math.sqrt(h00)
-        l10 = h01 / l00
-        l20 = h02 / l00
-        d11 = h11 - l10 * l10
-        if d11 <= 0.0:
+        ok, e0, e1, e2, n = gauss_newton_step(h00, h01, h02, h11, h12, h22, g0, g1, g2, max_step_xy,
+                                              max_step_yaw)
+        if not ok:
             break
-        l11 = math.sqrt(d11)
-        l21 = (h12 - l20 * l10) / l11
-        d22 = h22 - l20 * l20 - l21 * l21
-        if d22 <= 0.0:
-            break
-        l22 = math.sqrt(d22)
-        z0 = g0 / l00
-        z1 = (g1 - l10 * z0) / l11
-        z2 = (g2 - l20 * z0 - l21 * z1) / l22
-        e2 = z2 / l22
-        e1 = (z1 - l21 * e2) / l11
-        e0 = (z0 - l10 * e1 - l20 * e2) / l00
-        n = math.sqrt(e0 * e0 + e1 * e1)
-        if n > max_step_xy:
-            e0 *= max_step_xy / n
-            e1 *= max_step_xy / n
-        if e2 > max_step_yaw:
-            e2 = max_step_yaw
-        elif e2 < -max_step_yaw:
-            e2 = -max_step_yaw
         pose[0] += e0
         pose[1] += e1
         pose[2] += e2

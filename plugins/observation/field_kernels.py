@@ -231,6 +231,43 @@ def _normal_matrix(pose, points, normals, use, known, own, field, ox, oy, inv_re
     return a00, a01, a02, a11, a12, a22
 
 
+@njit(cache=True, inline="always")
+def gauss_newton_step(h00, h01, h02, h11, h12, h22, g0, g1, g2, max_step_xy, max_step_yaw):
+    """One damped Gauss-Newton step: ``(ok, ex, ey, eyaw, n)`` solving the symmetric 3x3 system
+    ``H e = g`` by Cholesky (``H`` is positive definite when the damping is positive; ``ok`` is
+    False when rounding made it not), the position step clipped to ``max_step_xy`` in length and
+    the yaw step to ``max_step_yaw``; ``n`` is the position step's length before the clip (what
+    the callers' convergence test reads). Shared by this model's refinement and ``rbpf``'s per-tile one,
+    so that both take the same steps from the same sums."""
+    l00 = math.sqrt(h00)
+    l10 = h01 / l00
+    l20 = h02 / l00
+    d11 = h11 - l10 * l10
+    if d11 <= 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    l11 = math.sqrt(d11)
+    l21 = (h12 - l20 * l10) / l11
+    d22 = h22 - l20 * l20 - l21 * l21
+    if d22 <= 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    l22 = math.sqrt(d22)
+    z0 = g0 / l00
+    z1 = (g1 - l10 * z0) / l11
+    z2 = (g2 - l20 * z0 - l21 * z1) / l22
+    e2 = z2 / l22
+    e1 = (z1 - l21 * e2) / l11
+    e0 = (z0 - l10 * e1 - l20 * e2) / l00
+    n = math.sqrt(e0 * e0 + e1 * e1)
+    if n > max_step_xy:
+        e0 *= max_step_xy / n
+        e1 *= max_step_xy / n
+    if e2 > max_step_yaw:
+        e2 = max_step_yaw
+    elif e2 < -max_step_yaw:
+        e2 = -max_step_yaw
+    return True, e0, e1, e2, n
+
+
 @njit(cache=True)
 def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
                 lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio, degenerate_min_info):
@@ -286,33 +323,10 @@ def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, i
             h11 += w * jy * jy
             h12 += w * jy * jt
             h22 += w * jt * jt
-        # solve the symmetric 3x3 system H e = g (Cholesky; H is positive definite: lam > 0)
-        l00 = math.sqrt(h00)
-        l10 = h01 / l00
-        l20 = h02 / l00
-        d11 = h11 - l10 * l10
-        if d11 <= 0.0:
+        ok, e0, e1, e2, n = gauss_newton_step(h00, h01, h02, h11, h12, h22, g0, g1, g2, max_step_xy,
+                                              max_step_yaw)
+        if not ok:
             break
-        l11 = math.sqrt(d11)
-        l21 = (h12 - l20 * l10) / l11
-        d22 = h22 - l20 * l20 - l21 * l21
-        if d22 <= 0.0:
-            break
-        l22 = math.sqrt(d22)
-        z0 = g0 / l00
-        z1 = (g1 - l10 * z0) / l11
-        z2 = (g2 - l20 * z0 - l21 * z1) / l22
-        e2 = z2 / l22
-        e1 = (z1 - l21 * e2) / l11
-        e0 = (z0 - l10 * e1 - l20 * e2) / l00
-        n = math.sqrt(e0 * e0 + e1 * e1)
-        if n > max_step_xy:
-            e0 *= max_step_xy / n
-            e1 *= max_step_xy / n
-        if e2 > max_step_yaw:
-            e2 = max_step_yaw
-        elif e2 < -max_step_yaw:
-            e2 = -max_step_yaw
         pose[0] += e0
         pose[1] += e1
         pose[2] += e2

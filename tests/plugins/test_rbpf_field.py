@@ -232,9 +232,10 @@ def test_refine_on_tiles_equals_the_dense_field_refinement(known_only):
     known = ((dense_logodds(m, 0) != 0) if known_only else np.ones(field.shape)).astype(np.uint8)
     if known_only:  # the room's walls, but not the pillar's far side, were observed
         assert 0 < known.mean() < 1
-    refine_serial(dense, pts, np.zeros_like(pts), np.ones(len(pts), np.uint8), known, True, field,
-                  ox, oy, 1 / res, 0.5 / sigma ** 2, cut, 1 / 0.1 ** 2, 1 / math.radians(1) ** 2,
-                  10, 0.5 * res, math.radians(0.5), scores)
+    # (the degeneracy test off: its anchors are not read)
+    refine_serial(dense, starts.copy(), pts, np.zeros_like(pts), np.ones(len(pts), np.uint8), known,
+                  True, field, ox, oy, 1 / res, 0.5 / sigma ** 2, cut, 1 / 0.1 ** 2,
+                  1 / math.radians(1) ** 2, 10, 0.5 * res, math.radians(0.5), 0.0, 0.0, scores)
     for k, start in enumerate(starts):
         pose = start.copy()
         score = tf.refine(pose, pts, sigma_cells=sigma, iterations=10, prior_xy=0.1,
