@@ -405,7 +405,7 @@ class TexturePainter(Protocol):
 class SurfaceMesh:
     """A coloured triangle mesh in the world frame (what a surface component makes)."""
 
-    vertices: np.ndarray  # (V, 3) float64
+    vertices: np.ndarray  # (V, 3) float32 or float64 (tsdf: float32)
     triangles: np.ndarray  # (T, 3) int32 vertex indices
     colors: np.ndarray  # (V, 3) uint8 RGB
     stats: dict[str, Any] | None = None  # JSON-able numbers for texture.json

@@ -535,9 +535,11 @@ def surface_metrics(mesh: Any, truth: Any, cams: np.ndarray, intrinsics: tuple[f
     * ``cloud_accuracy_median`` and ``cloud_floating_fraction`` (share of the cloud points more
       than 0.5 m from every true surface), when ``cloud`` is given.
     """
+    from pfslam.plugins.surface.tiles import distances_within
+
     out: dict[str, Any] = {}
     tscene, o3d = _raycasting_scene(truth.vertices, truth.triangles)
-    v = np.asarray(mesh.vertices, np.float64)
+    v = np.asarray(mesh.vertices)  # float32 on a big mesh: no float64 copy of it
     if cloud is not None and len(cloud):
         dc = _distances(tscene, o3d, np.asarray(cloud))
         out["cloud_accuracy_median"] = float(np.median(dc))
@@ -550,15 +552,17 @@ def surface_metrics(mesh: Any, truth: Any, cams: np.ndarray, intrinsics: tuple[f
     out["mesh_accuracy_p90"] = float(np.percentile(d, 90))
     samples = true_surface_samples(truth, cams[:, 9:], radius, spacing)
     seen = seen_by_cameras(samples, cams, intrinsics, size, tscene, o3d, radius)
-    mscene, _ = _raycasting_scene(v, mesh.triangles)
-    ds = _distances(mscene, o3d, samples[seen])
+    del tscene
+    # tile by tile: a scene over the whole mesh costs ~100 bytes per triangle; exact within tolerance
+    ds = distances_within(samples[seen], v, mesh.triangles, tolerance)
     out["mesh_completeness"] = float(np.mean(ds <= tolerance)) if ds.size else None
     out["completeness_samples"] = int(ds.size)
-    g = np.flatnonzero(np.abs(v[:, 2]) <= 0.05)
+    g = np.flatnonzero(np.abs(v[:, 2].astype(np.float64)) <= 0.05)
     if texture_truth is not None and texture_truth.texture is not None and g.size:
         geo = texture_truth.texture_geometry
-        col = np.floor((v[g, 0] - geo.x0) / geo.resolution).astype(np.int64)
-        row = np.floor((v[g, 1] - geo.y0) / geo.resolution).astype(np.int64)
+        vg = v[g].astype(np.float64)
+        col = np.floor((vg[:, 0] - geo.x0) / geo.resolution).astype(np.int64)
+        row = np.floor((vg[:, 1] - geo.y0) / geo.resolution).astype(np.int64)
         ok = (row >= 0) & (row < geo.shape[0]) & (col >= 0) & (col < geo.shape[1])
         if texture_truth.drivable is not None:
             ok[ok] &= np.asarray(texture_truth.drivable)[row[ok], col[ok]]

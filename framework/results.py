@@ -416,26 +416,14 @@ def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray,
 
 
 def write_mesh(path: str | Path, vertices: np.ndarray, triangles: np.ndarray, colors: np.ndarray) -> None:
-    """A coloured triangle mesh as binary PLY (vertex normals included), written atomically."""
-    from pfslam.o3d import open3d
+    """A coloured triangle mesh as binary PLY (vertex normals included), written atomically and in
+    chunks (:func:`pfslam.plugins.surface.ply.write_ply_mesh`: no second copy of a big mesh)."""
+    from pfslam.plugins.surface.ply import write_ply_mesh
 
-    o3d = open3d()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, dtype=np.float64)),
-                                  o3d.utility.Vector3iVector(np.asarray(triangles, dtype=np.int32)))
-    m.vertex_colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64) / 255.0)
-    if len(triangles) == 0:  # Open3D refuses to write an empty mesh
-        header = ("ply\nformat binary_little_endian 1.0\nelement vertex 0\n"
-                  + "".join(f"property double {a}\n" for a in "xyz")
-                  + "element face 0\nproperty list uchar int vertex_indices\nend_header\n")
-        with atomic_open(path, "wb") as f:
-            f.write(header.encode("ascii"))
-        return
-    m.compute_vertex_normals()
-    with atomic_path(path, suffix=path.suffix) as tmp:
-        if not o3d.io.write_triangle_mesh(str(tmp), m, write_ascii=False, compressed=False):
-            raise OSError(f"{path}: Open3D could not write the mesh")
+    with atomic_open(path, "wb") as f:
+        write_ply_mesh(f, np.asarray(vertices), np.asarray(triangles), np.asarray(colors, np.uint8))
 
 
 def write_texture_outputs(run_dir: str | Path, outputs: TextureOutputs, occupancy: OccupancyGrid | None,

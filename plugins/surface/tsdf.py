@@ -235,22 +235,37 @@ class TsdfSurface(Component):
         self.trims += 1
 
     def result(self) -> SurfaceMesh | None:
-        """The mesh of everything fused: the erased blocks' meshes and the grid's."""
-        parts = self._done + [self._extract()]
-        verts, tris, cols, base = [], [], [], 0
-        for v, t, c in parts:
-            verts.append(v)
-            tris.append(t.astype(np.int32) + np.int32(base))
-            cols.append(c)
-            base += v.shape[0]
-        v = np.concatenate(verts) if verts else np.zeros((0, 3))
-        return SurfaceMesh(vertices=v.astype(np.float64, copy=False),
-                           triangles=np.concatenate(tris) if tris else np.zeros((0, 3), np.int32),
-                           colors=np.concatenate(cols),
-                           stats={"frames": self.frames, "frames_skipped": self.skipped,
-                                  "blocks_peak": self.peak_blocks,
-                                  "grid_trims": self.trims,
-                                  "grid_bytes_peak": self.peak_blocks * self.params.block_resolution ** 3 * 12})
+        """The mesh of everything fused: the erased blocks' meshes and the grid's (float32
+        vertices, int32 triangles), written once into the output arrays. The component hands its
+        parts and its grid over with it and starts an empty surface (:meth:`begin`), so that a
+        7.5 km drive's mesh is not held twice."""
+        stats = {"frames": self.frames, "frames_skipped": self.skipped, "blocks_peak": self.peak_blocks,
+                 "grid_trims": self.trims,
+                 "grid_bytes_peak": self.peak_blocks * self.params.block_resolution ** 3 * 12}
+        parts = self._done
+        parts.append(_compact_all(*self._extract()))
+        self._done = []
+        self.grid = None  # the grid's memory goes before the output arrays are allocated
+        n_v = sum(p[0].shape[0] for p in parts)
+        n_t = sum(p[1].shape[0] for p in parts)
+        v = np.empty((n_v, 3), np.float32)
+        tri = np.empty((n_t, 3), np.int32)
+        col = np.empty((n_v, 3), np.uint8)
+        base = nt = 0
+        while parts:
+            pv, pt, pc = parts.pop(0)  # each part freed once copied
+            v[base:base + pv.shape[0]] = pv
+            col[base:base + pv.shape[0]] = pc
+            np.add(pt, np.int32(base), out=tri[nt:nt + pt.shape[0]], dtype=np.int32)
+            base, nt = base + pv.shape[0], nt + pt.shape[0]
+            del pv, pt, pc
+        self.begin()
+        return SurfaceMesh(vertices=v, triangles=tri, colors=col, stats=stats)
+
+
+def _compact_all(v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The grid's own mesh as float32 / int32 (every vertex is used by a triangle)."""
+    return v.astype(np.float32), tri.astype(np.int32), col
 
 
 def _compact(v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
