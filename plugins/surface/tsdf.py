@@ -16,11 +16,15 @@ the same view over and over).
 Memory on long drives is bounded by ``max_blocks``: when the grid holds more blocks, the blocks
 farther than ``keep_radius`` from the camera are meshed (marching cubes of the whole grid, of
 which the triangles in the far blocks are kept) and erased from the grid. A region that the
-vehicle visits again after its blocks were erased starts a new surface there.
+vehicle visits again after its blocks were erased starts a new surface there. The meshes of the
+erased blocks wait on disk (``.npy`` files in a temporary directory, removed with the component
+or by :meth:`TsdfSurface.result`), so that the memory does not grow with the distance driven.
 """
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -133,7 +137,8 @@ class TsdfSurface(Component):
         self.grid = o3d.t.geometry.VoxelBlockGrid(
             ("tsdf", "weight", "color"), (core.float32, core.uint16, core.uint16), (1, 1, 3),
             p.voxel_size, p.block_resolution, min(p.max_blocks, 4096), self._device)  # grows on demand
-        self._done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # meshes of erased blocks
+        self._done: list[tuple[Path, int, int]] = []  # meshes of erased blocks: (file stem, V, T)
+        self._spill: tempfile.TemporaryDirectory | None = None  # where they wait (made on the first trim)
         self.frames = 0
         self.skipped = 0  # frames within min_travel / min_turn of the last fused one
         self._last: np.ndarray | None = None  # world_from_camera of the last fused frame
@@ -224,7 +229,8 @@ class TsdfSurface(Component):
             far_set = {tuple(k) for k in keys[far]}
             cb = np.floor(v[tri].mean(axis=1) / block).astype(np.int64)
             sel = np.fromiter((tuple(c) in far_set for c in cb), bool, count=cb.shape[0])
-            self._done.append(_compact(v, tri[sel], col))
+            self._keep(*_compact(v, tri[sel], col))
+            del v, tri, col
         # The hash map reuses an erased block's buffer slot for the next block it allocates
         # without clearing it: a new block would start with the old block's distances and
         # weights (surfaces of a street far away, re-meshed here). The slots are reset first.
@@ -234,6 +240,15 @@ class TsdfSurface(Component):
         hm.erase(core.Tensor(keys[far], core.int32))
         self.trims += 1
 
+    def _keep(self, v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> None:
+        """Put the mesh of erased blocks on disk until :meth:`result`."""
+        if self._spill is None:
+            self._spill = tempfile.TemporaryDirectory(prefix="pfslam-tsdf-")
+        stem = Path(self._spill.name) / f"part{len(self._done):05d}"
+        for name, a in (("v", v), ("t", tri), ("c", col)):
+            np.save(f"{stem}.{name}.npy", a)
+        self._done.append((stem, int(v.shape[0]), int(tri.shape[0])))
+
     def result(self) -> SurfaceMesh | None:
         """The mesh of everything fused: the erased blocks' meshes and the grid's (float32
         vertices, int32 triangles), written once into the output arrays. The component hands its
@@ -242,23 +257,27 @@ class TsdfSurface(Component):
         stats = {"frames": self.frames, "frames_skipped": self.skipped, "blocks_peak": self.peak_blocks,
                  "grid_trims": self.trims,
                  "grid_bytes_peak": self.peak_blocks * self.params.block_resolution ** 3 * 12}
-        parts = self._done
-        parts.append(_compact_all(*self._extract()))
-        self._done = []
+        gv, gt, gc = _compact_all(*self._extract())
         self.grid = None  # the grid's memory goes before the output arrays are allocated
-        n_v = sum(p[0].shape[0] for p in parts)
-        n_t = sum(p[1].shape[0] for p in parts)
+        done, spill = self._done, self._spill
+        n_v = sum(p[1] for p in done) + gv.shape[0]
+        n_t = sum(p[2] for p in done) + gt.shape[0]
         v = np.empty((n_v, 3), np.float32)
         tri = np.empty((n_t, 3), np.int32)
         col = np.empty((n_v, 3), np.uint8)
         base = nt = 0
-        while parts:
-            pv, pt, pc = parts.pop(0)  # each part freed once copied
-            v[base:base + pv.shape[0]] = pv
-            col[base:base + pv.shape[0]] = pc
-            np.add(pt, np.int32(base), out=tri[nt:nt + pt.shape[0]], dtype=np.int32)
-            base, nt = base + pv.shape[0], nt + pt.shape[0]
-            del pv, pt, pc
+        for stem, pn_v, pn_t in done:
+            v[base:base + pn_v] = np.load(f"{stem}.v.npy", mmap_mode="r")
+            col[base:base + pn_v] = np.load(f"{stem}.c.npy", mmap_mode="r")
+            np.add(np.load(f"{stem}.t.npy", mmap_mode="r"), np.int32(base), out=tri[nt:nt + pn_t],
+                   dtype=np.int32)
+            base, nt = base + pn_v, nt + pn_t
+        v[base:] = gv
+        col[base:] = gc
+        np.add(gt, np.int32(base), out=tri[nt:], dtype=np.int32)
+        del gv, gt, gc
+        if spill is not None:
+            spill.cleanup()
         self.begin()
         return SurfaceMesh(vertices=v, triangles=tri, colors=col, stats=stats)
 

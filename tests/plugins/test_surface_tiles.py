@@ -73,3 +73,30 @@ def test_mesh_ply_reads_back_with_open3d(tmp_path):
     ref.compute_vertex_normals()
     assert np.allclose(np.asarray(m.vertex_normals), np.asarray(ref.vertex_normals), atol=1e-6)
     assert np.allclose(vertex_normals(v, tri), np.asarray(ref.vertex_normals), atol=1e-6)
+
+
+def test_erased_blocks_wait_on_disk_and_the_result_frees_them():
+    """The meshes of erased blocks go to a temporary directory during the drive (the memory does
+    not grow with the distance) and come back in order; result() removes the directory and hands
+    over float32 / int32 arrays."""
+    from pathlib import Path
+
+    from tests.plugins.test_surface import INTR, H, W, _camera, _ground_points
+    from pfslam.plugins.surface.tsdf import TsdfSurface
+
+    surf = TsdfSurface(TsdfSurface.Params(max_blocks=150, keep_radius=6.0), rng=np.random.default_rng(0))
+    surf.begin()
+    for x in np.arange(0.0, 40.0, 2.0):
+        T = _camera(float(x))
+        p, c = _ground_points(T)
+        surf.add_frame(p, c, T, INTR, (W, H))
+    spill = Path(surf._spill.name)
+    parts = sorted(spill.glob("*.v.npy"))
+    assert len(parts) == surf.trims >= 5
+    first = np.load(parts[0])
+    mesh = surf.result()
+    assert not spill.exists() and surf._done == [] and surf.frames == 0  # an empty surface again
+    assert mesh.vertices.dtype == np.float32 and mesh.triangles.dtype == np.int32
+    assert np.array_equal(mesh.vertices[:first.shape[0]], first)  # the first part comes first
+    assert mesh.triangles.min() == 0 and mesh.triangles.max() == mesh.vertices.shape[0] - 1
+    assert mesh.stats["grid_trims"] == len(parts)
