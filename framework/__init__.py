@@ -5,6 +5,11 @@ import os
 # numba's default order tries TBB first and warns when the installed TBB is too old; OpenMP
 # (shipped with numba's wheels) is as fast for our prange kernels. Set before numba is imported.
 os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
+# OpenMP's idle threads (Open3D's kernels, numba's omp layer) spin for a while after each parallel
+# region by default: in the texture pass they then take the cores that the stereo matcher's own
+# threads need (the pass's CPU time per frame fell by a quarter with them asleep). Read once, when
+# the OpenMP runtime loads: set before anything imports open3d or runs a parallel kernel.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 # numba's `cache=True` writes beside the sources; a read-only install gets a user cache instead
 if "NUMBA_CACHE_DIR" not in os.environ and not os.access(os.path.dirname(__file__), os.W_OK):
     os.environ["NUMBA_CACHE_DIR"] = os.path.join(
