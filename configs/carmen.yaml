@@ -16,8 +16,8 @@ observation:
   params: {coarse_search_xy: 4, coarse_search_yaw_deg: 6.0, coarse_yaw_steps: 13, sigma: 0.1,
            prior_xy: 0.1, prior_yaw_deg: 1.0, iterations: 10, temperature: 10.0, endpoints: own,
            refresh_every: 1, coarse_min_gain: 3}
-# (the degeneracy test, degenerate_ratio / degenerate_min_endpoints, stays off: these logs are not
-# degenerate to the matcher, and on the training logs it made the ATE worse; docs/evaluation.md)
+# (the degeneracy test, degenerate_ratio / degenerate_min_endpoints, stays off: indoors even a
+# corridor's scan constrains the pose along it better than corrupted odometry does; evaluation.md)
 # l_free -0.1: a wall cell stays occupied until 9 beams passed it, so grazing beams keep walls whole
 mapper: {params: {resolution: 0.05, l_free: -0.1}}
 # no camera (texture cells: the map's); a 2D SICK scanner: no ground band, max range 30 m
