@@ -35,6 +35,23 @@ from pfslam.plugins.mapping.kernels import (
 _STATE_VERSION = 1
 
 
+def grown_table_extent(rows: int, cols: int, tr0: int, tc0: int, rt_min: int, rt_max: int,
+                       ct_min: int, ct_max: int, margin: int) -> tuple[int, int, int, int] | None:
+    """The tile rows and columns ``(r0, r1, c0, c1)``, inclusive, of a tile table that must cover
+    tiles ``rt_min..rt_max`` x ``ct_min..ct_max``; None when the current table (``rows`` x
+    ``cols`` from tile ``(tr0, tc0)``) already does. A first table gets ``margin`` tiles around
+    them; a growing one grows by a quarter of its size on the sides it must (at least
+    ``margin``), so that a drive's tables are reallocated a logarithmic number of times."""
+    if rows == 0:
+        return rt_min - margin, rt_max + margin, ct_min - margin, ct_max + margin
+    r1, c1 = tr0 + rows - 1, tc0 + cols - 1
+    if rt_min >= tr0 and rt_max <= r1 and ct_min >= tc0 and ct_max <= c1:
+        return None
+    mr, mc = max(margin, rows // 4), max(margin, cols // 4)
+    return (rt_min - mr if rt_min < tr0 else tr0, rt_max + mr if rt_max > r1 else r1,
+            ct_min - mc if ct_min < tc0 else tc0, ct_max + mc if ct_max > c1 else c1)
+
+
 def tiled_grid(table: np.ndarray, tiles: np.ndarray, tr0: int, tc0: int, tile: int,
                resolution: float) -> OccupancyGrid:
     """One dense float32 grid over the bounding box of a tile table's allocated tiles.
@@ -166,20 +183,11 @@ class LogOddsMapper(Component):
         A table past the memory limit (:func:`pfslam.guards.check_allocation`) is refused before
         it is allocated, naming the resolution and the scan that needed it (``scan_t``, ``pose``)."""
         rows, cols = self.table.shape
-        if rows == 0:
-            m = int(self.params.margin_tiles)
-            new_r0, new_r1 = rt_min - m, rt_max + m
-            new_c0, new_c1 = ct_min - m, ct_max + m
-        else:
-            cur_r1, cur_c1 = self.tr0 + rows - 1, self.tc0 + cols - 1
-            if rt_min >= self.tr0 and rt_max <= cur_r1 and ct_min >= self.tc0 and ct_max <= cur_c1:
-                return
-            mr = max(int(self.params.margin_tiles), rows // 4)
-            mc = max(int(self.params.margin_tiles), cols // 4)
-            new_r0 = rt_min - mr if rt_min < self.tr0 else self.tr0
-            new_r1 = rt_max + mr if rt_max > cur_r1 else cur_r1
-            new_c0 = ct_min - mc if ct_min < self.tc0 else self.tc0
-            new_c1 = ct_max + mc if ct_max > cur_c1 else cur_c1
+        grown = grown_table_extent(rows, cols, self.tr0, self.tc0, rt_min, rt_max, ct_min, ct_max,
+                                   int(self.params.margin_tiles))
+        if grown is None:
+            return
+        new_r0, new_r1, new_c0, new_c1 = grown
         nr, nc = new_r1 - new_r0 + 1, new_c1 - new_c0 + 1
         cells = float(nr) * nc * self.tile * self.tile
         extent = f"{nr * self.tile * self.resolution:.4g} x {nc * self.tile * self.resolution:.4g} m"

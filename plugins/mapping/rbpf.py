@@ -34,7 +34,7 @@ from pfslam.errors import ConfigError, PluginError
 from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 
 from pfslam.plugins.mapping.kernels import scan_cells
-from pfslam.plugins.mapping.logodds import LogOddsMapper, tiled_grid
+from pfslam.plugins.mapping.logodds import LogOddsMapper, grown_table_extent, tiled_grid
 from pfslam.plugins.mapping.rbpf_field import (F_BUILT, F_HIGH, F_LIVE, F_NFREE, NONE, TileFields,
                                                disk, fields_needed_all, sqrt_table)
 from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
@@ -154,19 +154,11 @@ class RbpfMapper(Component):
 
     def _ensure_tables(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int) -> None:
         _, rows, cols = self.tables.shape
-        if rows == 0:
-            m = int(self.params.margin_tiles)
-            r0, r1, c0, c1 = rt_min - m, rt_max + m, ct_min - m, ct_max + m
-        else:
-            cr1, cc1 = self.tr0 + rows - 1, self.tc0 + cols - 1
-            if rt_min >= self.tr0 and rt_max <= cr1 and ct_min >= self.tc0 and ct_max <= cc1:
-                return
-            mr = max(int(self.params.margin_tiles), rows // 4)
-            mc = max(int(self.params.margin_tiles), cols // 4)
-            r0 = rt_min - mr if rt_min < self.tr0 else self.tr0
-            r1 = rt_max + mr if rt_max > cr1 else cr1
-            c0 = ct_min - mc if ct_min < self.tc0 else self.tc0
-            c1 = ct_max + mc if ct_max > cc1 else cc1
+        grown = grown_table_extent(rows, cols, self.tr0, self.tc0, rt_min, rt_max, ct_min, ct_max,
+                                   int(self.params.margin_tiles))
+        if grown is None:
+            return
+        r0, r1, c0, c1 = grown
         tables = np.full((self.n, r1 - r0 + 1, c1 - c0 + 1), -1, dtype=np.int32)
         if rows:
             i, j = self.tr0 - r0, self.tc0 - c0
