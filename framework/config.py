@@ -62,6 +62,14 @@ class ScanSpec(_Strict):
                     "beam leaving a car's roof slides along the car as the vehicle drives), not on "
                     "fixed structure; the mapper still uses them",
     )
+    mount_yaw_warmup: float = Field(
+        0.0, ge=0.0,
+        description="estimate the lidar's mounting yaw from the first this many metres (0: trust "
+                    "the calibration): the run drives the filter over them, reads the angle "
+                    "between travel and heading off its path (a lidar turned by d places the "
+                    "vehicle travelling at -d to its heading), turns the lidar's extrinsic by it "
+                    "and starts again at scan 0 (pfslam.mount)",
+    )
     observe_margin: float = Field(
         0.0, ge=0.0,
         description="the observation model scores only endpoints at least this far (m) inside the "

@@ -23,6 +23,7 @@ from pfslam.checkpoint import (check_matches, config_hash, data_fingerprint, loa
 from pfslam.errors import PfslamError, PluginError, RunInterrupted
 from pfslam.filter import Components, Filter, build_components, component_rngs, plugin_of
 from pfslam.manager import Plugins, load_plugins
+from pfslam.mount import MountEstimate, estimate_lidar_yaw
 from pfslam.rundir import RunDirectory
 from pfslam.types import NS_PER_S, OccupancyGrid, RunInfo, RunResult, Trajectory
 
@@ -74,6 +75,7 @@ class _Timing:
     start: float = 0.0
     load_s: float = 0.0
     loop_s: float = 0.0
+    mount_s: float = 0.0  # the warm-up of scan.mount_yaw_warmup
     start_k: int = 0
 
 
@@ -105,6 +107,7 @@ class Run:
         self.run_dir = None if self.dir is None else self.dir.path
         self._fingerprint: str | None = None  # of the data set, hashed when first needed
         self.filt: Filter | None = None
+        self.mount: MountEstimate | None = None  # with scan.mount_yaw_warmup
         self.info: RunInfo | None = None
         self.timing = _Timing()
 
@@ -160,6 +163,10 @@ class Run:
         t0 = time.perf_counter()
         seq = comps.dataset.load()
         self.timing.load_s = time.perf_counter() - t0
+        if self.cfg.scan.mount_yaw_warmup > 0:
+            t0 = time.perf_counter()
+            seq, self.mount = estimate_lidar_yaw(self.cfg, self.plugins, self.source, seq)
+            self.timing.mount_s = time.perf_counter() - t0
         self.filt = Filter(self.cfg, comps, seq)
         if self.resume_state is not None:
             check_matches(self.run_dir, self.resume_state, config=self.config_hash,
@@ -224,11 +231,13 @@ class Run:
             "timing": {
                 "load_s": t.load_s,
                 "loop_s": t.loop_s,
+                **({"mount_warmup_s": t.mount_s} if self.mount is not None else {}),
                 "total_s": time.perf_counter() - t.start,
                 "scans_per_s": processed / t.loop_s if t.loop_s > 0 else None,
                 "per_scan_ms": {k: 1e3 * v / max(filt.k, 1) for k, v in filt.stage_s.items()},
             },
             "skipped": dict(seq.skipped),
+            **({} if self.mount is None else {"lidar_mount": self.mount.report()}),
             "map": {"resolution": grid.geometry.resolution, "shape": list(grid.geometry.shape)},
         }
         # the filter's own health per segment (before loop closure: what the filter knew)
