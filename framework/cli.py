@@ -184,6 +184,13 @@ def _summary(result, extra: dict[str, Any] | None = None) -> None:
         aligned = acc.get("ate_aligned", {}).get("rmse")
         t.add_row(f"ATE RMSE vs {m.get('reference_kind', 'reference')}",
                   f"{acc['ate']['rmse']:.3f} m" + (f" (SE(2)-aligned {aligned:.3f} m)" if aligned is not None else ""))
+    mount = m.get("lidar_mount")
+    if mount:
+        t.add_row("lidar mounting yaw",
+                  f"corrected by {mount['yaw_deg']:+.2f} deg ({len(mount['passes'])} warm-up "
+                  f"pass{'es' if len(mount['passes']) != 1 else ''} "
+                  f"over {mount['warmup_m']:.0f} m, {tm.get('mount_warmup_s', 0.0):.1f} s)"
+                  if mount["applied"] else f"as calibrated: {mount['reason']}")
     lc = m.get("loop_closure")
     if lc:
         before = m.get("accuracy_filter", {}).get("ate", {}).get("rmse")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,10 +106,12 @@ PASSES = 4
 CONVERGED_DEG = 0.03
 
 
-def estimate_lidar_yaw(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
-                       seq: Sequence) -> tuple[Sequence, MountEstimate]:
+def estimate_lidar_yaw(cfg: cfgmod.RunConfig, plugins: Plugins, source: str, seq: Sequence,
+                       progress: Callable[[int, int], None] | None = None,
+                       ) -> tuple[Sequence, MountEstimate]:
     """Estimate the lidar's mounting yaw over the first ``cfg.scan.mount_yaw_warmup`` metres of
     ``seq``; return ``seq`` with the lidar's extrinsic turned by it, and the estimate.
+    ``progress(done, total)`` is told the metres tracked so far of at most ``PASSES`` passes.
 
     One pass (:func:`_crab_pass`) sees only part of the angle: the tracked path follows the
     odometry in part (the matcher's prior holds each particle near its predicted pose, and the
@@ -120,9 +123,16 @@ def estimate_lidar_yaw(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
     passes: list[float] = []
     along = 0.0
     scans = 0
-    for _ in range(PASSES):
-        across, along, scans = _crab_pass(cfg, plugins, source, with_lidar_yaw(seq, yaw))
+    total = int(PASSES * distance)
+    report = (lambda done: progress(min(int(done), total), total)) if progress else None
+    for i in range(PASSES):
+        offset = i * distance
+        across, along, scans = _crab_pass(
+            cfg, plugins, source, with_lidar_yaw(seq, yaw),
+            None if report is None else (lambda metres, o=offset: report(o + metres)))
         if along < 0.5 * distance:
+            if report is not None:
+                report(total)
             return seq, MountEstimate(0.0, False, along, scans,
                                       reason=f"the warm-up tracked {along:.1f} m along the "
                                              f"heading, less than half of "
@@ -134,12 +144,14 @@ def estimate_lidar_yaw(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
         passes.append(math.degrees(yaw))
         if abs(math.degrees(step)) < CONVERGED_DEG:
             break
+    if report is not None:
+        report(total)
     return with_lidar_yaw(seq, yaw), MountEstimate(math.degrees(yaw), True, along, scans,
                                                    passes=passes)
 
 
-def _crab_pass(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
-               seq: Sequence) -> tuple[float, float, int]:
+def _crab_pass(cfg: cfgmod.RunConfig, plugins: Plugins, source: str, seq: Sequence,
+               progress: Callable[[float], None] | None = None) -> tuple[float, float, int]:
     """One warm-up pass over ``seq``: the distances tracked across and along the heading
     (:func:`crab_sums`) and the scans used.
 
@@ -182,4 +194,6 @@ def _crab_pass(cfg: cfgmod.RunConfig, plugins: Plugins, source: str,
             along_sum += along
             comps.mapper = segment_mapper()  # the next segment maps anew from where it starts
             seg_driven = 0.0
+            if progress is not None:
+                progress(along_sum)
     return across_sum, along_sum, filt.k

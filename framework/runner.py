@@ -163,18 +163,42 @@ class Run:
         t0 = time.perf_counter()
         seq = comps.dataset.load()
         self.timing.load_s = time.perf_counter() - t0
-        if self.cfg.scan.mount_yaw_warmup > 0:
-            t0 = time.perf_counter()
-            seq, self.mount = estimate_lidar_yaw(self.cfg, self.plugins, self.source, seq)
-            self.timing.mount_s = time.perf_counter() - t0
         self.filt = Filter(self.cfg, comps, seq)
-        if self.resume_state is not None:
-            check_matches(self.run_dir, self.resume_state, config=self.config_hash,
-                          data=self.data_fingerprint())
-            self.filt.restore(self.resume_state["state"])
+        warm_up = self.cfg.scan.mount_yaw_warmup > 0
+        if self.resume_state is not None and not warm_up:
+            self._restore()
+        start = self.filt.k
+        if warm_up and self.resume_state is not None:
+            start = int(self.resume_state["state"]["k"])  # restored after the warm-up
         self.info = RunInfo(config=self.cfg, run_dir=self.run_dir, sequence=seq,
-                            n_scans=self.filt.n, start_scan=self.filt.k, filter=self.filt)
+                            n_scans=self.filt.n, start_scan=start, filter=self.filt)
         self.plugins.call("pfslam_run_start", info=self.info)
+        if warm_up:
+            self._warm_up(seq)
+
+    def _restore(self) -> None:
+        check_matches(self.run_dir, self.resume_state, config=self.config_hash,
+                      data=self.data_fingerprint())
+        self.filt.restore(self.resume_state["state"])
+
+    def _warm_up(self, seq) -> None:
+        """``scan.mount_yaw_warmup``: the lidar's mounting yaw estimated (pfslam.mount, shown as a
+        stage of the progress), then the filter set up anew, on fresh components with the same
+        seeds, for the data with the corrected extrinsic (and restored on resume: the warm-up is
+        deterministic, so it finds the same yaw again)."""
+        t0 = time.perf_counter()
+
+        def progress(done: int, total: int) -> None:
+            self.plugins.call("pfslam_stage_progress", info=self.info,
+                              stage="lidar yaw warm-up", done=done, total=total)
+
+        seq, self.mount = estimate_lidar_yaw(self.cfg, self.plugins, self.source, seq, progress)
+        comps = Components(**build_components(self.cfg, self.plugins, self.source))
+        self.filt = Filter(self.cfg, comps, seq)
+        self.info.sequence, self.info.filter = seq, self.filt
+        if self.resume_state is not None:
+            self._restore()
+        self.timing.mount_s = time.perf_counter() - t0
 
     def loop(self) -> None:
         """Every scan through the filter, with the step hook and periodic checkpoints."""

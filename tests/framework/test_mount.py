@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from pfslam import config as cfgmod
-from pfslam.errors import ConfigError
+from pfslam import hookimpl, runner
+from pfslam.errors import ConfigError, RunInterrupted
 from pfslam.filter import Components, build_components
 from pfslam.manager import load_plugins
-from pfslam.mount import crab_sums, estimate_lidar_yaw, with_lidar_yaw
+from pfslam.mount import _Keyframe, crab_sums, estimate_lidar_yaw, with_lidar_yaw
 from pfslam.runner import run
 from pfslam.testing import box_sequence
 
@@ -92,10 +93,11 @@ def test_run_reports_the_estimate_and_maps_with_it(plugins, tmp_path):
     assert mount["applied"] and mount["yaw_deg"] == pytest.approx(1.0, abs=0.1)
     assert res.metrics["timing"]["mount_warmup_s"] > 0
     # the same drive with the calibration trusted: the map and path turn with the lidar ...
-    plain = run(sim_cfg(plugins, *err)[0], source=source, plugins=plugins, write=False)
+    off = "scan.mount_yaw_warmup=0"
+    plain = run(sim_cfg(plugins, *err, off)[0], source=source, plugins=plugins, write=False)
     assert "lidar_mount" not in plain.metrics
     # ... and with a lidar mounted as calibrated: the warm-up's run is as good as that one
-    exact = run(sim_cfg(plugins, err[0])[0], source=source, plugins=plugins, write=False)
+    exact = run(sim_cfg(plugins, err[0], off)[0], source=source, plugins=plugins, write=False)
     ate = {name: r.metrics["accuracy"]["ate_aligned"]["rmse"]
            for name, r in (("warmup", res), ("plain", plain), ("exact", exact))}
     assert ate["warmup"] < 0.75 * ate["plain"], ate
@@ -117,3 +119,41 @@ def test_per_particle_mapper_is_refused(plugins):
     seq = Components(**build_components(cfg, plugins, source)).dataset.load()
     with pytest.raises(ConfigError, match="scan.mount_yaw_warmup needs a mapper with one map"):
         estimate_lidar_yaw(cfg, plugins, source, seq)
+
+
+class StageRecorder:
+    def __init__(self):
+        self.calls = []
+
+    @hookimpl
+    def pfslam_stage_progress(self, info, stage, done, total):
+        self.calls.append((stage, done, total))
+
+
+def test_warmup_progress_and_resume(plugins, tmp_path, monkeypatch):
+    err = ["dataset.params.noise=none", "dataset.params.noise_terms.lidar_yaw_error_deg=1.0",
+           "scan.mount_yaw_warmup=40", "checkpoint.every=100"]
+    cfg, source = sim_cfg(plugins, *err)
+    rec = StageRecorder()
+    full = run(cfg, source=source, plugins=plugins, write=False, observers=(rec,))
+    warm = [c for c in rec.calls if c[0] == "lidar yaw warm-up"]
+    assert warm and warm[-1][1] == warm[-1][2] == 4 * 40  # reaches its total, at most 4 passes
+    assert [c[1] for c in warm] == sorted(c[1] for c in warm)
+
+    orig = runner.Filter.step
+
+    def interrupted(self):
+        # the run's own filter, not the warm-up's (whose mapper is a segment's)
+        if self.k == 500 and not isinstance(self.c.mapper, _Keyframe):
+            raise KeyboardInterrupt
+        return orig(self)
+
+    monkeypatch.setattr(runner.Filter, "step", interrupted)
+    d = tmp_path / "r"
+    with pytest.raises(RunInterrupted, match="interrupted at scan 500/"):
+        run(cfg, source=source, plugins=plugins, out_dir=d)
+    monkeypatch.setattr(runner.Filter, "step", orig)
+    res = run(cfg, source=source, plugins=plugins, resume=d)
+    # the warm-up finds the same yaw again, and the resumed run continues the same filter
+    assert res.metrics["lidar_mount"] == full.metrics["lidar_mount"]
+    assert np.array_equal(res.trajectory.poses, full.trajectory.poses)
