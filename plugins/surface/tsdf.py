@@ -63,6 +63,41 @@ def project_points(pts, cols, R, t, fx, fy, cx, cy, depth, color):
     return n
 
 
+@njit(cache=True, nogil=True)
+def touched_blocks(pts, step, trunc, block, table, out):
+    """The blocks within ``trunc`` (per axis) of every ``step``-th point of ``pts``, each once, in
+    order of first appearance: the blocks Open3D's ``compute_unique_block_coordinates`` gives for
+    those points (the same float32 arithmetic: ``floor((x -+ trunc) / block)`` per axis, with
+    ``trunc``, ``block`` and the points in float32), without its concurrent hash set. ``table`` (int32, a power of two at least twice ``out``'s
+    rows, all -1 = empty) is an open-addressing set of row numbers into ``out`` (int32 (M, 3));
+    returns the number of blocks written, or -1 when ``out`` is full (the caller retries with
+    larger arrays)."""
+    mask = table.shape[0] - 1
+    n = 0
+    for i in range(0, pts.shape[0], step):
+        x, y, z = np.float32(pts[i, 0]), np.float32(pts[i, 1]), np.float32(pts[i, 2])
+        x0, x1 = int(np.floor((x - trunc) / block)), int(np.floor((x + trunc) / block))
+        y0, y1 = int(np.floor((y - trunc) / block)), int(np.floor((y + trunc) / block))
+        z0, z1 = int(np.floor((z - trunc) / block)), int(np.floor((z + trunc) / block))
+        for bx in range(x0, x1 + 1):
+            for by in range(y0, y1 + 1):
+                for bz in range(z0, z1 + 1):
+                    h = ((bx * 73856093) ^ (by * 19349669) ^ (bz * 83492791)) & mask
+                    while True:
+                        j = table[h]
+                        if j == -1:
+                            if n == out.shape[0]:
+                                return -1
+                            table[h] = n
+                            out[n, 0], out[n, 1], out[n, 2] = bx, by, bz
+                            n += 1
+                            break
+                        if out[j, 0] == bx and out[j, 1] == by and out[j, 2] == bz:
+                            break
+                        h = (h + 1) & mask
+    return n
+
+
 def fill_holes(depth: np.ndarray, color: np.ndarray, window: int, min_valid: float,
                max_spread: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """``depth`` (0 = empty) and ``color`` with each empty pixel that has at least ``min_valid``
@@ -134,9 +169,10 @@ class TsdfSurface(Component):
         p = self.params
         core = o3d.core
         self._device = core.Device("CPU:0")
-        self.grid = o3d.t.geometry.VoxelBlockGrid(
-            ("tsdf", "weight", "color"), (core.float32, core.uint16, core.uint16), (1, 1, 3),
-            p.voxel_size, p.block_resolution, min(p.max_blocks, 4096), self._device)  # grows on demand
+        self.grid = self._new_grid(min(p.max_blocks, 4096))  # grows on demand (_reserve)
+        self.grows = 0
+        self._touch_out = np.empty((1 << 15, 3), np.int32)  # _touched's buffers
+        self._touch_table = np.empty(1 << 16, np.int32)
         self._done: list[tuple[Path, int, int]] = []  # meshes of erased blocks: (file stem, V, T)
         self._spill: tempfile.TemporaryDirectory | None = None  # where they wait (made on the first trim)
         self.frames = 0
@@ -188,17 +224,63 @@ class TsdfSurface(Component):
         # Open3D integrates uint16 depth (here mm) with uint8 colour
         d_img = o3d.t.geometry.Image(core.Tensor(np.minimum(depth * 1000.0 + 0.5, 65535.0).astype(np.uint16)))
         c_img = o3d.t.geometry.Image(core.Tensor(color))
-        pcd = o3d.t.geometry.PointCloud(core.Tensor(pts[:: max(1, pts.shape[0] // 50_000)].astype(np.float32)))
-        # the blocks within half the truncation of a point: the band the surface is extracted
-        # from, without the outer blocks that only hold truncated values
-        blocks = self.grid.compute_unique_block_coordinates(pcd, trunc_voxel_multiplier=0.5 * p.trunc_voxels)
-        self.grid.integrate(blocks, d_img, c_img, k_t, k_t, e_t, depth_scale=1000.0,
+        # the blocks within half the truncation of a point (of 50,000 spread over the frame's):
+        # the band the surface is extracted from, without the outer blocks that only hold
+        # truncated values
+        blocks = self._touched(pts, max(1, pts.shape[0] // 50_000))
+        self._reserve(int(self.grid.hashmap().size()) + blocks.shape[0])
+        self.grid.integrate(core.Tensor(blocks), d_img, c_img, k_t, k_t, e_t, depth_scale=1000.0,
                             depth_max=float(p.max_depth), trunc_voxel_multiplier=float(p.trunc_voxels))
         self.frames += 1
         n_blocks = int(self.grid.hashmap().size())
         self.peak_blocks = max(self.peak_blocks, n_blocks)
         if n_blocks > p.max_blocks:
             self._trim(T[:3, 3])
+
+    def _touched(self, pts: np.ndarray, step: int) -> np.ndarray:
+        """``(B, 3)`` int32 coordinates of the blocks within half the truncation distance of every
+        ``step``-th point (:func:`touched_blocks`, in buffers kept from frame to frame)."""
+        p = self.params
+        f32 = np.float32
+        trunc = f32(f32(p.voxel_size) * f32(0.5 * p.trunc_voxels))
+        block = f32(f32(p.voxel_size) * f32(p.block_resolution))
+        while True:
+            self._touch_table.fill(-1)
+            n = touched_blocks(pts, step, trunc, block, self._touch_table, self._touch_out)
+            if n >= 0:
+                return self._touch_out[:n]
+            rows = 2 * self._touch_out.shape[0]
+            self._touch_out = np.empty((rows, 3), np.int32)
+            self._touch_table = np.empty(2 * rows, np.int32)
+
+    def _reserve(self, n: int) -> None:
+        """Room for ``n`` blocks in the grid before it is integrated into.
+
+        Open3D grows a full hash map by rehashing it, which costs ~0.1 ms per block held (0.4 s
+        at 4,096 blocks, more than a frame's fusion); here a grid of twice the capacity
+        (at most ``max_blocks`` plus an eighth, or ``n``) takes the blocks' keys and, through numpy
+        views of both grids' buffers, their values, ~3 us per block."""
+        hm = self.grid.hashmap()
+        cap = int(hm.capacity())
+        if n <= cap:
+            return
+        p = self.params
+        grid = self._new_grid(max(n, min(2 * cap, p.max_blocks + p.max_blocks // 8)))
+        src = hm.active_buf_indices().numpy().astype(np.int64)
+        if src.shape[0]:
+            dst, _ = grid.hashmap().activate(self._o3d.core.Tensor(hm.key_tensor().numpy()[src]))
+            dst = dst.numpy().astype(np.int64)
+            for name in ("tsdf", "weight", "color"):
+                grid.attribute(name).numpy()[dst] = self.grid.attribute(name).numpy()[src]
+        self.grid = grid
+        self.grows += 1
+
+    def _new_grid(self, capacity: int):
+        """An empty grid (Open3D zeroes its buffers) of ``capacity`` blocks."""
+        o3d, core, p = self._o3d, self._o3d.core, self.params
+        return o3d.t.geometry.VoxelBlockGrid(
+            ("tsdf", "weight", "color"), (core.float32, core.uint16, core.uint16), (1, 1, 3),
+            p.voxel_size, p.block_resolution, int(capacity), self._device)
 
     def _extract(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(vertices (V, 3) f64, triangles (T, 3) i64, colours (V, 3) u8)`` of the grid's blocks."""
@@ -217,8 +299,8 @@ class TsdfSurface(Component):
         """Mesh and erase the blocks farther than ``keep_radius`` from ``camera``."""
         o3d, core, p = self._o3d, self._o3d.core, self.params
         hm = self.grid.hashmap()
-        idx = hm.active_buf_indices()
-        keys = hm.key_tensor()[idx].numpy()  # (B, 3) int32 block coordinates
+        idx = hm.active_buf_indices().numpy().astype(np.int64)
+        keys = hm.key_tensor().numpy()[idx]  # (B, 3) int32 block coordinates
         block = p.voxel_size * p.block_resolution
         centres = (keys.astype(np.float64) + 0.5) * block
         far = np.linalg.norm(centres[:, :2] - camera[None, :2], axis=1) > p.keep_radius
@@ -226,17 +308,16 @@ class TsdfSurface(Component):
             return
         v, tri, col = self._extract()
         if tri.shape[0]:
-            far_set = {tuple(k) for k in keys[far]}
-            cb = np.floor(v[tri].mean(axis=1) / block).astype(np.int64)
-            sel = np.fromiter((tuple(c) in far_set for c in cb), bool, count=cb.shape[0])
+            cb = np.floor(v[tri].mean(axis=1) / block).astype(np.int64)  # each triangle's block
+            sel = np.isin(_pack(cb), _pack(keys[far]))
             self._keep(*_compact(v, tri[sel], col))
             del v, tri, col
         # The hash map reuses an erased block's buffer slot for the next block it allocates
         # without clearing it: a new block would start with the old block's distances and
         # weights (surfaces of a street far away, re-meshed here). The slots are reset first.
-        slots = core.Tensor(idx.numpy()[far].astype(np.int64))
-        for name in ("tsdf", "weight", "color"):
-            self.grid.attribute(name)[slots] = 0
+        slots = idx[far]
+        for name in ("tsdf", "weight", "color"):  # numpy views: Open3D's indexed assignment is slow
+            self.grid.attribute(name).numpy()[slots] = 0
         hm.erase(core.Tensor(keys[far], core.int32))
         self.trims += 1
 
@@ -280,6 +361,12 @@ class TsdfSurface(Component):
             spill.cleanup()
         self.begin()
         return SurfaceMesh(vertices=v, triangles=tri, colors=col, stats=stats)
+
+
+def _pack(blocks: np.ndarray) -> np.ndarray:
+    """One int64 per row of ``(N, 3)`` integer block coordinates (each within +-2^20)."""
+    b = blocks.astype(np.int64) + (1 << 20)
+    return (b[:, 0] << 42) | (b[:, 1] << 21) | b[:, 2]
 
 
 def _compact_all(v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -10,7 +10,7 @@ from pfslam.components import PROTOCOLS, SurfaceMesh
 from pfslam.evaluation import sky_fraction, surface_metrics
 from pfslam.plugins.surface.clean import clean_cloud
 from pfslam.plugins.surface.truth import TrueSurface, true_surface
-from pfslam.plugins.surface.tsdf import NoSurface, TsdfSurface, fill_holes
+from pfslam.plugins.surface.tsdf import NoSurface, TsdfSurface, fill_holes, touched_blocks
 from pfslam.plugins.surface.view import BACKGROUND, mesh_view
 from pfslam.plugins.texture.sgbm import SgbmStereo
 
@@ -93,6 +93,54 @@ def test_blocks_allocated_after_a_trim_start_empty():
     assert mesh.stats["grid_trims"] >= 10
     z = np.abs(mesh.vertices[:, 2])
     assert np.percentile(z, 99.5) < 0.12 and np.mean(z > 0.2) == 0.0
+
+
+def test_touched_blocks_are_open3d_unique_block_coordinates():
+    """The numba block search gives the blocks Open3D's compute_unique_block_coordinates gives
+    (as a set: Open3D's come out of a concurrent set in no fixed order), each once, and grows
+    its buffers when they are too small."""
+    from pfslam.o3d import open3d
+
+    o3d = open3d()
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.uniform(-20.0, 20.0, (20_000, 3)),
+                          np.round(rng.uniform(-5.0, 5.0, (5_000, 3)) / 0.8) * 0.8])  # on block faces
+    surf = TsdfSurface(TsdfSurface.Params(), rng=np.random.default_rng(0))
+    surf._touch_out = np.empty((16, 3), np.int32)  # far too small: _touched must grow it
+    surf._touch_table = np.empty(32, np.int32)
+    for step in (1, 7):
+        ours = surf._touched(pts, step)
+        pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts[::step].astype(np.float32)))
+        theirs = surf.grid.compute_unique_block_coordinates(pcd, trunc_voxel_multiplier=4.0).numpy()
+        assert ours.dtype == np.int32 and len({tuple(b) for b in ours}) == ours.shape[0]
+        assert {tuple(b) for b in ours} == {tuple(b) for b in theirs}
+    table, out = np.full(64, -1, np.int32), np.empty((4, 3), np.int32)
+    assert touched_blocks(pts, 1, np.float32(0.4), np.float32(0.8), table, out) == -1  # full
+
+
+def test_grid_grown_by_reserve_keeps_every_block():
+    """A grid that starts small and grows (keys and values copied into a larger grid) meshes the
+    same as one large enough from the start."""
+    def fused(first_blocks: int) -> SurfaceMesh:
+        surf = TsdfSurface(TsdfSurface.Params(), rng=np.random.default_rng(0))
+        surf.begin()
+        surf.grid = surf._new_grid(first_blocks)
+        for x in (0.0, 3.0, 6.0):
+            T = _camera(x)
+            p, c = _ground_points(T)
+            surf.add_frame(p, c, T, INTR, (W, H))
+        grows = surf.grows
+        return surf.result(), grows
+
+    (small, grows), (large, no_grows) = fused(64), fused(8192)
+    assert grows >= 2 and no_grows == 0
+
+    def rows(m):
+        r = np.concatenate([m.vertices.astype(np.float64), m.colors.astype(np.float64)], axis=1)
+        return r[np.lexsort(r.T[::-1])]
+
+    assert small.triangles.shape == large.triangles.shape
+    np.testing.assert_array_equal(rows(small), rows(large))
 
 
 def test_frames_near_the_last_fused_one_are_not_fused_unless_turned():
