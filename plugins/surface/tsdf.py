@@ -5,8 +5,10 @@ Per frame, :meth:`TsdfSurface.add_frame` gets the frame's world points and colou
 and intrinsics of the camera they were measured from. It projects the points into a pinhole
 camera at that pose, ``downsample`` times coarser than the images (nearest point per pixel, a
 numba kernel), and integrates that depth and colour image into the voxel blocks near the points
-(``compute_unique_block_coordinates`` of the points, so the blocks in free space in front of the
-surfaces are never allocated). Any stereo component's points serve: the surface needs no image.
+(:func:`touched_blocks`, Open3D's ``compute_unique_block_coordinates`` in a numba kernel, so the
+blocks in free space in front of the surfaces are never allocated). Any stereo component's points
+serve: the surface needs no image. The grid is made by the first frame and grown by
+:meth:`TsdfSurface._reserve` before Open3D would rehash it (which costs 30 times as much).
 
 A frame whose camera is within ``min_travel`` of the last fused frame's and turned less than
 ``min_turn`` is not fused: at 10 Hz a car moves about 0.5 m between frames, and the next view
@@ -169,7 +171,7 @@ class TsdfSurface(Component):
         p = self.params
         core = o3d.core
         self._device = core.Device("CPU:0")
-        self.grid = self._new_grid(min(p.max_blocks, 4096))  # grows on demand (_reserve)
+        self.grid = None  # made by the first frame fused, and grown on demand (_reserve)
         self.grows = 0
         self._touch_out = np.empty((1 << 15, 3), np.int32)  # _touched's buffers
         self._touch_table = np.empty(1 << 16, np.int32)
@@ -228,7 +230,7 @@ class TsdfSurface(Component):
         # the band the surface is extracted from, without the outer blocks that only hold
         # truncated values
         blocks = self._touched(pts, max(1, pts.shape[0] // 50_000))
-        self._reserve(int(self.grid.hashmap().size()) + blocks.shape[0])
+        self._reserve((0 if self.grid is None else int(self.grid.hashmap().size())) + blocks.shape[0])
         self.grid.integrate(core.Tensor(blocks), d_img, c_img, k_t, k_t, e_t, depth_scale=1000.0,
                             depth_max=float(p.max_depth), trunc_voxel_multiplier=float(p.trunc_voxels))
         self.frames += 1
@@ -259,12 +261,17 @@ class TsdfSurface(Component):
         Open3D grows a full hash map by rehashing it, which costs ~0.1 ms per block held (0.4 s
         at 4,096 blocks, more than a frame's fusion); here a grid of twice the capacity
         (at most ``max_blocks`` plus an eighth, or ``n``) takes the blocks' keys and, through numpy
-        views of both grids' buffers, their values, ~3 us per block."""
+        views of both grids' buffers, their values, ~3 us per block. The first grid holds 4,096
+        blocks (or ``n``): making a grid costs ~2.5 us per block, so a pass does not pay for one
+        before its first frame, nor for a new empty one after :meth:`result`."""
+        p = self.params
+        if self.grid is None:
+            self.grid = self._new_grid(max(n, min(p.max_blocks + p.max_blocks // 8, 4096)))
+            return
         hm = self.grid.hashmap()
         cap = int(hm.capacity())
         if n <= cap:
             return
-        p = self.params
         grid = self._new_grid(max(n, min(2 * cap, p.max_blocks + p.max_blocks // 8)))
         src = hm.active_buf_indices().numpy().astype(np.int64)
         if src.shape[0]:
@@ -284,7 +291,7 @@ class TsdfSurface(Component):
 
     def _extract(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(vertices (V, 3) f64, triangles (T, 3) i64, colours (V, 3) u8)`` of the grid's blocks."""
-        if int(self.grid.hashmap().size()) == 0:
+        if self.grid is None or int(self.grid.hashmap().size()) == 0:
             return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.uint8)
         mesh = self.grid.extract_triangle_mesh(weight_threshold=float(self.params.min_weight))
         if "positions" not in mesh.vertex or mesh.vertex.positions.shape[0] == 0:

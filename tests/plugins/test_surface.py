@@ -111,7 +111,7 @@ def test_touched_blocks_are_open3d_unique_block_coordinates():
     for step in (1, 7):
         ours = surf._touched(pts, step)
         pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts[::step].astype(np.float32)))
-        theirs = surf.grid.compute_unique_block_coordinates(pcd, trunc_voxel_multiplier=4.0).numpy()
+        theirs = surf._new_grid(16).compute_unique_block_coordinates(pcd, trunc_voxel_multiplier=4.0).numpy()
         assert ours.dtype == np.int32 and len({tuple(b) for b in ours}) == ours.shape[0]
         assert {tuple(b) for b in ours} == {tuple(b) for b in theirs}
     table, out = np.full(64, -1, np.int32), np.empty((4, 3), np.int32)
