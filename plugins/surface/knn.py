@@ -213,34 +213,65 @@ def _normal(pts, idx, c, cov):
 
 
 @njit(cache=True, nogil=True)
-def _normals_chunk(pts, perm, nodes, split, keep, keep_mask, nb_d2, nb_i, count, r2, normal_nn, lo, hi,
+def _query_chunk(pts, perm, nodes, split, k, neighbours, r2, lo, hi, nb_i, n_near, avg):
+    """For points ``lo..hi``: their ``k`` nearest points (``nb_i[i]``, nearest first, int32), how
+    many of them lie within ``sqrt(r2)`` (``n_near[i]``) and the mean distance to the first
+    ``neighbours`` of them (``avg[i]``, -1 without any)."""
+    d2 = np.empty(k)
+    idx = np.empty(k, np.int64)
+    for i in range(lo, hi):
+        c = query_knn(pts, perm, nodes, split, pts[i], k, np.inf, d2, idx)
+        s = 0.0
+        near = 0
+        for t in range(c):
+            nb_i[i, t] = idx[t]
+            if t < neighbours:
+                s += np.sqrt(d2[t])
+            if d2[t] < r2:
+                near += 1
+        for t in range(c, k):
+            nb_i[i, t] = -1
+        n_near[i] = near
+        m = min(c, neighbours)
+        avg[i] = s / m if m > 0 else -1.0
+
+
+@njit(cache=True, nogil=True)
+def _normals_chunk(pts, perm, nodes, split, keep, keep_mask, nb_i, n_near, r2, normal_nn, lo, hi,
                    normals):
     """``normals[t]`` for the kept points ``keep[lo:hi]`` (see :func:`clean_kernel`)."""
+    k = nb_i.shape[1]
     cov = np.empty((3, 3))
     sel = np.empty(normal_nn, np.int64)
     more_d2 = np.empty(0)
     more_i = np.empty(0, np.int64)
     for t in range(lo, hi):
         i = keep[t]
-        d2s, idx, c_all = nb_d2[i], nb_i[i], count[i]
-        while True:
-            c = 0
-            for s in range(c_all):
-                if d2s[s] >= r2 or c == normal_nn:
-                    break
-                if keep_mask[idx[s]]:
-                    sel[c] = idx[s]
-                    c += 1
-            # the list holds every kept neighbour wanted: normal_nn of them, or all points
-            # within the radius (the list ends beyond it, or it holds the whole cloud)
-            if c == normal_nn or c_all < d2s.shape[0] or d2s[c_all - 1] >= r2:
+        c = 0
+        for s in range(n_near[i]):  # the listed points within the radius, nearest first
+            if c == normal_nn:
                 break
-            m = 2 * d2s.shape[0]
+            j = nb_i[i, s]
+            if keep_mask[j]:
+                sel[c] = j
+                c += 1
+        m = k
+        while c < normal_nn and n_near[i] == k and m < pts.shape[0]:
+            # every listed point lies within the radius, some were outliers: more are needed
+            m = min(2 * m, pts.shape[0])
             if more_d2.shape[0] < m:
                 more_d2 = np.empty(m)
                 more_i = np.empty(m, np.int64)
-            d2s, idx = more_d2[:m], more_i[:m]
-            c_all = query_knn(pts, perm, nodes, split, pts[i], m, r2, d2s, idx)
+            c_all = query_knn(pts, perm, nodes, split, pts[i], m, r2, more_d2, more_i)
+            c = 0
+            for s in range(c_all):
+                if c == normal_nn:
+                    break
+                if keep_mask[more_i[s]]:
+                    sel[c] = more_i[s]
+                    c += 1
+            if c_all < m:  # all the points within the radius were listed
+                break
         normals[t] = _normal(pts, sel, c, cov)
 
 
@@ -258,31 +289,27 @@ def clean_kernel(pts, outliers, neighbours, std_ratio, normal_radius, normal_nn)
     not determined; turned to point up (z >= 0).
 
     One tree and one query per point serve both: a kept point's nearest kept points are its
-    nearest points less the outliers among them, and only a point with an outlier among its
-    nearest (or with more neighbours within the radius than were listed) is queried again, for
-    more.
+    nearest points less the outliers among them (a point whose listed neighbours all lie within
+    the radius and include outliers is queried again, for more). The lists take 68 bytes per
+    point (int32 indices and a count), the whole kernel about 170.
     """
     n = pts.shape[0]
     k = max(neighbours, normal_nn)
+    r2 = normal_radius * normal_radius
     perm, nodes, split = build_tree(pts)
-    nb_d2 = np.empty((n, k))
-    nb_i = np.empty((n, k), np.int64)
-    count = np.empty(n, np.int64)
-    for i in prange(n):
-        count[i] = query_knn(pts, perm, nodes, split, pts[i], k, np.inf, nb_d2[i], nb_i[i])
+    nb_i = np.empty((n, k), np.int32)
+    n_near = np.empty(n, np.int32)
+    avg = np.empty(n)
+    n_chunks = min(64, n)
+    for ch in prange(n_chunks):
+        _query_chunk(pts, perm, nodes, split, k, neighbours, r2, (ch * n) // n_chunks,
+                     ((ch + 1) * n) // n_chunks, nb_i, n_near, avg)
     keep_mask = np.ones(n, np.bool_)
     if outliers:
-        avg = np.empty(n)
         valid = 0  # points with a neighbour (every one): the mean and std divide by it
-        for i in range(n):
-            c = min(count[i], neighbours)
-            s = 0.0
-            for t in range(c):
-                s += np.sqrt(nb_d2[i, t])
-            avg[i] = s / c if c > 0 else -1.0
-            valid += c > 0
         total = 0.0
         for i in range(n):
+            valid += avg[i] >= 0.0
             if avg[i] > 0.0:  # a point on 16 copies of itself (mean 0) is left out of the sums
                 total += avg[i]
         mean = total / valid if valid > 0 else 0.0
@@ -296,9 +323,8 @@ def clean_kernel(pts, outliers, neighbours, std_ratio, normal_radius, normal_nn)
             keep_mask[i] = avg[i] > 0.0 and avg[i] < limit
     keep = np.flatnonzero(keep_mask)
     normals = np.zeros((keep.shape[0], 3))
-    r2 = normal_radius * normal_radius
     n_chunks = min(64, keep.shape[0])
     for ch in prange(n_chunks):
-        _normals_chunk(pts, perm, nodes, split, keep, keep_mask, nb_d2, nb_i, count, r2, normal_nn,
+        _normals_chunk(pts, perm, nodes, split, keep, keep_mask, nb_i, n_near, r2, normal_nn,
                        (ch * keep.shape[0]) // n_chunks, ((ch + 1) * keep.shape[0]) // n_chunks, normals)
     return keep, normals

@@ -259,11 +259,11 @@ class TsdfSurface(Component):
         """Room for ``n`` blocks in the grid before it is integrated into.
 
         Open3D grows a full hash map by rehashing it, which costs ~0.1 ms per block held (0.4 s
-        at 4,096 blocks, more than a frame's fusion); here a grid of twice the capacity
-        (at most ``max_blocks`` plus an eighth, or ``n``) takes the blocks' keys and, through numpy
-        views of both grids' buffers, their values, ~3 us per block. The first grid holds 4,096
-        blocks (or ``n``): making a grid costs ~2.5 us per block, so a pass does not pay for one
-        before its first frame, nor for a new empty one after :meth:`result`."""
+        at 4,096 blocks, more than a frame's fusion); here a larger grid takes the blocks' keys
+        and, through numpy views of both grids' buffers, their values, ~3 us per block. The
+        first grid holds 4,096 blocks (or ``n``): making a grid costs ~2.5 us per block, so a
+        pass does not pay for one before its first frame, nor for a new empty one after
+        :meth:`result`."""
         p = self.params
         if self.grid is None:
             self.grid = self._new_grid(max(n, min(p.max_blocks + p.max_blocks // 8, 4096)))
@@ -272,7 +272,9 @@ class TsdfSurface(Component):
         cap = int(hm.capacity())
         if n <= cap:
             return
-        grid = self._new_grid(max(n, min(2 * cap, p.max_blocks + p.max_blocks // 8)))
+        # twice the capacity up to max_blocks and an eighth; beyond (the blocks within
+        # keep_radius are more than max_blocks), a quarter more than needed
+        grid = self._new_grid(max(min(2 * cap, p.max_blocks + p.max_blocks // 8), n + n // 4))
         src = hm.active_buf_indices().numpy().astype(np.int64)
         if src.shape[0]:
             dst, _ = grid.hashmap().activate(self._o3d.core.Tensor(hm.key_tensor().numpy()[src]))

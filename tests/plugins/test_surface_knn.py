@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pfslam.plugins.surface.clean import clean_cloud
 from pfslam.plugins.surface.knn import build_tree, query_knn
@@ -35,21 +36,24 @@ def test_knn_matches_brute_force():
         np.testing.assert_allclose(d2[:n], within, rtol=1e-12, atol=1e-15)
 
 
-def test_clean_cloud_keeps_and_orients_as_open3d():
+@pytest.mark.parametrize("voxel, std_ratio, removed", [(0.1, 2.0, (1, 200)), (1.0, 0.02, (1000, 2000))])
+def test_clean_cloud_keeps_and_orients_as_open3d(voxel, std_ratio, removed):
     """The numba cleaning keeps the points Open3D's remove_statistical_outlier keeps and gives
-    the normals of its estimate_normals (up to the sign, which both turn up)."""
+    the normals of its estimate_normals (up to the sign, which both turn up). The second case
+    (a 3 m normal radius, a tenth of the points removed) has kept points whose 16 nearest all lie
+    within the radius and include removed ones: they are queried again for more."""
     from pfslam.o3d import open3d
 
     o3d = open3d()
     pts = _street(np.random.default_rng(4))
     cols = np.zeros(pts.shape, np.uint8)
-    p, c, n = clean_cloud(pts, cols, voxel_size=0.1)
+    p, c, n = clean_cloud(pts, cols, voxel_size=voxel, std_ratio=std_ratio)
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    _, keep = pc.remove_statistical_outlier(nb_neighbors=16, std_ratio=2.0)
-    assert 0 < pts.shape[0] - len(keep) < 200
+    _, keep = pc.remove_statistical_outlier(nb_neighbors=16, std_ratio=std_ratio)
+    assert removed[0] <= pts.shape[0] - len(keep) <= removed[1]
     np.testing.assert_array_equal(p, pts[np.asarray(keep)])
     ref = pc.select_by_index(keep)
-    ref.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.3, max_nn=16))
+    ref.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * voxel, max_nn=16))
     ref_n = np.asarray(ref.normals)
     assert np.all(n[:, 2] >= 0.0) and np.allclose(np.linalg.norm(n, axis=1), 1.0)
     # on the pole every direction across it is a normal (Open3D's falls back to (0, 0, 1) or
