@@ -70,10 +70,10 @@ def touched_blocks(pts, step, trunc, block, table, out):
     """The blocks within ``trunc`` (per axis) of every ``step``-th point of ``pts``, each once, in
     order of first appearance: the blocks Open3D's ``compute_unique_block_coordinates`` gives for
     those points (the same float32 arithmetic: ``floor((x -+ trunc) / block)`` per axis, with
-    ``trunc``, ``block`` and the points in float32), without its concurrent hash set. ``table`` (int32, a power of two at least twice ``out``'s
-    rows, all -1 = empty) is an open-addressing set of row numbers into ``out`` (int32 (M, 3));
-    returns the number of blocks written, or -1 when ``out`` is full (the caller retries with
-    larger arrays)."""
+    ``trunc``, ``block`` and the points in float32), without its concurrent hash set. ``table``
+    (int32, a power of two at least twice ``out``'s rows, all -1 = empty) is an open-addressing
+    set of row numbers into ``out`` (int32 (M, 3)); returns the number of blocks written, or -1
+    when ``out`` is full (the caller retries with larger arrays)."""
     mask = table.shape[0] - 1
     n = 0
     for i in range(0, pts.shape[0], step):
