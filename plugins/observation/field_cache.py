@@ -13,8 +13,8 @@ few dozen cells, so a refresh costs a pass over the block's bytes and a few thou
 transform of the whole crop. The block is recomputed whole (OpenCV) when the crop leaves it or the
 bitmap's geometry changes.
 
-With ``lanes``, the cache also keeps the block's rows packed for the whole-cell search
-(:func:`.field_search.pack_rows`), refreshed at the same cells.
+With ``lanes``, the cache also keeps the block's columns packed for the whole-cell search
+(:func:`.field_search.pack_columns`), refreshed at the same cells.
 
 The crop's field is then a view of the block's. The two agree wherever a cell is more than ``cut``
 from an edge of the crop that is not an edge of the bitmap (a clipped value depends only on the
@@ -32,7 +32,7 @@ import numpy as np
 from pfslam.types import MapView
 
 from pfslam.plugins.observation.field_cache_kernels import disc_offsets, refresh_cells, root_table
-from pfslam.plugins.observation.field_search import pack_rows
+from pfslam.plugins.observation.field_search import pack_columns
 
 __all__ = ["EXACT_CUT", "FieldCache", "as_bytes", "whole_field"]
 
@@ -69,8 +69,8 @@ class FieldCache:
         self.block = (0, 0, 0, 0)  # rows s0..s1, cols t0..t1 of the bitmap (half-open)
         self.snap = np.zeros((0, 0), dtype=np.uint8)  # the block's bitmap the field came from
         self.values = np.zeros((0, 0), dtype=np.float32)  # the block's field
-        self.lanes = 0  # the packed rows' cells per word (0: no packed rows)
-        self.packed = np.zeros((0, 0), dtype=np.uint64)  # the block's rows, packed (pack_rows)
+        self.lanes = 0  # the packed columns' cells per word (0: none)
+        self.packed = np.zeros((0, 0), dtype=np.uint64)  # the block's columns, packed (pack_columns)
         self._mark = np.zeros((0, 0), dtype=np.uint8)
         self._todo = np.zeros((0, 2), dtype=np.int64)
         self.rebuilds = 0  # whole transforms of a block (for tests and benchmarks)
@@ -81,7 +81,7 @@ class FieldCache:
         ``view`` whose geometry is ``key``, clipped at ``cut`` cells; valid until the next call.
         With ``incremental`` (and ``cut`` < :data:`EXACT_CUT`), a view of the kept block's
         field, refreshed where the bitmap changed (not with ``refresh``: the caller knows that
-        the bitmap has not changed since the last call), and the block's rows packed ``lanes``
+        the bitmap has not changed since the last call), and the block's columns packed ``lanes``
         cells a word (:attr:`packed`, for the whole-cell search; 0: none); else the crop's own
         transform."""
         r0, r1, c0, c1 = box
@@ -116,7 +116,7 @@ class FieldCache:
         if lanes > 0:
             if self.packed.shape != self.snap.shape:
                 self.packed = np.zeros(self.snap.shape, dtype=np.uint64)
-            pack_rows(self.snap, lanes, self.packed)
+            pack_columns(self.snap, lanes, self.packed)
         else:
             self.packed = np.zeros((0, 0), dtype=np.uint64)
         self.block, self.key, self.lanes = (s0, s1, t0, t1), (key, cut, lanes), lanes

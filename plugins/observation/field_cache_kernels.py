@@ -47,8 +47,8 @@ def root_table() -> np.ndarray:
 def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut, mark, todo):
     """Update ``field`` (float32, the clipped distance field of ``snap``) and ``snap`` (uint8, the
     copy of the bitmap block ``occ[s0:s0+rows, t0:t0+cols]`` it was computed from) to the live
-    ``occ``; and ``packed`` (uint64, the block's rows packed ``lanes`` cells a word by
-    :func:`.field_search.pack_rows`; empty: none) with them.
+    ``occ``; and ``packed`` (uint64, the block's columns packed ``lanes`` cells a word by
+    :func:`.field_search.pack_columns`; empty: none) with them.
 
     Each cell whose value differs from ``snap`` is copied into ``snap``. A cell that became
     free marks the cells of the block within ``MAX_Q`` (squared cells) of it whose value it may
@@ -95,12 +95,12 @@ def refresh_cells(occ, s0, t0, snap, field, packed, lanes, di, dj, q, roots, cut
                 old = sflat[dst + jj]
                 sflat[dst + jj] = v
                 if packed.size > 0:
-                    for b in range(min(lanes, jj + 1)):
+                    for b in range(min(lanes, i + 1)):
                         bit = np.uint64(1) << np.uint64(7 * b)
-                        w = packed[i, jj - b] & ~bit
+                        w = packed[i - b, jj] & ~bit
                         if v & 1:
                             w |= bit
-                        packed[i, jj - b] = w
+                        packed[i - b, jj] = w
                 if (v != 0) == (old != 0):
                     continue  # occupied before and after: the field does not change
                 if n_todo + n_added == cap:

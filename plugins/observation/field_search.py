@@ -12,13 +12,15 @@ and a pose moves to it only when it scores ``min_gain`` more than the pose itsel
 :func:`.kernels.correlate` followed by :func:`.kernels.apply_best`, bit for bit.
 
 What differs is where a window is read from. The field cache (:mod:`.field_cache`) can keep the
-rows of its block of the bitmap *packed*: the word at cell ``(i, j)`` holds the cells
-``(i, j) .. (i, j + 8)`` in 7-bit lanes (:func:`pack_rows`), refreshed with the field. A window
-row of up to nine cells is then one aligned load and one add per endpoint (127 endpoints per
-word before it is unpacked), where the bitmap's bytes take two loads and two masks: about 1.5x
-faster on a 181-beam scan. Windows outside the block, and every window without packed rows, are
-read from the bitmap as the correlation kernel reads them. The particles are scored one after
-the other or, from ``parallel`` on, on all numba threads (the same result).
+columns of its block of the bitmap *packed*: the word at cell ``(i, j)`` holds the cells
+``(i, j) .. (i + 8, j)`` in 7-bit lanes (:func:`pack_columns`), refreshed with the field. A
+window column of up to nine cells is then one load and one add per endpoint (127 endpoints per
+word before it is unpacked), where the bitmap's bytes take two loads and two masks per row; and
+the window's columns are consecutive words, so an endpoint's whole window is read from one or two
+cache lines, summed into nine registers in a single pass over the endpoints. Windows outside the
+block, and every window without packed columns, are read from the bitmap as the correlation
+kernel reads them. The particles are scored one after the other or, from ``parallel`` on, on all
+numba threads (the same result).
 """
 
 from __future__ import annotations
@@ -40,18 +42,20 @@ MAX_PACKED_LANES = 9  # 9 lanes of 7 bits fill a 64-bit word
 
 
 @njit(cache=True)
-def pack_rows(snap, lanes, packed):
-    """``packed[i, j] = sum_b (snap[i, j + b] & 1) << (7 b)`` for ``b < lanes`` (``lanes <= 9``;
-    lanes past the right edge hold 0): a window row of ``lanes`` cells in one word. Each row is
-    packed from its right end, a word being the next one moved up a lane."""
+def pack_columns(snap, lanes, packed):
+    """``packed[i, j] = sum_b (snap[i + b, j] & 1) << (7 b)`` for ``b < lanes`` (``lanes <= 9``;
+    lanes past the bottom edge hold 0): a window column of ``lanes`` cells in one word. Rows are
+    packed from the bottom up, a word being the one below it moved up a lane."""
     rows = snap.shape[0]
     cols = snap.shape[1]
     mask = (np.uint64(1) << np.uint64(7 * lanes)) - np.uint64(1)
-    for i in range(rows):
-        w = np.uint64(0)
-        for j in range(cols - 1, -1, -1):
-            w = ((w << np.uint64(7)) | np.uint64(snap[i, j] & 1)) & mask
-            packed[i, j] = w
+    if rows == 0:
+        return
+    for j in range(cols):
+        packed[rows - 1, j] = np.uint64(snap[rows - 1, j] & 1)
+    for i in range(rows - 2, -1, -1):
+        for j in range(cols):
+            packed[i, j] = ((packed[i + 1, j] << np.uint64(7)) | np.uint64(snap[i, j] & 1)) & mask
 
 
 @njit(cache=True, inline="always")
@@ -77,14 +81,49 @@ def _count_cells(occ, r0, c0, n, acc):
                         acc[iy, ix] += occ[rr, cc] & 1
 
 
+@njit(cache=True, inline="always")
+def _sum_columns(pflat, base, k0, k1, n, cols):
+    """``cols[ix] = sum_{k0 <= k < k1} pflat[base[k] + ix]`` for ``ix < n``: the packed window
+    columns of endpoints ``k0 .. k1`` summed lane by lane. For the widest window (nine columns)
+    the sums are held in registers over one pass through the endpoints."""
+    if n == 9:
+        w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = w8 = np.uint64(0)
+        for k in range(k0, k1):
+            q = base[k]
+            w0 += pflat[q]
+            w1 += pflat[q + 1]
+            w2 += pflat[q + 2]
+            w3 += pflat[q + 3]
+            w4 += pflat[q + 4]
+            w5 += pflat[q + 5]
+            w6 += pflat[q + 6]
+            w7 += pflat[q + 7]
+            w8 += pflat[q + 8]
+        cols[0] = w0
+        cols[1] = w1
+        cols[2] = w2
+        cols[3] = w3
+        cols[4] = w4
+        cols[5] = w5
+        cols[6] = w6
+        cols[7] = w7
+        cols[8] = w8
+        return
+    for ix in range(n):
+        w = np.uint64(0)
+        for k in range(k0, k1):
+            w += pflat[base[k] + ix]
+        cols[ix] = w
+
+
 @njit(cache=True)
 def _search_pose(p, poses, px, py, occ, packed, s0, t0, x0, y0, res, yaw_offsets, search, rank,
-                 min_gain, acc, base, fc, fr):
+                 min_gain, acc, base, fc, fr, cols):
     """The whole-cell search of pose ``p`` (moved in place). Windows inside the block of
     ``packed`` (its cell ``(0, 0)`` is bitmap cell ``(s0, t0)``; empty: none) are read from it a
-    row at a time; the others from the bitmap ``occ``, eight byte lanes at a time when they lie
+    column at a time; the others from the bitmap ``occ``, eight byte lanes at a time when they lie
     inside it. ``acc`` ``(2S+1, >= 8 * ceil((2S+1) / 8))`` int32, ``base`` int64 and ``fc``, ``fr``
-    float64 (``>= K``) are work buffers."""
+    float64 (``>= K``) and ``cols`` uint64 (``>= 2S+1``) are work buffers."""
     n_rows = occ.shape[0]
     n_cols = occ.shape[1]
     flat = occ.reshape(-1)
@@ -132,17 +171,15 @@ def _search_pose(p, poses, px, py, occ, packed, s0, t0, x0, y0, res, yaw_offsets
                 continue
             _count_cells(occ, r0, c0, n, acc)
         if use_packed:
-            for iy in range(n):
-                off = iy * pk_cols
-                k0 = 0
-                while k0 < n_fast:
-                    k1 = min(n_fast, k0 + _CHUNK7)
-                    w = np.uint64(0)
-                    for k in range(k0, k1):
-                        w += pflat[base[k] + off]
+            k0 = 0
+            while k0 < n_fast:
+                k1 = min(n_fast, k0 + _CHUNK7)
+                _sum_columns(pflat, base, k0, k1, n, cols)
+                for ix in range(n):
+                    w = cols[ix]
                     for b7 in range(n):
-                        acc[iy, b7] += np.int32((w >> np.uint64(7 * b7)) & _LANE7)
-                    k0 = k1
+                        acc[b7, ix] += np.int32((w >> np.uint64(7 * b7)) & _LANE7)
+                k0 = k1
         else:
             for iy in range(n):
                 for wi in range(n_words):
@@ -195,9 +232,10 @@ def _search_range(p0, p1, poses, points, occ, packed, s0, t0, x0, y0, res, yaw_o
     base = np.zeros(n_pts, dtype=np.int64)
     fc = np.zeros(n_pts)
     fr = np.zeros(n_pts)
+    cols = np.zeros(n, dtype=np.uint64)
     for p in range(p0, p1):
         _search_pose(p, poses, px, py, occ, packed, s0, t0, x0, y0, res, yaw_offsets, search,
-                     rank, min_gain, acc, base, fc, fr)
+                     rank, min_gain, acc, base, fc, fr, cols)
 
 
 @njit(cache=True)
@@ -205,8 +243,8 @@ def coarse_search(poses, points, occ, packed, s0, t0, x0, y0, res, yaw_offsets, 
                   min_gain):
     """Move every pose of ``poses`` ``(N, 3)`` to its best whole-cell candidate (see the module
     docstring), on the calling thread. ``occ``: the bitmap (uint8, C order); ``packed``: the
-    rows of its block whose cell ``(0, 0)`` is bitmap cell ``(s0, t0)``, packed by
-    :func:`pack_rows` with ``2 * search + 1`` lanes (or empty)."""
+    columns of its block whose cell ``(0, 0)`` is bitmap cell ``(s0, t0)``, packed by
+    :func:`pack_columns` with ``2 * search + 1`` lanes (or empty)."""
     _search_range(0, poses.shape[0], poses, points, occ, packed, s0, t0, x0, y0, res,
                   yaw_offsets, search, rank, min_gain)
 

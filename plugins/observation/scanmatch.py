@@ -157,9 +157,9 @@ class FieldMatcher:
                 min(cols, math.ceil((xmax - g.x0) / g.resolution)))
 
     def _packed_lanes(self, res: float) -> int:
-        """Cells per word of the packed bitmap rows the whole-cell search reads (0: it reads the
+        """Cells per word of the packed bitmap columns the whole-cell search reads (0: it reads the
         bitmap): with a window of at most 9 cells, a field refreshed incrementally at every
-        match (the packed rows are refreshed with it, so they are the live bitmap's)."""
+        match (the packed columns are refreshed with it, so they are the live bitmap's)."""
         p = self.settings
         n = 2 * int(p.coarse_search_xy) + 1
         if (self._yaw_offsets is None or not p.refine or n > MAX_PACKED_LANES
@@ -175,7 +175,7 @@ class FieldMatcher:
 
     def _coarse_search(self, poses: np.ndarray, scan: Scan, view: MapView) -> bool:
         """Move each pose to its best whole-cell candidate (:mod:`.field_search`). Where the
-        search can read packed rows, the field cache is refreshed first over the crop that the
+        search can read packed columns, the field cache is refreshed first over the crop that the
         moved poses can need (they move by ``coarse_search_xy`` cells at most); returns whether
         it was."""
         p = self.settings

@@ -1,5 +1,5 @@
 """The field matcher's whole-cell search gives the correlation model's moves bit for bit, from the
-bitmap or from packed rows, on one thread or several."""
+bitmap or from packed columns, on one thread or several."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pfslam.types import GridGeometry, MapView, Scan
 from pfslam.plugins.observation.field_cache import FieldCache
 from pfslam.plugins.observation.field_cache_kernels import disc_offsets, refresh_cells, root_table
 from pfslam.plugins.observation.field_search import (coarse_search, coarse_search_parallel,
-                                                     pack_rows)
+                                                     pack_columns)
 from pfslam.plugins.observation.kernels import (apply_best, buffer_width, candidate_ranks,
                                                 correlate_serial)
 from pfslam.plugins.observation.scanmatch import FieldMatcher, FieldMatchSettings
@@ -71,10 +71,10 @@ def test_coarse_search_equals_the_correlation_kernels(seed, search, half_deg, st
     assert (got != poses).any()
     n = 2 * search + 1
     if n <= 9:
-        # packed rows of a block inside the bitmap: windows outside it read the bitmap
+        # packed columns of a block inside the bitmap: windows outside it read the bitmap
         s0, s1, t0, t1 = 17, 140, 9, 131
         packed = np.zeros((s1 - s0, t1 - t0), dtype=np.uint64)
-        pack_rows(np.ascontiguousarray(occ[s0:s1, t0:t1]), n, packed)
+        pack_columns(np.ascontiguousarray(occ[s0:s1, t0:t1]), n, packed)
         got = poses.copy()
         coarse_search(got, points, occ, packed, s0, t0, x0, y0, RES, yaw, search, rank, 2)
         np.testing.assert_array_equal(got, want)
@@ -83,15 +83,15 @@ def test_coarse_search_equals_the_correlation_kernels(seed, search, half_deg, st
         np.testing.assert_array_equal(got, want)
 
 
-def test_pack_rows_and_their_refresh():
+def test_pack_columns_and_their_refresh():
     rng = np.random.default_rng(7)
     snap = (rng.random((30, 40)) < 0.2).astype(np.uint8)
     packed = np.zeros(snap.shape, dtype=np.uint64)
-    pack_rows(snap, 9, packed)
-    for i, j in [(0, 0), (5, 31), (29, 39), (12, 35)]:
-        want = sum(int(snap[i, j + b]) << (7 * b) for b in range(9) if j + b < 40)
+    pack_columns(snap, 9, packed)
+    for i, j in [(0, 0), (5, 31), (29, 39), (12, 35), (25, 3)]:
+        want = sum(int(snap[i + b, j]) << (7 * b) for b in range(9) if i + b < 30)
         assert int(packed[i, j]) == want
-    # refresh_cells keeps the packed rows in step with the bitmap
+    # refresh_cells keeps the packed columns in step with the bitmap
     occ = snap.copy()
     occ[rng.integers(0, 30, 25), rng.integers(0, 40, 25)] ^= 1
     field = np.zeros(snap.shape, dtype=np.float32)
@@ -101,7 +101,7 @@ def test_pack_rows_and_their_refresh():
                       np.float32(6.0), mark, todo)
     assert n > 0 and not mark.any()
     expect = np.zeros_like(packed)
-    pack_rows(occ, 9, expect)
+    pack_columns(occ, 9, expect)
     np.testing.assert_array_equal(packed, expect)
 
 
@@ -127,7 +127,7 @@ def _scenes(seed, steps=6):
 
 @pytest.mark.parametrize("seed", range(2))
 def test_matcher_same_with_and_without_packed_rows(seed):
-    """The packed rows (refreshed with the field at every match) against the whole-bitmap
+    """The packed columns (refreshed with the field at every match) against the whole-bitmap
     search (incremental field off: no cache at all)."""
     fast, plain = _matcher(), _matcher(incremental_field=False)
     for view, poses, scan in _scenes(seed):
