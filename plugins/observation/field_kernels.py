@@ -40,11 +40,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
-from pfslam.plugins.observation.workshare import fetch_add, share
-
-SHARE_CHUNK = 2  # particles a thread claims at a time in :func:`refine` (tens of us each)
+from numba import njit, prange
 
 
 @njit(cache=True, inline="always")
@@ -352,35 +348,16 @@ def _refine_one(pose, anchor, points, normals, use, known, own, field, ox, oy, i
     return field_score(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut)
 
 
-@njit(cache=True, nogil=True)
-def _refine_claimed(claim, chunk, poses, anchors, points, normals, use, known, own, field, ox, oy,
-                    inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy,
-                    max_step_yaw, degenerate_ratio, degenerate_min_info, scores):
-    """:func:`refine_serial` on the chunks of particles this thread claims (:mod:`.workshare`)."""
-    n = poses.shape[0]
-    while True:
-        p0 = fetch_add(claim, 0, chunk)
-        if p0 >= n:
-            break
-        p1 = min(n, p0 + chunk)
-        for p in range(p0, p1):
-            scores[p] = _refine_one(poses[p], anchors[p], points, normals, use, known, own, field,
-                                    ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw,
-                                    iterations, max_step_xy, max_step_yaw, degenerate_ratio,
-                                    degenerate_min_info)
-        fetch_add(claim, 1, p1 - p0)
-
-
+@njit(cache=True, parallel=True)
 def refine(poses, anchors, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2, cut,
            lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw, degenerate_ratio, degenerate_min_info,
            scores):
-    """:func:`_refine_one` for every particle, on the calling thread and numba's other threads
-    (:func:`.workshare.share`, chunks of ``SHARE_CHUNK`` particles); ``scores[p]`` = field score.
-    ``anchors`` ``(N, 3)``: each pose's prediction (read only with the degeneracy test on). The
-    same result as :func:`refine_serial` on any number of threads."""
-    share(_refine_claimed, poses.shape[0], SHARE_CHUNK, poses, anchors, points, normals, use, known,
-          own, field, ox, oy, inv_res, inv_two_sigma2, cut, lam_xy, lam_yaw, iterations,
-          max_step_xy, max_step_yaw, degenerate_ratio, degenerate_min_info, scores)
+    """:func:`_refine_one` for every particle (in parallel); ``scores[p]`` = field score.
+    ``anchors`` ``(N, 3)``: each pose's prediction (read only with the degeneracy test on)."""
+    for p in prange(poses.shape[0]):
+        scores[p] = _refine_one(poses[p], anchors[p], points, normals, use, known, own, field, ox, oy, inv_res,
+                                inv_two_sigma2, cut, lam_xy, lam_yaw, iterations, max_step_xy, max_step_yaw,
+                                degenerate_ratio, degenerate_min_info)
 
 
 @njit(cache=True)

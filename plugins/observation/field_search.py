@@ -28,10 +28,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from pfslam.plugins.observation.kernels import _load_u64
-from pfslam.plugins.observation.workshare import fetch_add, share
 
 _FAR = 1.0e9  # as kernels._FAR: base cells beyond it are outside (guards the float->int cast)
 _LOW_BITS = np.uint64(0x0101010101010101)
@@ -40,7 +39,6 @@ _CHUNK = 255  # points summed per packed word before it is unpacked (a byte lane
 _LANE7 = np.uint64(0x7F)
 _CHUNK7 = 127  # the same for the 7-bit lanes of a packed row
 MAX_PACKED_LANES = 9  # 9 lanes of 7 bits fill a 64-bit word
-SHARE_CHUNK = 2  # poses a thread claims at a time in :func:`coarse_search_parallel`
 
 
 @njit(cache=True)
@@ -251,34 +249,12 @@ def coarse_search(poses, points, occ, packed, s0, t0, x0, y0, res, yaw_offsets, 
                   yaw_offsets, search, rank, min_gain)
 
 
-@njit(cache=True, nogil=True)
-def _search_claimed(claim, chunk, poses, points, occ, packed, s0, t0, x0, y0, res, yaw_offsets,
-                    search, rank, min_gain):
-    """:func:`coarse_search` on the chunks of poses this thread claims (:mod:`.workshare`)."""
-    n_part = poses.shape[0]
-    n_pts = points.shape[0]
-    px = np.ascontiguousarray(points[:, 0])
-    py = np.ascontiguousarray(points[:, 1])
-    n = 2 * search + 1
-    acc = np.zeros((n, 8 * ((n + 7) // 8)), dtype=np.int32)
-    base = np.zeros(n_pts, dtype=np.int64)
-    fc = np.zeros(n_pts)
-    fr = np.zeros(n_pts)
-    cols = np.zeros(n, dtype=np.uint64)
-    while True:
-        p0 = fetch_add(claim, 0, chunk)
-        if p0 >= n_part:
-            break
-        p1 = min(n_part, p0 + chunk)
-        for p in range(p0, p1):
-            _search_pose(p, poses, px, py, occ, packed, s0, t0, x0, y0, res, yaw_offsets, search,
-                         rank, min_gain, acc, base, fc, fr, cols)
-        fetch_add(claim, 1, p1 - p0)
-
-
+@njit(cache=True, parallel=True)
 def coarse_search_parallel(poses, points, occ, packed, s0, t0, x0, y0, res, yaw_offsets, search,
                            rank, min_gain):
-    """:func:`coarse_search` on the calling thread and numba's other threads
-    (:func:`.workshare.share`, chunks of ``SHARE_CHUNK`` poses; the same result)."""
-    share(_search_claimed, poses.shape[0], SHARE_CHUNK, poses, points, occ, packed, s0, t0, x0, y0,
-          res, yaw_offsets, search, rank, min_gain)
+    """:func:`coarse_search` on all numba threads (chunks of poses; the same result)."""
+    n_part = poses.shape[0]
+    n_chunks = min(n_part, 64)
+    for ch in prange(n_chunks):
+        _search_range((ch * n_part) // n_chunks, ((ch + 1) * n_part) // n_chunks, poses, points,
+                      occ, packed, s0, t0, x0, y0, res, yaw_offsets, search, rank, min_gain)
