@@ -87,7 +87,8 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
 
 def sweep(case, ns: list[int], scans: int, repeat: int) -> dict[str, Any]:
     """The N sweep on ``case``; with several numba threads, also N = 100 forced onto all of
-    them (the models score small particle sets on one thread)."""
+    them (the models score small particle sets on one thread, and the likelihood-field model
+    larger ones too while one thread is faster: ``parallel_auto``)."""
     import numba
 
     out: dict[str, Any] = {"per_n": {}}
@@ -98,8 +99,10 @@ def sweep(case, ns: list[int], scans: int, repeat: int) -> dict[str, Any]:
         print(f"  N={n:5d}: total {r['total']['median_ms']:.3f} ms/scan", flush=True)
     params = case.cfg.observation.params
     if numba.get_num_threads() > 1 and 100 in ns and "parallel_min_particles" in params:
-        out["n100_all_threads"] = time_filter(case, 100, scans, repeat,
-                                              observation_params={"parallel_min_particles": 1})
+        forced = {"parallel_min_particles": 1}
+        if "parallel_auto" in params:
+            forced["parallel_auto"] = False
+        out["n100_all_threads"] = time_filter(case, 100, scans, repeat, observation_params=forced)
     fit_ns = [n for n in ns if 100 <= n <= 3000]
     out["fit"] = {}
     if len(fit_ns) >= 2:
@@ -127,12 +130,16 @@ def print_sweep(res: dict[str, Any], case, repeat: int, threads: int, layer: str
     for n in ns:
         sub = res["per_n"][str(n)].get("observation_stages") or {}
         if sub:
+            share = res["per_n"][str(n)].get("parallel_share")
             print(f"{'':6s}   correlate of N={n}: " + ", ".join(
-                f"{name} {v['median_ms']:.3f}" for name, v in sub.items()))
+                f"{name} {v['median_ms']:.3f}" for name, v in sub.items())
+                + (f"; on all threads: {100 * share:.0f}% of the kernel calls"
+                   if share is not None else ""))
     forced = res.get("n100_all_threads")
     if forced is not None:
         par = case.cfg.observation.params["parallel_min_particles"]
-        print(f"(the observation runs on one thread below N={par}; N=100 on {threads} threads: "
+        print(f"(the observation runs on one thread below N={par}; N=100 forced onto {threads} "
+              f"threads: "
               f"correlate {forced['correlate']['median_ms']:.3f} ms "
               f"[{forced['correlate']['min_ms']:.3f}-{forced['correlate']['max_ms']:.3f}], "
               f"total {forced['total']['median_ms']:.3f} ms)")

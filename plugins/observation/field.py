@@ -129,8 +129,16 @@ class LikelihoodFieldObservation(Component):
             10.0, ge=0.0, description="extra metres of field computed around what the scans need",
         )
         parallel_min_particles: int = Field(
-            256, ge=1,
-            description="refine on all numba threads from this many particles on (same result)",
+            16, ge=1,
+            description="search and refine on all numba threads from this many particles on "
+                        "(same result; with parallel_auto, only while that is faster)",
+        )
+        parallel_auto: bool = Field(
+            True,
+            description="from parallel_min_particles on, use all numba threads only while they "
+                        "have been faster than one over the last few updates (timed again every "
+                        "25): on a machine whose cores other work keeps busy, one thread is "
+                        "faster; the results are the same either way",
         )
         coarse_search_xy: int = Field(
             0, ge=0, le=32,

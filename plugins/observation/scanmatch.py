@@ -11,6 +11,8 @@ reaches into the other's internals.
   poses at once: each pose is refined in place and scored. The score of a pose is the number of
   the scan's endpoints on occupied cells, counted smoothly (``sum_k exp(-r_k^2 / (2 sigma^2))``,
   0..K). The kernels and the maths are described in :mod:`.field_kernels`.
+* :class:`PathChooser` -- whether a kernel runs on one numba thread or all of them, by which has
+  been faster lately (``parallel_auto``; the results are the same).
 * :func:`match_from_starts` -- the best pose of a scan near a guess, from a set of start offsets
   around it (what a loop closure does to match a scan against an older submap).
 * :func:`surface_normals` -- the endpoints' surface normals from their neighbours in the scan.
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -44,7 +47,7 @@ from pfslam.plugins.observation.field_search import (MAX_PACKED_LANES, coarse_se
                                                      coarse_search_parallel)
 from pfslam.plugins.observation.kernels import candidate_ranks
 
-__all__ = ["FieldMatchSettings", "FieldMatcher", "StartsMatch", "match_from_starts",
+__all__ = ["FieldMatchSettings", "FieldMatcher", "PathChooser", "StartsMatch", "match_from_starts",
            "surface_normals"]
 
 
@@ -69,7 +72,8 @@ class FieldMatchSettings:
     normal_max_flatness: float = 0.3  # 'surface': largest spread across / along for a normal
     refresh_every: int = 10  # recompute the field after this many matches
     margin: float = 10.0  # extra metres of field around what the scans need
-    parallel_min_particles: int = 256  # refine on all numba threads from this many poses on
+    parallel_min_particles: int = 16  # all numba threads may be used from this many poses on
+    parallel_auto: bool = True  # and are, while they are faster than one (same results)
     incremental_field: bool = True  # recompute only the field cells the map changed (same field)
     coarse_search_xy: int = 0  # whole-cell correlation search half-width before refining
     coarse_search_yaw_deg: float = 0.0  # its yaw half-range, degrees
@@ -96,6 +100,37 @@ def surface_normals(points: np.ndarray, radius: float, min_points: int = 3,
     return normals
 
 
+class PathChooser:
+    """Picks a kernel's one-thread or all-thread version (the same results) by which has been
+    faster per pose over its last ``keep`` calls on this machine, timing the other one again
+    every ``probe_every`` calls (until both are timed, it alternates). On a machine whose cores
+    other sessions keep busy, a second thread buys no CPU time (Linux shares the cores between
+    sessions, not threads: ``sched_autogroup``) and the parallel loop waits for whichever thread
+    was descheduled, so one thread is faster; on an idle machine the parallel loop is. Each
+    path's first call (compilation, the thread pool's start) is not counted."""
+
+    def __init__(self, keep: int = 5, probe_every: int = 25):
+        self.times: dict[bool, deque] = {False: deque(maxlen=keep), True: deque(maxlen=keep)}
+        self.calls = {False: 0, True: 0}
+        self.probe_every = probe_every
+        self._n = 0
+
+    def pick(self) -> bool:
+        """Whether the next call should run on all threads."""
+        self._n += 1
+        ser, par = self.times[False], self.times[True]
+        if len(par) < 2 or len(ser) < 2:
+            return len(par) <= len(ser)
+        fast = float(np.median(par)) < float(np.median(ser))
+        return (not fast) if self._n % self.probe_every == 0 else fast
+
+    def record(self, parallel: bool, seconds: float, poses: int) -> None:
+        """A call's time on the path it took."""
+        self.calls[parallel] += 1
+        if self.calls[parallel] > 1:
+            self.times[parallel].append(seconds / max(poses, 1))
+
+
 class FieldMatcher:
     """Sub-cell scan-to-map matching on a likelihood field, for many poses at once.
 
@@ -120,6 +155,8 @@ class FieldMatcher:
         # seconds spent in the whole-cell search, the field's refreshes and the refinement (with
         # the normals and the scores), summed over the matches: for benchmarks
         self.stage_s = {"search": 0.0, "field": 0.0, "refine": 0.0}
+        # one thread or all, per kernel (see PathChooser)
+        self.paths = {"search": PathChooser(), "refine": PathChooser()}
         # the whole-cell search's candidates, as the correlation model's: yaw offsets evenly
         # spaced with zero in the middle, and their tie-break ranks
         self._yaw_offsets: np.ndarray | None = None
@@ -200,15 +237,27 @@ class FieldMatcher:
                 synced = True
         t = time.perf_counter()
         work = np.ascontiguousarray(poses, dtype=np.float64)
-        parallel = poses.shape[0] >= p.parallel_min_particles and numba.get_num_threads() > 1
+        parallel = self._parallel("search", poses.shape[0])
         kernel = coarse_search_parallel if parallel else coarse_search
+        tk = time.perf_counter()
         kernel(work, np.ascontiguousarray(scan.points, dtype=np.float64), as_bytes(view.occupied),
                packed, s0, t0, float(g.x0), float(g.y0), res, self._yaw_offsets,
                int(p.coarse_search_xy), self._rank, int(p.coarse_min_gain))
+        t1 = time.perf_counter()
+        self.paths["search"].record(parallel, t1 - tk, poses.shape[0])
         if work is not poses:
             poses[:] = work
         self.stage_s["search"] += time.perf_counter() - t
         return synced
+
+    def _parallel(self, kernel: str, n: int) -> bool:
+        """Whether ``kernel`` ('search' or 'refine') runs on all numba threads for ``n`` poses:
+        from ``parallel_min_particles`` on, and with ``parallel_auto`` only while that has been
+        the faster path (:class:`PathChooser`)."""
+        p = self.settings
+        if n < p.parallel_min_particles or numba.get_num_threads() < 2:
+            return False
+        return self.paths[kernel].pick() if getattr(p, "parallel_auto", False) else True
 
     def _update_field(self, poses: np.ndarray, scan: Scan, view: MapView,
                       synced: bool = False) -> None:
@@ -283,7 +332,7 @@ class FieldMatcher:
             self._scores = np.zeros(n, dtype=np.float64)
         scores = self._scores[:n]
         work = poses if p.refine else poses.copy()
-        parallel = n >= p.parallel_min_particles and numba.get_num_threads() > 1
+        parallel = self._parallel("refine", n)
         kernel = refine if parallel else refine_serial
         iterations = int(p.iterations) if p.refine else 0
         s = self._sigma_cells(res)
@@ -307,10 +356,12 @@ class FieldMatcher:
         own = p.endpoints == "own"
         if not own:
             common_known(poses, points, self._known, float(ox), float(oy), 1.0 / res, use)
+        tk = time.perf_counter()
         kernel(work, anchors, points, normals, use, self._known, own, self._field,
                float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
                1.0 / math.radians(p.prior_yaw_deg) ** 2, iterations, p.max_step * res,
                math.radians(p.max_step_yaw_deg), ratio, min_info, scores)
+        self.paths["refine"].record(parallel, time.perf_counter() - tk, n)
         self.stage_s["refine"] += time.perf_counter() - t1
         return scores.copy()
 

@@ -230,7 +230,7 @@ def test_parallel_equals_serial_and_threads():
         for threads, min_particles in ((1, 10_000), (1, 1), (min(2, numba.config.NUMBA_NUM_THREADS), 1)):
             numba.set_num_threads(threads)
             poses, w = start.copy(), np.zeros(64)
-            _model(degenerate_ratio=0.05, parallel_min_particles=min_particles,
+            _model(degenerate_ratio=0.05, parallel_min_particles=min_particles, parallel_auto=False,
                    coarse_search_xy=2).update(poses, w, scan, view)
             got.append((poses, w))
     finally:

@@ -209,7 +209,7 @@ def test_no_refine_only_weights_and_serial_equals_parallel():
     start = true + np.c_[rng.normal(0, 0.1, (300, 2)), rng.normal(0, 0.005, 300)]
     a, b, c = start.copy(), start.copy(), start.copy()
     wa, wb, wc = np.zeros(300), np.zeros(300), np.zeros(300)
-    make(parallel_min_particles=1).update(a, wa, sc, view)
+    make(parallel_min_particles=1, parallel_auto=False).update(a, wa, sc, view)
     make(parallel_min_particles=10_000).update(b, wb, sc, view)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(wa, wb)

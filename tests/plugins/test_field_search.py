@@ -17,7 +17,7 @@ from pfslam.plugins.observation.field_search import (coarse_search, coarse_searc
                                                      pack_columns)
 from pfslam.plugins.observation.kernels import (apply_best, buffer_width, candidate_ranks,
                                                 correlate_serial)
-from pfslam.plugins.observation.scanmatch import FieldMatcher, FieldMatchSettings
+from pfslam.plugins.observation.scanmatch import FieldMatcher, FieldMatchSettings, PathChooser
 
 RES = 0.05
 
@@ -144,7 +144,7 @@ def test_matcher_same_on_one_and_two_threads():
     try:
         for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
             numba.set_num_threads(threads)
-            m = _matcher(parallel_min_particles=1)
+            m = _matcher(parallel_min_particles=1, parallel_auto=False)
             out = []
             for view, poses, scan in _scenes(5):
                 out.append((poses, m.match(poses, scan, view)))
@@ -154,3 +154,44 @@ def test_matcher_same_on_one_and_two_threads():
     for (pa, sa), (pb, sb) in zip(*results):
         np.testing.assert_array_equal(pa, pb)
         np.testing.assert_array_equal(sa, sb)
+
+
+def test_path_chooser_times_both_paths_then_keeps_the_faster():
+    ch = PathChooser(keep=3, probe_every=10)
+    seen = []
+    for _ in range(6):  # warm-up: each path's first call is not counted, then alternate
+        par = ch.pick()
+        seen.append(par)
+        ch.record(par, 0.001 if par else 0.004, 10)
+    assert seen.count(True) == 3 and seen.count(False) == 3
+    picks = []
+    for _ in range(20):
+        par = ch.pick()
+        picks.append(par)
+        ch.record(par, 0.001 if par else 0.004, 10)
+    # the faster path, and the slower one again every probe_every calls
+    assert picks.count(False) == 2 and picks.count(True) == 18
+    for _ in range(10):  # the parallel path turns slow (a busy machine): one thread wins
+        ch.record(True, 0.009, 10)
+    assert ch.pick() is False
+
+
+def test_matcher_auto_paths_give_the_one_thread_results():
+    """With parallel_auto the matcher switches between the paths as it times them; every match
+    equals the one-thread matcher's."""
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs 2 numba threads")
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(2)
+        auto = _matcher(parallel_min_particles=1, parallel_auto=True)
+        serial = _matcher(parallel_min_particles=10_000)
+        for seed in (5, 6):
+            for view, poses, scan in _scenes(seed, steps=10):
+                a, b = poses.copy(), poses.copy()
+                np.testing.assert_array_equal(auto.match(a, scan, view), serial.match(b, scan, view))
+                np.testing.assert_array_equal(a, b)
+        assert auto.paths["search"].calls[True] >= 2 and auto.paths["search"].calls[False] >= 2
+        assert auto.paths["refine"].calls[True] >= 2 and auto.paths["refine"].calls[False] >= 2
+    finally:
+        numba.set_num_threads(before)

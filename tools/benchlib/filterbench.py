@@ -102,14 +102,27 @@ def observation_stages(filt: Filter) -> dict[str, float]:
     return dict(getattr(matcher, "stage_s", None) or {})
 
 
+def parallel_share(filt: Filter) -> float | None:
+    """Fraction of the likelihood-field matcher's kernel calls that ran on all numba threads
+    (its ``paths``, see ``parallel_auto``); None for other models."""
+    paths = getattr(getattr(filt.c.observation, "matcher", None), "paths", None)
+    if not paths:
+        return None
+    calls = [c for ch in paths.values() for c in (ch.calls[True], ch.calls[False])]
+    total = sum(calls)
+    return sum(ch.calls[True] for ch in paths.values()) / total if total else None
+
+
 def time_filter(case: Case, particles: int, scans: int | None, repeat: int,
                 observation_params: dict[str, Any] | None = None) -> dict[str, Any]:
     """Per-scan ms of each stage (median / min / max over ``repeat`` runs, after one discarded
     warm-up run), the total, the observation's sub-stages where it times them
-    (:func:`observation_stages`), and the run's largest position error from the reference."""
+    (:func:`observation_stages`), the share of its kernel calls on all threads
+    (:func:`parallel_share`), and the run's largest position error from the reference."""
     per: dict[str, list[float]] = {s: [] for s in (*STAGES, "total")}
     sub: dict[str, list[float]] = {}
     errors: list[float] = []
+    shares: list[float] = []
     filt = None
     for rep in range(repeat + 1):
         filt = make_filter(case, particles, scans, observation_params)
@@ -125,12 +138,16 @@ def time_filter(case: Case, particles: int, scans: int | None, repeat: int,
         err = position_error(filt)
         if err is not None:
             errors.append(err)
+        share = parallel_share(filt)
+        if share is not None:
+            shares.append(share)
     assert filt is not None
     out: dict[str, Any] = {s: _stats(v) for s, v in per.items()}
     out["observation_stages"] = {name: _stats(v) for name, v in sub.items()}
     out.update({"particles": particles, "scans": filt.k, "weight_updates": filt.updates,
                 "resamples": filt.resamples,
-                "max_position_error_m": float(np.median(errors)) if errors else None})
+                "max_position_error_m": float(np.median(errors)) if errors else None,
+                "parallel_share": float(np.median(shares)) if shares else None})
     return out
 
 
