@@ -136,9 +136,9 @@ class LikelihoodFieldObservation(Component):
         parallel_auto: bool = Field(
             True,
             description="from parallel_min_particles on, use all numba threads only while they "
-                        "have been faster than one over the last few updates (timed again every "
-                        "25): on a machine whose cores other work keeps busy, one thread is "
-                        "faster; the results are the same either way",
+                        "have been clearly faster than one (median of the last 7 updates, timed "
+                        "again every 25): on a machine whose cores other work keeps busy, one "
+                        "thread is faster; the results are the same either way",
         )
         coarse_search_xy: int = Field(
             0, ge=0, le=32,

@@ -73,7 +73,7 @@ class FieldMatchSettings:
     refresh_every: int = 10  # recompute the field after this many matches
     margin: float = 10.0  # extra metres of field around what the scans need
     parallel_min_particles: int = 16  # all numba threads may be used from this many poses on
-    parallel_auto: bool = True  # and are, while they are faster than one (same results)
+    parallel_auto: bool = True  # and are, while clearly faster than one (same results)
     incremental_field: bool = True  # recompute only the field cells the map changed (same field)
     coarse_search_xy: int = 0  # whole-cell correlation search half-width before refining
     coarse_search_yaw_deg: float = 0.0  # its yaw half-range, degrees
@@ -101,18 +101,20 @@ def surface_normals(points: np.ndarray, radius: float, min_points: int = 3,
 
 
 class PathChooser:
-    """Picks a kernel's one-thread or all-thread version (the same results) by which has been
-    faster per pose over its last ``keep`` calls on this machine, timing the other one again
-    every ``probe_every`` calls (until both are timed, it alternates). On a machine whose cores
+    """Picks a kernel's one-thread or all-thread version (the same results) by their median time
+    per pose over their last ``keep`` calls on this machine: all threads only when that is below
+    ``margin`` times one thread's (one thread leaves the other cores to other work), the other
+    path timed again every ``probe_every`` calls (until both are timed, it alternates). On a machine whose cores
     other sessions keep busy, a second thread buys no CPU time (Linux shares the cores between
     sessions, not threads: ``sched_autogroup``) and the parallel loop waits for whichever thread
     was descheduled, so one thread is faster; on an idle machine the parallel loop is. Each
     path's first call (compilation, the thread pool's start) is not counted."""
 
-    def __init__(self, keep: int = 5, probe_every: int = 25):
+    def __init__(self, keep: int = 7, probe_every: int = 25, margin: float = 0.9):
         self.times: dict[bool, deque] = {False: deque(maxlen=keep), True: deque(maxlen=keep)}
         self.calls = {False: 0, True: 0}
         self.probe_every = probe_every
+        self.margin = margin
         self._n = 0
 
     def pick(self) -> bool:
@@ -121,7 +123,7 @@ class PathChooser:
         ser, par = self.times[False], self.times[True]
         if len(par) < 2 or len(ser) < 2:
             return len(par) <= len(ser)
-        fast = float(np.median(par)) < float(np.median(ser))
+        fast = float(np.median(par)) < self.margin * float(np.median(ser))
         return (not fast) if self._n % self.probe_every == 0 else fast
 
     def record(self, parallel: bool, seconds: float, poses: int) -> None:

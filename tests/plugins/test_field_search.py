@@ -157,7 +157,7 @@ def test_matcher_same_on_one_and_two_threads():
 
 
 def test_path_chooser_times_both_paths_then_keeps_the_faster():
-    ch = PathChooser(keep=3, probe_every=10)
+    ch = PathChooser(keep=3, probe_every=10, margin=0.9)
     seen = []
     for _ in range(6):  # warm-up: each path's first call is not counted, then alternate
         par = ch.pick()
@@ -173,6 +173,9 @@ def test_path_chooser_times_both_paths_then_keeps_the_faster():
     assert picks.count(False) == 2 and picks.count(True) == 18
     for _ in range(10):  # the parallel path turns slow (a busy machine): one thread wins
         ch.record(True, 0.009, 10)
+    assert ch.pick() is False
+    for _ in range(10):  # nearly as fast is not enough: one thread leaves a core free
+        ch.record(True, 0.0037, 10)
     assert ch.pick() is False
 
 
