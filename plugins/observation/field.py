@@ -136,9 +136,10 @@ class LikelihoodFieldObservation(Component):
         parallel_auto: bool = Field(
             True,
             description="from parallel_min_particles on, use all numba threads only while they "
-                        "have been clearly faster than one (median of the last 7 updates, timed "
-                        "again every 25): on a machine whose cores other work keeps busy, one "
-                        "thread is faster; the results are the same either way",
+                        "have been clearly faster than one (median time of the last 7 updates "
+                        "under 0.75 of one thread's, timed again every 25): on a machine whose "
+                        "cores other work keeps busy, one thread is faster; the results are the "
+                        "same either way",
         )
         coarse_search_xy: int = Field(
             0, ge=0, le=32,

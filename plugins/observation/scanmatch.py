@@ -110,7 +110,7 @@ class PathChooser:
     was descheduled, so one thread is faster; on an idle machine the parallel loop is. Each
     path's first call (compilation, the thread pool's start) is not counted."""
 
-    def __init__(self, keep: int = 7, probe_every: int = 25, margin: float = 0.9):
+    def __init__(self, keep: int = 7, probe_every: int = 25, margin: float = 0.75):
         self.times: dict[bool, deque] = {False: deque(maxlen=keep), True: deque(maxlen=keep)}
         self.calls = {False: 0, True: 0}
         self.probe_every = probe_every
