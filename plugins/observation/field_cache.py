@@ -70,7 +70,7 @@ class FieldCache:
         self.snap = np.zeros((0, 0), dtype=np.uint8)  # the block's bitmap the field came from
         self.values = np.zeros((0, 0), dtype=np.float32)  # the block's field
         self.lanes = 0  # the packed columns' cells per word (0: none)
-        self.packed = np.zeros((0, 0), dtype=np.uint64)  # the block's columns, packed (pack_columns)
+        self.packed = np.zeros((0, 0), dtype=np.uint64)  # the block's columns (pack_columns)
         self._mark = np.zeros((0, 0), dtype=np.uint8)
         self._todo = np.zeros((0, 2), dtype=np.int64)
         self.rebuilds = 0  # whole transforms of a block (for tests and benchmarks)

@@ -104,11 +104,13 @@ class PathChooser:
     """Picks a kernel's one-thread or all-thread version (the same results) by their median time
     per pose over their last ``keep`` calls on this machine: all threads only when that is below
     ``margin`` times one thread's (one thread leaves the other cores to other work), the other
-    path timed again every ``probe_every`` calls (until both are timed, it alternates). On a machine whose cores
-    other sessions keep busy, a second thread buys no CPU time (Linux shares the cores between
-    sessions, not threads: ``sched_autogroup``) and the parallel loop waits for whichever thread
-    was descheduled, so one thread is faster; on an idle machine the parallel loop is. Each
-    path's first call (compilation, the thread pool's start) is not counted."""
+    path timed again every ``probe_every`` calls (until both are timed, it alternates).
+
+    On a machine whose cores other sessions keep busy, a second thread buys no CPU time (Linux
+    shares the cores between sessions, not threads: ``sched_autogroup``) and the parallel loop
+    waits for whichever thread was descheduled, so one thread is faster; on an idle machine the
+    parallel loop is. Each path's first call (compilation, the thread pool's start) is not
+    counted."""
 
     def __init__(self, keep: int = 7, probe_every: int = 25, margin: float = 0.75):
         self.times: dict[bool, deque] = {False: deque(maxlen=keep), True: deque(maxlen=keep)}
@@ -196,8 +198,8 @@ class FieldMatcher:
                 min(cols, math.ceil((xmax - g.x0) / g.resolution)))
 
     def _packed_lanes(self, res: float) -> int:
-        """Cells per word of the packed bitmap columns the whole-cell search reads (0: it reads the
-        bitmap): with a window of at most 9 cells, a field refreshed incrementally at every
+        """Cells per word of the packed bitmap columns the whole-cell search reads (0: it reads
+        the bitmap): with a window of at most 9 cells, a field refreshed incrementally at every
         match (the packed columns are refreshed with it, so they are the live bitmap's)."""
         p = self.settings
         n = 2 * int(p.coarse_search_xy) + 1
@@ -214,8 +216,8 @@ class FieldMatcher:
 
     def _coarse_search(self, poses: np.ndarray, scan: Scan, view: MapView) -> bool:
         """Move each pose to its best whole-cell candidate (:mod:`.field_search`). Where the
-        search can read packed columns, the field cache is refreshed first over the crop that the
-        moved poses can need (they move by ``coarse_search_xy`` cells at most); returns whether
+        search can read packed columns, the field cache is refreshed first over the crop that
+        the moved poses can need (they move by ``coarse_search_xy`` cells at most); returns whether
         it was."""
         p = self.settings
         g = view.geometry

@@ -192,7 +192,8 @@ def test_matcher_auto_paths_give_the_one_thread_results():
         for seed in (5, 6):
             for view, poses, scan in _scenes(seed, steps=10):
                 a, b = poses.copy(), poses.copy()
-                np.testing.assert_array_equal(auto.match(a, scan, view), serial.match(b, scan, view))
+                got, want = auto.match(a, scan, view), serial.match(b, scan, view)
+                np.testing.assert_array_equal(got, want)
                 np.testing.assert_array_equal(a, b)
         assert auto.paths["search"].calls[True] >= 2 and auto.paths["search"].calls[False] >= 2
         assert auto.paths["refine"].calls[True] >= 2 and auto.paths["refine"].calls[False] >= 2
