@@ -129,8 +129,17 @@ class LikelihoodFieldObservation(Component):
             10.0, ge=0.0, description="extra metres of field computed around what the scans need",
         )
         parallel_min_particles: int = Field(
-            256, ge=1,
-            description="refine on all numba threads from this many particles on (same result)",
+            16, ge=1,
+            description="search and refine on all numba threads from this many particles on "
+                        "(same result; with parallel_auto, only while that is faster)",
+        )
+        parallel_auto: bool = Field(
+            True,
+            description="from parallel_min_particles on, use all numba threads only while they "
+                        "have been clearly faster than one (median time of the last 7 updates "
+                        "under 0.75 of one thread's, timed again every 25): on a machine whose "
+                        "cores other work keeps busy, one thread is faster; the results are the "
+                        "same either way",
         )
         coarse_search_xy: int = Field(
             0, ge=0, le=32,
