@@ -31,6 +31,7 @@ from pydantic import Field
 
 from pfslam.components import Component
 from pfslam.errors import ConfigError, PluginError
+from pfslam.guards import check_allocation
 from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 
 from pfslam.plugins.mapping.kernels import scan_cells
@@ -152,28 +153,52 @@ class RbpfMapper(Component):
                 "fields": int(self.fmeta[F_LIVE]), "fields_built": int(self.fmeta[F_BUILT]),
                 "mbytes": self.nbytes() / 1e6}
 
-    def _ensure_tables(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int) -> None:
+    def _cause(self, at: tuple | None = None) -> str:
+        """The keys (and with ``at = (t, particle, pose)``, the scan) that made a pool large."""
+        where = ""
+        if at is not None:
+            t, i, pose = at
+            where = (f" (scan at t={t} ns, particle {i}, pose x={pose[0]:.6g} m, "
+                     f"y={pose[1]:.6g} m)")
+        return f"mapper.params.resolution={self.resolution:g}, particles={self.n}{where}"
+
+    def _ensure_tables(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int,
+                       at: tuple | None = None) -> None:
+        """Grow every particle's tile table to cover tiles ``rt_min..rt_max`` x
+        ``ct_min..ct_max``. Tables past the memory limit (:func:`pfslam.guards.check_allocation`)
+        are refused before they are allocated, naming the resolution, the particle count and
+        ``at`` (the scan that needed them: :meth:`_cause`)."""
         _, rows, cols = self.tables.shape
         grown = grown_table_extent(rows, cols, self.tr0, self.tc0, rt_min, rt_max, ct_min, ct_max,
                                    int(self.params.margin_tiles))
         if grown is None:
             return
         r0, r1, c0, c1 = grown
-        tables = np.full((self.n, r1 - r0 + 1, c1 - c0 + 1), -1, dtype=np.int32)
+        nr, nc = r1 - r0 + 1, c1 - c0 + 1
+        span = self.tile * self.resolution
+        check_allocation(4.0 * self.n * nr * nc,
+                         f"the {self.n} particles' tile tables over {nr * span:.4g} x "
+                         f"{nc * span:.4g} m ({nr:,} x {nc:,} tiles each)", self._cause(at))
+        tables = np.full((self.n, nr, nc), -1, dtype=np.int32)
         if rows:
             i, j = self.tr0 - r0, self.tc0 - c0
             tables[:, i:i + rows, j:j + cols] = self.tables
         self.tables = tables
         self.tr0, self.tc0 = r0, c0
 
-    def _ensure_pool(self, needed: int) -> None:
-        """Room for ``needed`` more tiles (free list plus never-used slots)."""
+    def _ensure_pool(self, needed: int, at: tuple | None = None) -> None:
+        """Room for ``needed`` more tiles (free list plus never-used slots); a pool past the
+        memory limit is refused before it is allocated."""
         cap = self.tiles.shape[0]
         avail = int(self.meta[N_FREE]) + cap - int(self.meta[HIGH])
         if needed <= avail:
             return
         new_cap = max(cap + needed - avail, cap + cap // 2, 64)
         t = self.tile
+        # log-odds (4 bytes) and occupancy (1) per cell; count, free slot and field index per tile
+        check_allocation(float(new_cap) * (5 * t * t + 12),
+                         f"the particles' tile pool of {new_cap:,} tiles of {t} x {t} cells",
+                         self._cause(at))
         tiles = np.zeros((new_cap, t, t), dtype=np.float32)
         occ = np.zeros((new_cap, t, t), dtype=np.uint8)
         tiles[:cap] = self.tiles
@@ -194,6 +219,10 @@ class RbpfMapper(Component):
         if needed <= avail:
             return
         new_cap = max(cap + needed - avail, cap + cap // 2, 64)
+        ext = self.fields.shape[1]
+        check_allocation(float(new_cap) * (ext * ext + 8),
+                         f"the tiles' likelihood-field pool of {new_cap:,} fields of {ext} x "
+                         f"{ext} cells", self._cause())
         fields = np.zeros((new_cap,) + self.fields.shape[1:], dtype=np.uint8)
         fields[:cap] = self.fields
         frc = np.zeros(new_cap, dtype=np.int32)
@@ -242,10 +271,12 @@ class RbpfMapper(Component):
                               f"t={t} (particle {i}, pose {pose.tolist()})")
         s = self.shift
         rt0, rt1, ct0, ct1 = rmin >> s, rmax >> s, cmin >> s, cmax >> s
-        self._ensure_tables(rt0, rt1, ct0, ct1)
+        at = (t, i, pose)
+        self._ensure_tables(rt0, rt1, ct0, ct1, at)
         table = self.tables[i]
         i0, j0 = rt0 - self.tr0, ct0 - self.tc0
-        self._ensure_pool(tiles_needed(table, self.refcount, i0, rt1 - self.tr0, j0, ct1 - self.tc0))
+        self._ensure_pool(tiles_needed(table, self.refcount, i0, rt1 - self.tr0, j0, ct1 - self.tc0),
+                          at)
         p = self.params
         integrate_cow(self.tiles, self.occ, table, self.refcount, self.free, self.meta,
                       self.field_of, self.fields, self.frc, self.ffree, self.fmeta, self._disk,

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from pfslam import testing
 from pfslam.errors import ConfigError, PluginError
+from pfslam.guards import MAX_MEMORY_ENV, ResourceError
 from pfslam.plugins.mapping.rbpf import RbpfMapper
 from pfslam.plugins.mapping.rbpf_kernels import HIGH, LIVE, N_FREE, crop, retable, tiles_needed
 from tests.plugins.test_mapping import ReferenceMap, random_scan
@@ -180,6 +181,43 @@ def test_bad_pose_is_a_clear_error():
     with pytest.raises(PluginError, match="non-finite"):
         m.update_particles(np.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0]]),
                            random_scan(np.random.default_rng(0), k=3, f=0), 0)
+
+
+def test_tables_and_pool_past_the_memory_limit_are_refused_before_they_grow(monkeypatch):
+    """Tables of N particles over a drive's extent, and a pool of distinct tiles, are checked
+    against the memory limit (pfslam.guards) before they are allocated: a clear error naming the
+    keys and the scan, and no table or pool grown."""
+    rng = np.random.default_rng(3)
+    m = make(3)
+    sc = random_scan(rng, k=20, f=0, rmax=2.0)
+    m.update_particles(np.zeros((3, 3)), sc, 0)
+    before = m.grid_of(2).log_odds.copy(), m.tables.shape, m.tiles.shape
+    # a jump of 1 km: 3 tables of about 1,250 x 1,250 tiles of 0.8 m, ~19 MB
+    monkeypatch.setenv(MAX_MEMORY_ENV, "1MiB")
+    far = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1000.0, 1000.0, 0.0]])
+    with pytest.raises(ResourceError) as e:
+        m.update_particles(far, sc, 0)
+    msg = str(e.value)
+    for part in ("mapper.params.resolution=0.1", "particles=3", "tile tables", "particle 2",
+                 "x=1000 m", "memory limit of 1.0 MiB"):
+        assert part in msg, (part, msg)
+    assert m.tables.shape == before[1] and m.tiles.shape == before[2]
+    np.testing.assert_array_equal(m.grid_of(2).log_odds, before[0])  # the particle that needed them
+    # the pool: 1,000 distinct 8 x 8 tiles (~330 KB) against a 100 KiB limit; the tables fit
+    monkeypatch.setenv(MAX_MEMORY_ENV, "100KiB")
+    m = make(1, margin_tiles=40)
+    with pytest.raises(ResourceError, match=r"tile pool of [\d,]+ tiles of 8 x 8 cells"):
+        for k in range(100):
+            m.update_particles(np.array([[0.8 * k, 0.0, 0.0]]),
+                               random_scan(rng, k=40, f=0, rmax=3.0), 0)
+    assert m.tiles.nbytes <= 100 * 1024
+    # within the limit, the same drive runs
+    monkeypatch.setenv(MAX_MEMORY_ENV, "64MiB")
+    m = make(1, margin_tiles=40)
+    for k in range(100):
+        m.update_particles(np.array([[0.8 * k, 0.0, 0.0]]), random_scan(rng, k=40, f=0, rmax=3.0),
+                           0)
+    check_counts(m)
 
 
 # --------------------------------------------------------------------------- kernels == numpy
