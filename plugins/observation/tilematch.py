@@ -4,22 +4,105 @@ one kernel call.
 For each particle ``i``, :func:`match_particles` does what
 :meth:`.correlation.CorrelationObservation.update_per_particle` does through ``view_of`` one
 particle at a time: crop the particle's own map around its scan
-(:func:`pfslam.plugins.mapping.rbpf_kernels.crop`), search the whole-cell window on the crop
-(:func:`.kernels.correlate`'s per-particle scoring), move the particle by its best offset
+(:func:`pfslam.plugins.mapping.rbpf_kernels.crop`; here :func:`crop_read`), search the
+whole-cell window on the crop (:func:`.kernels.correlate`'s per-particle scoring), move the particle by its best offset
 (:func:`.kernels.apply_best`), and, with ``subcell``, refine it on its likelihood field
 (:func:`pfslam.plugins.mapping.rbpf_field.refine_one`) and weight it by the field score there.
 The same operations in the same order on the same numbers: the result is that of the loop over
 ``view_of``, without a Python call per particle.
+
+The crop is filled only where the search reads it (:func:`crop_read`): a scan's box is mostly
+cells no endpoint window touches (on the simulator's city ~550,000 cells per particle for ~100
+endpoints), so copying whole boxes cost far more than the search itself. Cells of the crop
+buffer that no window reads keep whatever an earlier particle left there; the search never
+reads them, so the scores are those of the whole crop.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
 
 from pfslam.plugins.mapping.rbpf_field import refine_one
-from pfslam.plugins.mapping.rbpf_kernels import crop
-from pfslam.plugins.observation.kernels import _score_chunk, apply_best
+from pfslam.plugins.observation.kernels import _FAR, _score_chunk, apply_best
+
+
+@njit(cache=True)
+def _copy_tile(occ, table, shift, r0, c0, view, ta, tb):
+    """The cells of table tile ``(ta, tb)`` that lie in the crop ``view`` (whose cell ``(0, 0)``
+    is table-relative cell ``(r0, c0)``) copied into it; 0 where the tile is missing or outside
+    the table (as :func:`.rbpf_kernels.crop`)."""
+    h, w = view.shape
+    rows, cols = table.shape
+    tsize = np.int64(1) << shift
+    a0 = max((ta << shift) - r0, 0)
+    a1 = min(((ta + 1) << shift) - r0, h)
+    b0 = max((tb << shift) - c0, 0)
+    b1 = min(((tb + 1) << shift) - c0, w)
+    t = -1
+    if ta >= 0 and tb >= 0 and ta < rows and tb < cols:
+        t = table[ta, tb]
+    mask = tsize - 1
+    for a in range(a0, a1):
+        if t >= 0:
+            lr = (r0 + a) & mask
+            lc = (c0 + b0) & mask
+            for b in range(b1 - b0):
+                view[a, b0 + b] = occ[t, lr, lc + b]
+        else:
+            for b in range(b0, b1):
+                view[a, b] = 0
+
+
+@njit(cache=True)
+def crop_read(occ, table, shift, r0, c0, view, pose, points, x0, y0, res, yaw_offsets, search,
+              width, mark):
+    """Fill the crop ``view`` of ``table`` (table-relative cells from ``(r0, c0)``, as
+    :func:`.rbpf_kernels.crop`) on every tile that the correlation search of ``points`` at
+    ``pose`` reads: each endpoint's window under each yaw candidate (:func:`.kernels._score_chunk`:
+    rows ``row .. row + 2S``, columns ``col .. col + width - 1`` from its base cell), widened by a
+    cell on each side. Other cells of ``view`` are left as they are. ``mark`` is a work buffer
+    of at least the crop's tiles. Returns the number of tiles copied."""
+    h, w = view.shape
+    n = 2 * search + 1
+    tr0 = r0 >> shift
+    tc0 = c0 >> shift
+    n_tr = ((r0 + h - 1) >> shift) - tr0 + 1
+    n_tc = ((c0 + w - 1) >> shift) - tc0 + 1
+    marks = mark[:n_tr * n_tc].reshape(n_tr, n_tc)
+    marks[:] = 0
+    x = pose[0]
+    y = pose[1]
+    yaw = pose[2]
+    for j in range(yaw_offsets.shape[0]):
+        th = yaw + yaw_offsets[j]
+        c = math.cos(th)
+        s = math.sin(th)
+        for k in range(points.shape[0]):
+            px = points[k, 0]
+            py = points[k, 1]
+            fc = (c * px - s * py + x - x0) / res
+            fr = (s * px + c * py + y - y0) / res
+            if not (fc > -_FAR and fc < _FAR and fr > -_FAR and fr < _FAR):
+                continue
+            ra = max(np.int64(math.floor(fr)) - search - 1, 0)
+            rb = min(np.int64(math.floor(fr)) - search + n, h - 1)
+            ca = max(np.int64(math.floor(fc)) - search - 1, 0)
+            cb = min(np.int64(math.floor(fc)) - search + width, w - 1)
+            if ra > rb or ca > cb:
+                continue
+            for ta in range(((r0 + ra) >> shift) - tr0, ((r0 + rb) >> shift) - tr0 + 1):
+                for tb in range(((c0 + ca) >> shift) - tc0, ((c0 + cb) >> shift) - tc0 + 1):
+                    marks[ta, tb] = 1
+    copied = 0
+    for ta in range(n_tr):
+        for tb in range(n_tc):
+            if marks[ta, tb] != 0:
+                _copy_tile(occ, table, shift, r0, c0, view, tr0 + ta, tc0 + tb)
+                copied += 1
+    return copied
 
 
 @njit(cache=True)
@@ -46,15 +129,23 @@ def match_particles(poses, log_weights, points, fine, tables, occ, shift, org_r,
     u0 = org_c + 0.5
     v0 = org_r + 0.5
     inv_res = 1.0 / res
+    n_marks = 0
+    for i in range(poses.shape[0]):
+        r0 = boxes[i, 0]
+        c0 = boxes[i, 1]
+        n_marks = max(n_marks, (((r0 + boxes[i, 2] - 1) >> shift) - (r0 >> shift) + 1)
+                      * (((c0 + boxes[i, 3] - 1) >> shift) - (c0 >> shift) + 1))
+    mark = np.zeros(n_marks, dtype=np.uint8)
     for i in range(poses.shape[0]):
         r0 = boxes[i, 0]
         c0 = boxes[i, 1]
         h = boxes[i, 2]
         w = boxes[i, 3]
         view = buf[:h * w].reshape(h, w)
-        crop(occ, tables[i], shift, r0, c0, view)
         x0 = (org_c + c0) * res
         y0 = (org_r + r0) * res
+        crop_read(occ, tables[i], shift, r0, c0, view, poses[i], points, x0, y0, res,
+                  yaw_offsets, search, width, mark)
         _score_chunk(0, i, i + 1, poses, points, view, buf[:h * w], x0, y0, res, yaw_offsets,
                      search, rank, acc, base, best, n_pts, h, w, n_yaw, n, width, n_words)
         if not subcell:

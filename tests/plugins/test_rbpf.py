@@ -16,6 +16,8 @@ from pfslam.errors import ConfigError, PluginError
 from pfslam.guards import MAX_MEMORY_ENV, ResourceError
 from pfslam.plugins.mapping.rbpf import RbpfMapper
 from pfslam.plugins.mapping.rbpf_kernels import HIGH, LIVE, N_FREE, crop, retable, tiles_needed
+from pfslam.plugins.observation.kernels import buffer_width, candidate_ranks, correlate_serial
+from pfslam.plugins.observation.tilematch import crop_read
 from tests.plugins.test_mapping import ReferenceMap, random_scan
 
 N = 4
@@ -242,6 +244,51 @@ def test_tiles_needed_and_crop_equal_numpy():
         out = np.full((h, w), 7, dtype=np.uint8)
         crop(occ, table, 3, r0, c0, out)
         np.testing.assert_array_equal(out, padded[r0 + 20:r0 + 20 + h, c0 + 20:c0 + 20 + w])
+
+
+def test_crop_read_fills_what_the_search_reads():
+    """The lazy crop of the tile matcher: every cell a window of the search reads (numpy, from
+    the base cells of each endpoint under each yaw) equals the whole crop, and the search on a
+    crop buffer full of stale bytes scores exactly as on the whole crop."""
+    rng = np.random.default_rng(6)
+    yaw_offsets = np.radians(np.linspace(-4.0, 4.0, 5))
+    search = 2
+    n, width = 2 * search + 1, buffer_width(search)
+    rank = candidate_ranks(len(yaw_offsets), search)
+    for trial in range(12):
+        table = rng.integers(-1, 30, (9, 11)).astype(np.int32)
+        occ = (rng.random((30, 8, 8)) < 0.3).astype(np.uint8)
+        r0, c0 = int(rng.integers(-6, 20)), int(rng.integers(-6, 20))
+        h, w = int(rng.integers(20, 60)), int(rng.integers(20, 70))
+        res = 0.1
+        x0, y0 = c0 * res, r0 * res
+        pose = np.array([x0 + rng.uniform(0, w * res), y0 + rng.uniform(0, h * res),
+                         rng.uniform(-np.pi, np.pi)])
+        pts = np.ascontiguousarray(rng.normal(0.0, 1.5, (40, 2)))
+        whole = np.empty((h, w), dtype=np.uint8)
+        crop(occ, table, 3, r0, c0, whole)
+        stale = rng.integers(0, 2, (h, w)).astype(np.uint8)
+        lazy = stale.copy()
+        copied = crop_read(occ, table, 3, r0, c0, lazy, pose, pts, x0, y0, res, yaw_offsets,
+                           search, width, np.zeros(200, dtype=np.uint8))
+        assert 0 < copied <= ((r0 + h - 1) // 8 - r0 // 8 + 1) * ((c0 + w - 1) // 8 - c0 // 8 + 1)
+        read = np.zeros((h, w), dtype=bool)
+        for off in yaw_offsets:
+            c, s = np.cos(pose[2] + off), np.sin(pose[2] + off)
+            rows = np.floor((s * pts[:, 0] + c * pts[:, 1] + pose[1] - y0) / res).astype(int)
+            cols = np.floor((c * pts[:, 0] - s * pts[:, 1] + pose[0] - x0) / res).astype(int)
+            for rr, cc in zip(rows - search, cols - search):
+                read[max(rr, 0):max(rr + n, 0), max(cc, 0):max(cc + width, 0)] = True
+        np.testing.assert_array_equal(lazy[read], whole[read])
+        out = []
+        for view in (whole, lazy):
+            acc = np.zeros((1, n, width), dtype=np.int32)
+            base = np.zeros((1, pts.shape[0]), dtype=np.int64)
+            best = np.zeros((1, 5), dtype=np.int32)
+            correlate_serial(pose[None].copy(), pts, view, x0, y0, res, yaw_offsets, search,
+                             rank, acc, base, best)
+            out.append(best.copy())
+        np.testing.assert_array_equal(out[0], out[1])
 
 
 def test_retable_equals_numpy_recount():
