@@ -13,10 +13,10 @@ four) tiles of the particle's table whose halo-extended square holds the cell.
 A tile's own field therefore depends on that tile's occupancy alone. It is shared by every
 particle that holds the tile, and survives a copy-on-write copy of the tile (the copy has the same
 occupancy: it takes a reference to the same field). A log-odds update that keeps every cell on
-its side of the threshold (the common case) keeps it; a cell that becomes occupied in a tile that
-alone holds its field is stamped into that field; any other change of occupancy drops the field,
-which is rebuilt when a match next reads that tile (:func:`build_field`). The fields live in a pool of their own with reference counts and a free
-list, like the tiles.
+its side of the threshold (the common case) keeps it; a cell that becomes occupied is stamped
+into the tile's field (into a copy of it when other tiles share it); a cell that becomes free
+drops the field, which is rebuilt when a match next reads that tile (:func:`build_field`). The
+fields live in a pool of their own with reference counts and a free list, like the tiles.
 
 Per pool tile ``t``, ``field_of[t]`` is the index of its field in ``fields`` (``(F, T + 2H,
 T + 2H)`` uint8, ``fields[f, H + lr, H + lc]`` for tile-local cell ``(lr, lc)``, ``lr`` in
@@ -91,16 +91,35 @@ def tile_sqdist(occ_tile, span, halo, out):
     return n
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def occupancy_changed(field_of, fields, frc, ffree, fmeta, span, halo, t, lr, lc, occupied):
     """Cell ``(lr, lc)`` of tile ``t`` changed occupancy (to ``occupied``). A newly occupied
-    cell in a tile that alone holds its field is stamped into it (the field stays exact);
-    otherwise the tile drops its field (a cell that became free may have been some cell's
-    nearest, and a shared field serves tiles whose occupancy did not change)."""
+    cell is stamped into the tile's field (the field stays exact): in place when the tile alone
+    holds it, else into a copy of it that the tile takes for its own (a shared field serves
+    tiles whose occupancy did not change; a copy is a few kilobytes, a rebuild a disk per
+    occupied cell). A cell that became free may have been some cell's nearest: the tile drops
+    its field, as it does when the field pool has no free slot for the copy."""
     f = field_of[t]
     if f == NONE:
         return
-    if occupied and f >= 0 and frc[f] == 1:
+    if occupied and f >= 0:
+        if frc[f] > 1:
+            g = np.int64(-1)
+            if fmeta[F_NFREE] > 0:
+                fmeta[F_NFREE] -= 1
+                g = ffree[fmeta[F_NFREE]]
+            elif fmeta[F_HIGH] < fields.shape[0]:
+                g = fmeta[F_HIGH]
+                fmeta[F_HIGH] += 1
+            if g < 0:
+                drop_field(field_of, frc, ffree, fmeta, t)
+                return
+            fields[g] = fields[f]
+            frc[f] -= 1
+            frc[g] = 1
+            fmeta[F_LIVE] += 1
+            field_of[t] = g
+            f = g
         _stamp(fields[f], lr, lc, span, halo)
     else:
         drop_field(field_of, frc, ffree, fmeta, t)

@@ -81,8 +81,10 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc
 
     The same updates as :func:`.kernels.integrate` (hit rays free up to the endpoint, no-return
     rays free including their end, then every endpoint ``l_occ``; clipped to ``[lmin, lmax]``),
-    written to tiles the table owns: a missing or shared tile is allocated or copied when the
-    scan first touches it; a change of occupancy updates or drops the tile's field
+    written to tiles the table owns: a missing tile is allocated when the scan first touches it,
+    a shared one copied when the scan first changes one of its cells (rays through cells already
+    at their clamp leave it shared: after a resampling most of the cells a scan crosses are);
+    a change of occupancy updates or drops the tile's field
     (:func:`.rbpf_field.occupancy_changed`). The caller guarantees
     that the table covers the scan and that the pool has a free slot for every tile
     :func:`tiles_needed` counts.
@@ -92,9 +94,10 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc
     sr0 = cells[0, 0]
     sc0 = cells[0, 1]
     n_rays = n_pts + n_free
-    cur_r = np.int64(-1)  # the table entry last written, and its (owned) tile
+    cur_r = np.int64(-1)  # the table entry last visited, its tile, and whether the table owns it
     cur_c = np.int64(-1)
     cur_t = np.int32(-1)
+    own = False
     for q in range(n_rays + n_pts):
         if q < n_rays:
             r = sr0
@@ -121,10 +124,13 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc
             tr = (r >> shift) - tr0
             tc = (c >> shift) - tc0
             if tr != cur_r or tc != cur_c:
-                # a tile this table owns stays its own for the rest of the scan
+                # a missing tile is allocated at once (every increment changes a 0); a shared
+                # one is read in place and copied on the first cell whose value changes; a tile
+                # this table owns stays its own for the rest of the scan
                 t = table[tr, tc]
-                if t < 0 or refcount[t] > 1:
+                if t < 0:
                     t = _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc)
+                own = refcount[t] == 1
                 cur_r = tr
                 cur_c = tc
                 cur_t = t
@@ -134,6 +140,10 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc
             old = tiles[t, lr, lc]
             v = np.float32(min(max(np.float64(old) + inc, lmin), lmax))
             if v != old:
+                if not own:
+                    t = _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc)
+                    cur_t = t
+                    own = True
                 tiles[t, lr, lc] = v
                 o = np.uint8(1) if np.float64(v) > thr else np.uint8(0)
                 if o != occ[t, lr, lc]:

@@ -15,7 +15,9 @@ from pfslam import testing
 from pfslam.errors import ConfigError, PluginError
 from pfslam.guards import MAX_MEMORY_ENV, ResourceError
 from pfslam.plugins.mapping.rbpf import RbpfMapper
-from pfslam.plugins.mapping.rbpf_kernels import HIGH, LIVE, N_FREE, crop, retable, tiles_needed
+from pfslam.types import Scan
+from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, retable,
+                                                 tiles_needed)
 from pfslam.plugins.observation.kernels import buffer_width, candidate_ranks, correlate_serial
 from pfslam.plugins.observation.tilematch import crop_read
 from tests.plugins.test_mapping import ReferenceMap, random_scan
@@ -124,6 +126,35 @@ def test_reference_counts_return_to_zero_as_particles_die():
     m.release()
     assert m.live_tiles == 0 and not m.refcount.any()
     assert int(m.meta[N_FREE]) == int(m.meta[HIGH])
+
+
+def test_a_shared_tile_is_copied_only_when_a_cell_of_it_changes():
+    """Rays through cells already at their clamps leave the tiles they cross shared; the first
+    cell that changes copies its tile, and only that tile."""
+    m = make(3)
+    # a ring of endpoints 0.6 m apart and no-return rays between them: no ray crosses an
+    # endpoint's cell, so repeating the scan reaches a fixed point
+    a = np.radians(np.arange(0.0, 360.0, 12.0))
+    sc = Scan(t=0, points=3.0 * np.stack([np.cos(a), np.sin(a)], 1), origin=np.zeros(2),
+              free=4.0 * np.stack([np.cos(a[::6] + 0.1), np.sin(a[::6] + 0.1)], 1))
+    pose = np.array([0.3, -0.2, 0.4])
+    for _ in range(12):  # every cell the scan touches reaches clip_min or clip_max
+        m.update_one(0, pose, sc)
+    m.resampled(np.array([0, 0, 0]))
+    copies, live = int(m.meta[COPIES]), m.live_tiles
+    m.update_one(1, pose, sc)
+    assert int(m.meta[COPIES]) == copies and m.live_tiles == live
+    np.testing.assert_array_equal(m.tables[1], m.tables[0])
+    # one new endpoint inside the scanned area: its tile (and those its ray changes) is copied
+    inner = Scan(t=0, points=np.array([[0.25, 0.05]]), origin=sc.origin, free=np.zeros((0, 2)))
+    before = m.grid_of(0).log_odds.copy()
+    m.update_one(1, pose, inner)
+    changed = m.tables[1] != m.tables[0]
+    assert 1 <= np.count_nonzero(changed) == int(m.meta[COPIES]) - copies
+    np.testing.assert_array_equal(m.grid_of(0).log_odds, before)
+    np.testing.assert_array_equal(m.grid_of(2).log_odds, before)
+    assert not np.array_equal(m.grid_of(1).log_odds, before)
+    check_counts(m)
 
 
 def test_ancestry_reconstructs_the_best_particles_path():

@@ -100,7 +100,8 @@ def test_tile_field_equals_the_distance_transform_of_the_whole_map(cut):
 
 
 def check_fields(m: RbpfMapper) -> None:
-    """Every field's count equals the live tiles holding it; the free list holds the others."""
+    """Every field's count equals the live tiles holding it; the free list holds the others;
+    every field equals its tile's own transform (:func:`tile_sqdist`, tested by brute force)."""
     high = int(m.fmeta[0])
     live_tiles = np.flatnonzero(m.refcount[:int(m.meta[0])] > 0)
     held = m.field_of[live_tiles]
@@ -110,6 +111,15 @@ def check_fields(m: RbpfMapper) -> None:
     assert len(set(free.tolist())) == free.size and np.all(counts[free] == 0)
     assert int(m.fmeta[F_LIVE]) == int(np.count_nonzero(counts))
     assert free.size + int(m.fmeta[F_LIVE]) == high
+    # a held field is its tile's own (stamped in place, stamped into a copy, or built)
+    own = np.zeros(m.fields.shape[1:], dtype=np.uint8)
+    for t in live_tiles:
+        f = m.field_of[t]
+        if f >= 0:
+            tile_sqdist(m.occ[t], m._disk, m.halo, own)
+            np.testing.assert_array_equal(m.fields[f], own)
+        elif f == EMPTY:
+            assert not m.occ[t].any()
 
 
 def whole_field(m: RbpfMapper, i: int, cut: float) -> np.ndarray:
@@ -152,7 +162,13 @@ def test_fields_are_shared_after_resampling_and_dropped_on_an_occupancy_change()
     occ0, occ1 = m.occ[m.tables[0][changed]], m.occ[m.tables[1][changed]]
     same = np.all(occ0 == occ1, axis=(1, 2))
     f0, f1 = m.field_of[m.tables[0][changed]], m.field_of[m.tables[1][changed]]
-    assert np.all(f1[same] == f0[same]) and np.all(f1[~same] == NONE) and (~same).any()
+    assert np.all(f1[same] == f0[same]) and (~same).any()
+    # a tile that lost an occupied cell drops its field; one that only gained some stamps them
+    # into a copy of the shared field (check_fields: every field equals its tile's transform)
+    lost = np.any((occ0 == 1) & (occ1 == 0), axis=(1, 2))
+    copied = ~same & ~lost & (f0 >= 0)
+    assert np.all(f1[lost] == NONE) and lost.any()
+    assert np.all(f1[copied] >= 0) and np.all(f1[copied] != f0[copied]) and copied.any()
     # particle 0's field is untouched; particle 1's rebuilt field is its map's transform
     np.testing.assert_array_equal(whole_field(m, 0, 3.0), ref0)
     whole_field(m, 1, 3.0)
