@@ -38,8 +38,9 @@ from pfslam.plugins.mapping.kernels import scan_cells
 from pfslam.plugins.mapping.logodds import LogOddsMapper, grown_table_extent, tiled_grid
 from pfslam.plugins.mapping.rbpf_field import (F_BUILT, F_HIGH, F_LIVE, F_NFREE, NONE, TileFields,
                                                disk, fields_needed_all, sqrt_table)
-from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
-                                                 retable, tiles_needed)
+from pfslam.plugins.mapping.rbpf_kernels import (BAD_INPUT, COPIES, DONE, HIGH, LIVE, N_FREE,
+                                                 NEED_TABLES, crop, integrate_cow,
+                                                 integrate_particles, retable, tiles_needed)
 
 _STATE_VERSION = 1
 
@@ -267,8 +268,7 @@ class RbpfMapper(Component):
         n, rmin, rmax, cmin, cmax = scan_cells(pose, points, origin, free, use_free,
                                                self.resolution, self._cells)
         if n < 0:
-            raise PluginError(f"mapper {self.name!r}: non-finite or out-of-range pose/scan at "
-                              f"t={t} (particle {i}, pose {pose.tolist()})")
+            self._bad_input(t, i, pose)
         s = self.shift
         rt0, rt1, ct0, ct1 = rmin >> s, rmax >> s, cmin >> s, cmax >> s
         at = (t, i, pose)
@@ -285,15 +285,43 @@ class RbpfMapper(Component):
                       self._thr)
         self.n_updates += 1
 
+    def _bad_input(self, t: int, i: int, pose: np.ndarray) -> None:
+        raise PluginError(f"mapper {self.name!r}: non-finite or out-of-range pose/scan at "
+                          f"t={t} (particle {i}, pose {pose.tolist()})")
+
     def update_particles(self, poses: np.ndarray, scan: Scan, best: int) -> None:
         """Integrate ``scan`` into every particle's map from its own pose; record the poses (and
         the parents set by :meth:`resampled`) as this scan's row of the ancestry; ``best`` is the
-        particle whose map :meth:`grid` returns and whose path :meth:`particle_path` reads."""
-        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        particle whose map :meth:`grid` returns and whose path :meth:`particle_path` reads.
+
+        The particles are integrated in one kernel call (:func:`.rbpf_kernels.
+        integrate_particles`), which returns only when a particle needs larger tables or pool:
+        they grow as they would for that particle alone, and the call resumes there."""
+        poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
         self._set_particles(poses.shape[0])
-        arrays = self._scan_arrays(scan)
-        for i in range(self.n):
-            self._integrate(i, poses[i], arrays, scan.t)
+        points, free, use_free, origin = self._scan_arrays(scan)
+        p = self.params
+        out = np.zeros(6, dtype=np.int64)
+        start = 0
+        while True:
+            integrate_particles(start, poses, points, origin, free, use_free, self.resolution,
+                                self._cells, self.tiles, self.occ, self.tables, self.refcount,
+                                self.free, self.meta, self.field_of, self.fields, self.frc,
+                                self.ffree, self.fmeta, self._disk, self.halo, self.tr0,
+                                self.tc0, self.shift, float(p.l_occ), float(p.l_free),
+                                float(p.clip_min), float(p.clip_max), self._thr, out)
+            code, i = int(out[0]), int(out[1])
+            self.n_updates += i - start
+            if code == DONE:
+                break
+            at = (scan.t, i, poses[i])
+            if code == BAD_INPUT:
+                self._bad_input(scan.t, i, poses[i])
+            elif code == NEED_TABLES:
+                self._ensure_tables(int(out[2]), int(out[3]), int(out[4]), int(out[5]), at)
+            else:
+                self._ensure_pool(int(out[2]), at)
+            start = i
         k = self.k
         if self._hist_poses.shape[0] <= k:
             cap = max(64, 2 * k)

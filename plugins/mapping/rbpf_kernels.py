@@ -25,10 +25,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from pfslam.plugins.mapping.kernels import scan_cells
 from pfslam.plugins.mapping.rbpf_field import (EMPTY, NONE, drop_field, occupancy_changed,
                                                share_field)
 
 HIGH, N_FREE, LIVE, COPIES = 0, 1, 2, 3
+#: why :func:`integrate_particles` returned: all done, a bad pose or scan, the tables or the
+#: pool too small for the next particle
+DONE, BAD_INPUT, NEED_TABLES, NEED_POOL = 0, 1, 2, 3
 
 
 @njit(cache=True)
@@ -163,6 +167,53 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc
                 c += step_c
                 if minor:
                     r += step_r
+
+
+@njit(cache=True)
+def integrate_particles(start, poses, points, origin, free_pts, use_free, res, cells, tiles, occ,
+                        tables, refcount, free, meta, field_of, fields, frc, ffree, fmeta, span,
+                        halo, tr0, tc0, shift, l_occ, l_free, lmin, lmax, thr, out):
+    """Particles ``start, start + 1, ...`` integrate the scan from their own poses, one after
+    the other (:func:`.kernels.scan_cells`, then :func:`integrate_cow` into ``tables[i]``),
+    until all have or one needs what only the caller can give. ``out`` (int64, 6) tells which:
+    ``(DONE, n, ...)``; ``(BAD_INPUT, i, ...)``: particle ``i``'s pose or scan is not finite;
+    ``(NEED_TABLES, i, rt0, rt1, ct0, ct1)``: its scan's tiles (inclusive) are not all in the
+    tables; ``(NEED_POOL, i, needed)``: the pool may lack a slot for :func:`tiles_needed`'s
+    bound. The caller grows what is needed and calls again from particle ``i``; each particle
+    then meets the same checks at the same point as a loop over particles would."""
+    n_pts = points.shape[0]
+    n_free = free_pts.shape[0] if use_free else 0
+    rows = tables.shape[1]
+    cols = tables.shape[2]
+    for i in range(start, poses.shape[0]):
+        n, rmin, rmax, cmin, cmax = scan_cells(poses[i], points, origin, free_pts, use_free, res,
+                                               cells)
+        out[1] = i
+        if n < 0:
+            out[0] = BAD_INPUT
+            return
+        rt0 = rmin >> shift
+        rt1 = rmax >> shift
+        ct0 = cmin >> shift
+        ct1 = cmax >> shift
+        if rows == 0 or rt0 < tr0 or rt1 >= tr0 + rows or ct0 < tc0 or ct1 >= tc0 + cols:
+            out[0] = NEED_TABLES
+            out[2] = rt0
+            out[3] = rt1
+            out[4] = ct0
+            out[5] = ct1
+            return
+        table = tables[i]
+        needed = tiles_needed(table, refcount, rt0 - tr0, rt1 - tr0, ct0 - tc0, ct1 - tc0)
+        if needed > meta[N_FREE] + tiles.shape[0] - meta[HIGH]:
+            out[0] = NEED_POOL
+            out[2] = needed
+            return
+        integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc, ffree,
+                      fmeta, span, halo, cells, n_pts, n_free, tr0, tc0, shift, l_occ, l_free,
+                      lmin, lmax, thr)
+    out[0] = DONE
+    out[1] = poses.shape[0]
 
 
 @njit(cache=True)
