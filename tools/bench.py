@@ -8,6 +8,8 @@
     python tools/bench.py --no-sweep --no-startup --drive-km 0 --all-configs --json e2e.json
     python tools/bench.py --no-sweep --no-startup --drive-km 0 --end-to-end "rbpf particles=30" \
         --end-to-end "rbpf particles=100" --e2e-set 'dataset.params.odometry_noise={}'
+    python tools/bench.py --no-sweep --no-startup --drive-km 0 \
+        --end-to-end "default particles=30 mapper.name=rbpf map_pose=best"
 
 N sweep. ``pfslam.filter.Filter`` runs on a config's data (default: ``configs/default.yaml`` on
 the simulator's ``tiny`` preset, KAIST-like: 286 beams at 100 Hz, a weight update on every scan),

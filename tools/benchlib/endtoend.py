@@ -79,8 +79,9 @@ def measure(config: str, overrides: list[str]) -> dict[str, Any]:
 
 # ``bench.py --all-configs``: one row per shipped config (the long simulator drives capped at
 # 2,000 scans so that the set runs in minutes; CARMEN's Intel log also at 30 particles, the
-# particle count GMapping is compared at; rbpf, a map per particle, at its 30 and at 100). ``rosbag`` is not in it: it needs a bag of your own
-# (``pfslam convert`` writes one from any data set).
+# particle count GMapping is compared at; rbpf, a map per particle, at its 30 and at 100, and on
+# the city loop at 30 from default.yaml, whose target is 5 ms per scan). ``rosbag`` is not in
+# it: it needs a bag of your own (``pfslam convert`` writes one from any data set).
 ALL_CONFIGS: tuple[str, ...] = (
     "default max_scans=2000",
     "sim-degraded max_scans=2000",
@@ -92,6 +93,7 @@ ALL_CONFIGS: tuple[str, ...] = (
     "carmen dataset.params.path=../shared/data/carmen_radish_corrected/freiburg-079-corrected.log.gz",
     "rbpf",
     "rbpf particles=100",
+    "default max_scans=2000 particles=30 mapper.name=rbpf map_pose=best",
     "breezy-mines",
 )
 
