@@ -5,9 +5,10 @@ For each particle ``i``, :func:`match_particles` does what
 :meth:`.correlation.CorrelationObservation.update_per_particle` does through ``view_of`` one
 particle at a time: crop the particle's own map around its scan
 (:func:`pfslam.plugins.mapping.rbpf_kernels.crop`; here :func:`crop_read`), search the
-whole-cell window on the crop (:func:`.kernels.correlate`'s per-particle scoring), move the particle by its best offset
-(:func:`.kernels.apply_best`), and, with ``subcell``, refine it on its likelihood field
-(:func:`pfslam.plugins.mapping.rbpf_field.refine_one`) and weight it by the field score there.
+whole-cell window on the crop (:func:`.kernels.correlate`'s per-particle scoring), move the
+particle by its best offset (:func:`.kernels.apply_best`), and, with ``subcell``, refine it on
+its likelihood field (:func:`pfslam.plugins.mapping.rbpf_field.refine_one`) and weight it by the
+field score there.
 The same operations in the same order on the same numbers: the result is that of the loop over
 ``view_of``, without a Python call per particle.
 
