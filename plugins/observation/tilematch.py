@@ -12,11 +12,13 @@ field score there.
 The same operations in the same order on the same numbers: the result is that of the loop over
 ``view_of``, without a Python call per particle.
 
-The crop is filled only where the search reads it (:func:`crop_read`): a scan's box is mostly
-cells no endpoint window touches (on the simulator's city ~550,000 cells per particle for ~100
-endpoints), so copying whole boxes cost far more than the search itself. Cells of the crop
-buffer that no window reads keep whatever an earlier particle left there; the search never
-reads them, so the scores are those of the whole crop.
+A large crop is filled only where the search reads it (:func:`crop_read`): a scan's box can be
+mostly cells no endpoint window touches (on the simulator's city ~550,000 cells per particle for
+~100 endpoints), and copying whole boxes then cost far more than the search itself. Cells of the
+crop buffer that no window reads keep whatever an earlier particle left there; the search never
+reads them, so the scores are those of the whole crop. A box of fewer than ``LAZY_CROP`` cells
+per endpoint and yaw candidate (CARMEN's indoor scans: ~70,000 cells for 175 x 13) is copied
+whole, which is then cheaper than finding the tiles the windows read.
 """
 
 from __future__ import annotations
@@ -27,7 +29,10 @@ import numpy as np
 from numba import njit
 
 from pfslam.plugins.mapping.rbpf_field import refine_one
+from pfslam.plugins.mapping.rbpf_kernels import crop
 from pfslam.plugins.observation.kernels import _FAR, _score_chunk, apply_best
+
+LAZY_CROP = 64  # box cells per endpoint and yaw candidate above which a crop is filled lazily
 
 
 @njit(cache=True)
@@ -145,8 +150,11 @@ def match_particles(poses, log_weights, points, fine, tables, occ, shift, org_r,
         view = buf[:h * w].reshape(h, w)
         x0 = (org_c + c0) * res
         y0 = (org_r + r0) * res
-        crop_read(occ, tables[i], shift, r0, c0, view, poses[i], points, x0, y0, res,
-                  yaw_offsets, search, width, mark)
+        if h * w > LAZY_CROP * n_pts * n_yaw:
+            crop_read(occ, tables[i], shift, r0, c0, view, poses[i], points, x0, y0, res,
+                      yaw_offsets, search, width, mark)
+        else:
+            crop(occ, tables[i], shift, r0, c0, view)
         _score_chunk(0, i, i + 1, poses, points, view, buf[:h * w], x0, y0, res, yaw_offsets,
                      search, rank, acc, base, best, n_pts, h, w, n_yaw, n, width, n_words)
         if not subcell:
