@@ -31,14 +31,16 @@ from pydantic import Field
 
 from pfslam.components import Component
 from pfslam.errors import ConfigError, PluginError
+from pfslam.guards import check_allocation
 from pfslam.types import GridGeometry, MapView, OccupancyGrid, Scan
 
 from pfslam.plugins.mapping.kernels import scan_cells
 from pfslam.plugins.mapping.logodds import LogOddsMapper, grown_table_extent, tiled_grid
 from pfslam.plugins.mapping.rbpf_field import (F_BUILT, F_HIGH, F_LIVE, F_NFREE, NONE, TileFields,
                                                disk, fields_needed_all, sqrt_table)
-from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, integrate_cow,
-                                                 retable, tiles_needed)
+from pfslam.plugins.mapping.rbpf_kernels import (BAD_INPUT, COPIES, DONE, HIGH, LIVE, N_FREE,
+                                                 NEED_TABLES, crop, integrate_cow,
+                                                 integrate_particles, retable, tiles_needed)
 
 _STATE_VERSION = 1
 
@@ -152,28 +154,52 @@ class RbpfMapper(Component):
                 "fields": int(self.fmeta[F_LIVE]), "fields_built": int(self.fmeta[F_BUILT]),
                 "mbytes": self.nbytes() / 1e6}
 
-    def _ensure_tables(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int) -> None:
+    def _cause(self, at: tuple | None = None) -> str:
+        """The keys (and with ``at = (t, particle, pose)``, the scan) that made a pool large."""
+        where = ""
+        if at is not None:
+            t, i, pose = at
+            where = (f" (scan at t={t} ns, particle {i}, pose x={pose[0]:.6g} m, "
+                     f"y={pose[1]:.6g} m)")
+        return f"mapper.params.resolution={self.resolution:g}, particles={self.n}{where}"
+
+    def _ensure_tables(self, rt_min: int, rt_max: int, ct_min: int, ct_max: int,
+                       at: tuple | None = None) -> None:
+        """Grow every particle's tile table to cover tiles ``rt_min..rt_max`` x
+        ``ct_min..ct_max``. Tables past the memory limit (:func:`pfslam.guards.check_allocation`)
+        are refused before they are allocated, naming the resolution, the particle count and
+        ``at`` (the scan that needed them: :meth:`_cause`)."""
         _, rows, cols = self.tables.shape
         grown = grown_table_extent(rows, cols, self.tr0, self.tc0, rt_min, rt_max, ct_min, ct_max,
                                    int(self.params.margin_tiles))
         if grown is None:
             return
         r0, r1, c0, c1 = grown
-        tables = np.full((self.n, r1 - r0 + 1, c1 - c0 + 1), -1, dtype=np.int32)
+        nr, nc = r1 - r0 + 1, c1 - c0 + 1
+        span = self.tile * self.resolution
+        check_allocation(4.0 * self.n * nr * nc,
+                         f"the {self.n} particles' tile tables over {nr * span:.4g} x "
+                         f"{nc * span:.4g} m ({nr:,} x {nc:,} tiles each)", self._cause(at))
+        tables = np.full((self.n, nr, nc), -1, dtype=np.int32)
         if rows:
             i, j = self.tr0 - r0, self.tc0 - c0
             tables[:, i:i + rows, j:j + cols] = self.tables
         self.tables = tables
         self.tr0, self.tc0 = r0, c0
 
-    def _ensure_pool(self, needed: int) -> None:
-        """Room for ``needed`` more tiles (free list plus never-used slots)."""
+    def _ensure_pool(self, needed: int, at: tuple | None = None) -> None:
+        """Room for ``needed`` more tiles (free list plus never-used slots); a pool past the
+        memory limit is refused before it is allocated."""
         cap = self.tiles.shape[0]
         avail = int(self.meta[N_FREE]) + cap - int(self.meta[HIGH])
         if needed <= avail:
             return
         new_cap = max(cap + needed - avail, cap + cap // 2, 64)
         t = self.tile
+        # log-odds (4 bytes) and occupancy (1) per cell; count, free slot and field index per tile
+        check_allocation(float(new_cap) * (5 * t * t + 12),
+                         f"the particles' tile pool of {new_cap:,} tiles of {t} x {t} cells",
+                         self._cause(at))
         tiles = np.zeros((new_cap, t, t), dtype=np.float32)
         occ = np.zeros((new_cap, t, t), dtype=np.uint8)
         tiles[:cap] = self.tiles
@@ -194,6 +220,10 @@ class RbpfMapper(Component):
         if needed <= avail:
             return
         new_cap = max(cap + needed - avail, cap + cap // 2, 64)
+        ext = self.fields.shape[1]
+        check_allocation(float(new_cap) * (ext * ext + 8),
+                         f"the tiles' likelihood-field pool of {new_cap:,} fields of {ext} x "
+                         f"{ext} cells", self._cause())
         fields = np.zeros((new_cap,) + self.fields.shape[1:], dtype=np.uint8)
         fields[:cap] = self.fields
         frc = np.zeros(new_cap, dtype=np.int32)
@@ -238,14 +268,15 @@ class RbpfMapper(Component):
         n, rmin, rmax, cmin, cmax = scan_cells(pose, points, origin, free, use_free,
                                                self.resolution, self._cells)
         if n < 0:
-            raise PluginError(f"mapper {self.name!r}: non-finite or out-of-range pose/scan at "
-                              f"t={t} (particle {i}, pose {pose.tolist()})")
+            self._bad_input(t, i, pose)
         s = self.shift
         rt0, rt1, ct0, ct1 = rmin >> s, rmax >> s, cmin >> s, cmax >> s
-        self._ensure_tables(rt0, rt1, ct0, ct1)
+        at = (t, i, pose)
+        self._ensure_tables(rt0, rt1, ct0, ct1, at)
         table = self.tables[i]
         i0, j0 = rt0 - self.tr0, ct0 - self.tc0
-        self._ensure_pool(tiles_needed(table, self.refcount, i0, rt1 - self.tr0, j0, ct1 - self.tc0))
+        self._ensure_pool(tiles_needed(table, self.refcount, i0, rt1 - self.tr0, j0, ct1 - self.tc0),
+                          at)
         p = self.params
         integrate_cow(self.tiles, self.occ, table, self.refcount, self.free, self.meta,
                       self.field_of, self.fields, self.frc, self.ffree, self.fmeta, self._disk,
@@ -254,15 +285,43 @@ class RbpfMapper(Component):
                       self._thr)
         self.n_updates += 1
 
+    def _bad_input(self, t: int, i: int, pose: np.ndarray) -> None:
+        raise PluginError(f"mapper {self.name!r}: non-finite or out-of-range pose/scan at "
+                          f"t={t} (particle {i}, pose {pose.tolist()})")
+
     def update_particles(self, poses: np.ndarray, scan: Scan, best: int) -> None:
         """Integrate ``scan`` into every particle's map from its own pose; record the poses (and
         the parents set by :meth:`resampled`) as this scan's row of the ancestry; ``best`` is the
-        particle whose map :meth:`grid` returns and whose path :meth:`particle_path` reads."""
-        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        particle whose map :meth:`grid` returns and whose path :meth:`particle_path` reads.
+
+        The particles are integrated in one kernel call (:func:`.rbpf_kernels.
+        integrate_particles`), which returns only when a particle needs larger tables or pool:
+        they grow as they would for that particle alone, and the call resumes there."""
+        poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
         self._set_particles(poses.shape[0])
-        arrays = self._scan_arrays(scan)
-        for i in range(self.n):
-            self._integrate(i, poses[i], arrays, scan.t)
+        points, free, use_free, origin = self._scan_arrays(scan)
+        p = self.params
+        out = np.zeros(6, dtype=np.int64)
+        start = 0
+        while True:
+            integrate_particles(start, poses, points, origin, free, use_free, self.resolution,
+                                self._cells, self.tiles, self.occ, self.tables, self.refcount,
+                                self.free, self.meta, self.field_of, self.fields, self.frc,
+                                self.ffree, self.fmeta, self._disk, self.halo, self.tr0,
+                                self.tc0, self.shift, float(p.l_occ), float(p.l_free),
+                                float(p.clip_min), float(p.clip_max), self._thr, out)
+            code, i = int(out[0]), int(out[1])
+            self.n_updates += i - start
+            if code == DONE:
+                break
+            at = (scan.t, i, poses[i])
+            if code == BAD_INPUT:
+                self._bad_input(scan.t, i, poses[i])
+            elif code == NEED_TABLES:
+                self._ensure_tables(int(out[2]), int(out[3]), int(out[4]), int(out[5]), at)
+            else:
+                self._ensure_pool(int(out[2]), at)
+            start = i
         k = self.k
         if self._hist_poses.shape[0] <= k:
             cap = max(64, 2 * k)

@@ -13,8 +13,13 @@ from hypothesis import strategies as st
 
 from pfslam import testing
 from pfslam.errors import ConfigError, PluginError
+from pfslam.guards import MAX_MEMORY_ENV, ResourceError
 from pfslam.plugins.mapping.rbpf import RbpfMapper
-from pfslam.plugins.mapping.rbpf_kernels import HIGH, LIVE, N_FREE, crop, retable, tiles_needed
+from pfslam.types import Scan
+from pfslam.plugins.mapping.rbpf_kernels import (COPIES, HIGH, LIVE, N_FREE, crop, retable,
+                                                 tiles_needed)
+from pfslam.plugins.observation.kernels import buffer_width, candidate_ranks, correlate_serial
+from pfslam.plugins.observation.tilematch import crop_read
 from tests.plugins.test_mapping import ReferenceMap, random_scan
 
 N = 4
@@ -123,6 +128,35 @@ def test_reference_counts_return_to_zero_as_particles_die():
     assert int(m.meta[N_FREE]) == int(m.meta[HIGH])
 
 
+def test_a_shared_tile_is_copied_only_when_a_cell_of_it_changes():
+    """Rays through cells already at their clamps leave the tiles they cross shared; the first
+    cell that changes copies its tile, and only that tile."""
+    m = make(3)
+    # a ring of endpoints 0.6 m apart and no-return rays between them: no ray crosses an
+    # endpoint's cell, so repeating the scan reaches a fixed point
+    a = np.radians(np.arange(0.0, 360.0, 12.0))
+    sc = Scan(t=0, points=3.0 * np.stack([np.cos(a), np.sin(a)], 1), origin=np.zeros(2),
+              free=4.0 * np.stack([np.cos(a[::6] + 0.1), np.sin(a[::6] + 0.1)], 1))
+    pose = np.array([0.3, -0.2, 0.4])
+    for _ in range(12):  # every cell the scan touches reaches clip_min or clip_max
+        m.update_one(0, pose, sc)
+    m.resampled(np.array([0, 0, 0]))
+    copies, live = int(m.meta[COPIES]), m.live_tiles
+    m.update_one(1, pose, sc)
+    assert int(m.meta[COPIES]) == copies and m.live_tiles == live
+    np.testing.assert_array_equal(m.tables[1], m.tables[0])
+    # one new endpoint inside the scanned area: its tile (and those its ray changes) is copied
+    inner = Scan(t=0, points=np.array([[0.25, 0.05]]), origin=sc.origin, free=np.zeros((0, 2)))
+    before = m.grid_of(0).log_odds.copy()
+    m.update_one(1, pose, inner)
+    changed = m.tables[1] != m.tables[0]
+    assert 1 <= np.count_nonzero(changed) == int(m.meta[COPIES]) - copies
+    np.testing.assert_array_equal(m.grid_of(0).log_odds, before)
+    np.testing.assert_array_equal(m.grid_of(2).log_odds, before)
+    assert not np.array_equal(m.grid_of(1).log_odds, before)
+    check_counts(m)
+
+
 def test_ancestry_reconstructs_the_best_particles_path():
     """The path read back from the parent table equals N full trajectories carried along."""
     n, rng = 5, np.random.default_rng(2)
@@ -182,6 +216,43 @@ def test_bad_pose_is_a_clear_error():
                            random_scan(np.random.default_rng(0), k=3, f=0), 0)
 
 
+def test_tables_and_pool_past_the_memory_limit_are_refused_before_they_grow(monkeypatch):
+    """Tables of N particles over a drive's extent, and a pool of distinct tiles, are checked
+    against the memory limit (pfslam.guards) before they are allocated: a clear error naming the
+    keys and the scan, and no table or pool grown."""
+    rng = np.random.default_rng(3)
+    m = make(3)
+    sc = random_scan(rng, k=20, f=0, rmax=2.0)
+    m.update_particles(np.zeros((3, 3)), sc, 0)
+    before = m.grid_of(2).log_odds.copy(), m.tables.shape, m.tiles.shape
+    # a jump of 1 km: 3 tables of about 1,250 x 1,250 tiles of 0.8 m, ~19 MB
+    monkeypatch.setenv(MAX_MEMORY_ENV, "1MiB")
+    far = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1000.0, 1000.0, 0.0]])
+    with pytest.raises(ResourceError) as e:
+        m.update_particles(far, sc, 0)
+    msg = str(e.value)
+    for part in ("mapper.params.resolution=0.1", "particles=3", "tile tables", "particle 2",
+                 "x=1000 m", "memory limit of 1.0 MiB"):
+        assert part in msg, (part, msg)
+    assert m.tables.shape == before[1] and m.tiles.shape == before[2]
+    np.testing.assert_array_equal(m.grid_of(2).log_odds, before[0])  # the particle that needed them
+    # the pool: 1,000 distinct 8 x 8 tiles (~330 KB) against a 100 KiB limit; the tables fit
+    monkeypatch.setenv(MAX_MEMORY_ENV, "100KiB")
+    m = make(1, margin_tiles=40)
+    with pytest.raises(ResourceError, match=r"tile pool of [\d,]+ tiles of 8 x 8 cells"):
+        for k in range(100):
+            m.update_particles(np.array([[0.8 * k, 0.0, 0.0]]),
+                               random_scan(rng, k=40, f=0, rmax=3.0), 0)
+    assert m.tiles.nbytes <= 100 * 1024
+    # within the limit, the same drive runs
+    monkeypatch.setenv(MAX_MEMORY_ENV, "64MiB")
+    m = make(1, margin_tiles=40)
+    for k in range(100):
+        m.update_particles(np.array([[0.8 * k, 0.0, 0.0]]), random_scan(rng, k=40, f=0, rmax=3.0),
+                           0)
+    check_counts(m)
+
+
 # --------------------------------------------------------------------------- kernels == numpy
 
 
@@ -204,6 +275,51 @@ def test_tiles_needed_and_crop_equal_numpy():
         out = np.full((h, w), 7, dtype=np.uint8)
         crop(occ, table, 3, r0, c0, out)
         np.testing.assert_array_equal(out, padded[r0 + 20:r0 + 20 + h, c0 + 20:c0 + 20 + w])
+
+
+def test_crop_read_fills_what_the_search_reads():
+    """The lazy crop of the tile matcher: every cell a window of the search reads (numpy, from
+    the base cells of each endpoint under each yaw) equals the whole crop, and the search on a
+    crop buffer full of stale bytes scores exactly as on the whole crop."""
+    rng = np.random.default_rng(6)
+    yaw_offsets = np.radians(np.linspace(-4.0, 4.0, 5))
+    search = 2
+    n, width = 2 * search + 1, buffer_width(search)
+    rank = candidate_ranks(len(yaw_offsets), search)
+    for trial in range(12):
+        table = rng.integers(-1, 30, (9, 11)).astype(np.int32)
+        occ = (rng.random((30, 8, 8)) < 0.3).astype(np.uint8)
+        r0, c0 = int(rng.integers(-6, 20)), int(rng.integers(-6, 20))
+        h, w = int(rng.integers(20, 60)), int(rng.integers(20, 70))
+        res = 0.1
+        x0, y0 = c0 * res, r0 * res
+        pose = np.array([x0 + rng.uniform(0, w * res), y0 + rng.uniform(0, h * res),
+                         rng.uniform(-np.pi, np.pi)])
+        pts = np.ascontiguousarray(rng.normal(0.0, 1.5, (40, 2)))
+        whole = np.empty((h, w), dtype=np.uint8)
+        crop(occ, table, 3, r0, c0, whole)
+        stale = rng.integers(0, 2, (h, w)).astype(np.uint8)
+        lazy = stale.copy()
+        copied = crop_read(occ, table, 3, r0, c0, lazy, pose, pts, x0, y0, res, yaw_offsets,
+                           search, width, np.zeros(200, dtype=np.uint8))
+        assert 0 < copied <= ((r0 + h - 1) // 8 - r0 // 8 + 1) * ((c0 + w - 1) // 8 - c0 // 8 + 1)
+        read = np.zeros((h, w), dtype=bool)
+        for off in yaw_offsets:
+            c, s = np.cos(pose[2] + off), np.sin(pose[2] + off)
+            rows = np.floor((s * pts[:, 0] + c * pts[:, 1] + pose[1] - y0) / res).astype(int)
+            cols = np.floor((c * pts[:, 0] - s * pts[:, 1] + pose[0] - x0) / res).astype(int)
+            for rr, cc in zip(rows - search, cols - search):
+                read[max(rr, 0):max(rr + n, 0), max(cc, 0):max(cc + width, 0)] = True
+        np.testing.assert_array_equal(lazy[read], whole[read])
+        out = []
+        for view in (whole, lazy):
+            acc = np.zeros((1, n, width), dtype=np.int32)
+            base = np.zeros((1, pts.shape[0]), dtype=np.int64)
+            best = np.zeros((1, 5), dtype=np.int32)
+            correlate_serial(pose[None].copy(), pts, view, x0, y0, res, yaw_offsets, search,
+                             rank, acc, base, best)
+            out.append(best.copy())
+        np.testing.assert_array_equal(out[0], out[1])
 
 
 def test_retable_equals_numpy_recount():
