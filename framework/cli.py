@@ -130,11 +130,15 @@ class ProgressBar:
         self._stage: str | None = None  # the post-loop stage shown in its own row
         self._stage_task = None
 
+    def _start(self) -> None:
+        from rich.progress import Progress
+        if self.progress is None:
+            self.progress = Progress(*progress_columns(), transient=False, expand=True)
+            self.progress.start()
+
     @hookimpl
     def pfslam_run_start(self, info) -> None:
-        from rich.progress import Progress
-        self.progress = Progress(*progress_columns(), transient=False, expand=True)
-        self.progress.start()
+        self._start()  # or already started by a stage before the run (the lidar yaw warm-up)
         self.task = self.progress.add_task(f"SLAM {info.sequence.name}", total=info.n_scans,
                                            completed=info.start_scan, rate="- scans/s")
         self._t0 = time.perf_counter()
@@ -152,8 +156,7 @@ class ProgressBar:
 
     @hookimpl
     def pfslam_stage_progress(self, info, stage, done, total) -> None:
-        if self.progress is None:
-            return
+        self._start()
         if self._stage != stage:
             self._stage = stage
             self._stage_task = self.progress.add_task(stage, total=total, rate="")

@@ -93,8 +93,10 @@ def pfslam_step_end(step: "StepInfo") -> None:
 
 @hookspec
 def pfslam_stage_progress(info: "RunInfo", stage: str, done: int, total: int) -> None:
-    """Work after the last scan advanced: ``done`` of ``total`` items of ``stage`` (e.g. the loop
-    closure's candidate matches). Called at most once per item.
+    """Work outside the scan loop advanced: ``done`` of ``total`` items of ``stage`` (after the
+    last scan, the loop closure's candidate matches; before ``pfslam_run_start``, the metres of
+    the lidar yaw warm-up, ``scan.mount_yaw_warmup``, when ``info.filter`` is still ``None``).
+    Called at most once per item.
 
     The return value is ignored.
     """

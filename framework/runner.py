@@ -163,42 +163,35 @@ class Run:
         t0 = time.perf_counter()
         seq = comps.dataset.load()
         self.timing.load_s = time.perf_counter() - t0
+        if self.cfg.scan.mount_yaw_warmup > 0:
+            seq, comps = self._warm_up(seq)
         self.filt = Filter(self.cfg, comps, seq)
-        warm_up = self.cfg.scan.mount_yaw_warmup > 0
-        if self.resume_state is not None and not warm_up:
-            self._restore()
-        start = self.filt.k
-        if warm_up and self.resume_state is not None:
-            start = int(self.resume_state["state"]["k"])  # restored after the warm-up
+        if self.resume_state is not None:
+            check_matches(self.run_dir, self.resume_state, config=self.config_hash,
+                          data=self.data_fingerprint())
+            self.filt.restore(self.resume_state["state"])
         self.info = RunInfo(config=self.cfg, run_dir=self.run_dir, sequence=seq,
-                            n_scans=self.filt.n, start_scan=start, filter=self.filt)
+                            n_scans=self.filt.n, start_scan=self.filt.k, filter=self.filt)
         self.plugins.call("pfslam_run_start", info=self.info)
-        if warm_up:
-            self._warm_up(seq)
 
-    def _restore(self) -> None:
-        check_matches(self.run_dir, self.resume_state, config=self.config_hash,
-                      data=self.data_fingerprint())
-        self.filt.restore(self.resume_state["state"])
-
-    def _warm_up(self, seq) -> None:
-        """``scan.mount_yaw_warmup``: the lidar's mounting yaw estimated (pfslam.mount, shown as a
-        stage of the progress), then the filter set up anew, on fresh components with the same
-        seeds, for the data with the corrected extrinsic (and restored on resume: the warm-up is
-        deterministic, so it finds the same yaw again)."""
+    def _warm_up(self, seq) -> tuple[Any, Components]:
+        """``scan.mount_yaw_warmup``: the lidar's mounting yaw estimated (pfslam.mount) before the
+        run starts, shown as a stage of the progress; returns the data with the corrected
+        extrinsic and fresh components (the same seeds) for the run's filter. On resume the
+        warm-up runs again: it is deterministic, so it finds the same yaw."""
         t0 = time.perf_counter()
+        n = len(seq.lidar.t) if self.cfg.max_scans is None else min(len(seq.lidar.t),
+                                                                    self.cfg.max_scans)
+        # what the stage's observers are told (and what ends them if the warm-up fails)
+        self.info = RunInfo(config=self.cfg, run_dir=self.run_dir, sequence=seq, n_scans=n)
 
         def progress(done: int, total: int) -> None:
             self.plugins.call("pfslam_stage_progress", info=self.info,
                               stage="lidar yaw warm-up", done=done, total=total)
 
         seq, self.mount = estimate_lidar_yaw(self.cfg, self.plugins, self.source, seq, progress)
-        comps = Components(**build_components(self.cfg, self.plugins, self.source))
-        self.filt = Filter(self.cfg, comps, seq)
-        self.info.sequence, self.info.filter = seq, self.filt
-        if self.resume_state is not None:
-            self._restore()
         self.timing.mount_s = time.perf_counter() - t0
+        return seq, Components(**build_components(self.cfg, self.plugins, self.source))
 
     def loop(self) -> None:
         """Every scan through the filter, with the step hook and periodic checkpoints."""

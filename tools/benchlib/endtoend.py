@@ -85,6 +85,7 @@ def measure(config: str, overrides: list[str]) -> dict[str, Any]:
 ALL_CONFIGS: tuple[str, ...] = (
     "default max_scans=2000",
     "sim-degraded max_scans=2000",
+    "degraded max_scans=2000",
     "dead-reckoning max_scans=2000",
     "kaist-length max_scans=2000",
     "carmen",
