@@ -267,6 +267,10 @@ def trajectory_accuracy(traj: Trajectory, ref: Trajectory) -> dict[str, Any]:
     return out
 
 
+#: cells per band of rows that map_accuracy counts at a time (4 MB per boolean mask)
+MAP_BAND_CELLS = 1 << 22
+
+
 def map_accuracy(grid: OccupancyGrid, truth: np.ndarray, truth_geo: GridGeometry, threshold: float = 0.0) -> dict[str, Any]:
     """Precision / recall of the occupied cells against the true occupancy, at the run's resolution.
 
@@ -281,12 +285,9 @@ def map_accuracy(grid: OccupancyGrid, truth: np.ndarray, truth_geo: GridGeometry
     # column on its column only (no full-grid index arrays: 0.1 m grids have ~10^7 cells)
     tr = truth_geo.cell_of(geo.center_of(np.stack([np.arange(rows), np.zeros(rows, np.int64)], -1)))[:, 0]
     tc = truth_geo.cell_of(geo.center_of(np.stack([np.zeros(cols, np.int64), np.arange(cols)], -1)))[:, 1]
-    r_in = np.flatnonzero((tr >= 0) & (tr < truth_geo.shape[0]))
+    r_in = (tr >= 0) & (tr < truth_geo.shape[0])
     c_in = np.flatnonzero((tc >= 0) & (tc < truth_geo.shape[1]))
-    t_occ = np.zeros((rows, cols), dtype=bool)
-    t_occ[np.ix_(r_in, c_in)] = np.asarray(truth, dtype=bool)[np.ix_(tr[r_in], tc[c_in])]
-    est = grid.log_odds > threshold
-    seen = grid.log_odds != 0
+    truth = np.asarray(truth, dtype=bool)
 
     def dilate(m: np.ndarray) -> np.ndarray:
         out = m.copy()
@@ -297,16 +298,34 @@ def map_accuracy(grid: OccupancyGrid, truth: np.ndarray, truth_geo: GridGeometry
         out2[:, :-1] |= out[:, 1:]
         return out2
 
-    t_d, e_d, seen_d = dilate(t_occ), dilate(est), dilate(seen)
-    n_est = int(est.sum())
-    t_seen = t_occ & seen_d
-    n_t = int(t_seen.sum())
+    # counted a band of rows at a time (with one row of halo each side for the dilations), so
+    # that the boolean masks stay small beside a large map
+    n_est = n_t = hit = hit_1 = seen_hit = seen_hit_1 = 0
+    band = max(1, MAP_BAND_CELLS // max(cols, 1))
+    for r0 in range(0, rows, band):
+        r1 = min(rows, r0 + band)
+        h0, h1 = max(0, r0 - 1), min(rows, r1 + 1)
+        t_occ = np.zeros((h1 - h0, cols), dtype=bool)
+        rr = np.flatnonzero(r_in[h0:h1])
+        t_occ[np.ix_(rr, c_in)] = truth[np.ix_(tr[h0:h1][rr], tc[c_in])]
+        lo = grid.log_odds[h0:h1]
+        est, seen = lo > threshold, lo != 0
+        t_d, e_d, seen_d = dilate(t_occ), dilate(est), dilate(seen)
+        core = slice(r0 - h0, r1 - h0)  # the band's own rows
+        est, t_occ, t_d, e_d, seen_d = est[core], t_occ[core], t_d[core], e_d[core], seen_d[core]
+        t_seen = t_occ & seen_d
+        n_est += int(est.sum())
+        n_t += int(t_seen.sum())
+        hit += int((est & t_occ).sum())
+        hit_1 += int((est & t_d).sum())
+        seen_hit += int((t_seen & est).sum())
+        seen_hit_1 += int((t_seen & e_d).sum())
     return {
         "occupied_cells": n_est,
-        "precision": float((est & t_occ).sum() / n_est) if n_est else None,
-        "precision_1cell": float((est & t_d).sum() / n_est) if n_est else None,
-        "recall": float((t_seen & est).sum() / n_t) if n_t else None,
-        "recall_1cell": float((t_seen & e_d).sum() / n_t) if n_t else None,
+        "precision": float(hit / n_est) if n_est else None,
+        "precision_1cell": float(hit_1 / n_est) if n_est else None,
+        "recall": float(seen_hit / n_t) if n_t else None,
+        "recall_1cell": float(seen_hit_1 / n_t) if n_t else None,
     }
 
 

@@ -152,7 +152,13 @@ def map_figure(grid, estimate: Trajectory | None = None, reference: Trajectory |
     step = max(1, int(np.ceil(max(lo.shape) / min(MAX_SIDE, MAX_RASTER))))
     if step > 1:  # a block's most occupied cell, so that thin walls survive the reduction
         h, w = (lo.shape[0] // step) * step, (lo.shape[1] // step) * step
-        lo = lo[:h, :w].reshape(h // step, step, w // step, step).max(axis=(1, 3))
+        # the maximum over the step x step offsets, view by view: no copy of a large grid
+        red = lo[0:h:step, 0:w:step].copy()
+        for i in range(step):
+            for j in range(step):
+                if i or j:
+                    np.maximum(red, lo[i:h:step, j:w:step], out=red)
+        lo = red
     gray = occupancy_gray(lo)[::-1]
     return raster_figure(gray, grid.geometry, step, estimate=estimate, reference=reference,
                          title=title)

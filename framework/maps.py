@@ -28,13 +28,24 @@ PGM_FREE, PGM_OCCUPIED, PGM_UNKNOWN = 254, 0, 205
 
 def nav2_image(log_odds: np.ndarray) -> np.ndarray:
     """``(rows, cols)`` uint8 trinary image of a log-odds grid, north up (the grid's last row is
-    the image's first): 254 free, 0 occupied, 205 unknown."""
-    p = 1.0 / (1.0 + np.exp(-np.clip(np.asarray(log_odds, dtype=np.float64), -60.0, 60.0)))
-    pct = np.rint(100.0 * p)
-    img = np.full(pct.shape, PGM_UNKNOWN, dtype=np.uint8)
-    img[pct <= np.rint(100.0 * NAV2_FREE_THRESH)] = PGM_FREE
-    img[pct >= np.rint(100.0 * NAV2_OCCUPIED_THRESH)] = PGM_OCCUPIED
+    the image's first): 254 free, 0 occupied, 205 unknown. Converted a band of rows at a time, so
+    that the float64 temporaries stay small beside a large map (a 7.5 km drive's grid)."""
+    log_odds = np.asarray(log_odds)
+    img = np.full(log_odds.shape, PGM_UNKNOWN, dtype=np.uint8)
+    rows = max(1, _BAND_CELLS // max(1, log_odds.shape[1])) if log_odds.ndim == 2 else 0
+    for r0 in range(0, log_odds.shape[0], rows or 1):
+        band = log_odds[r0:r0 + rows] if rows else log_odds
+        p = 1.0 / (1.0 + np.exp(-np.clip(np.asarray(band, dtype=np.float64), -60.0, 60.0)))
+        pct = np.rint(100.0 * p)
+        out = img[r0:r0 + rows] if rows else img
+        out[pct <= np.rint(100.0 * NAV2_FREE_THRESH)] = PGM_FREE
+        out[pct >= np.rint(100.0 * NAV2_OCCUPIED_THRESH)] = PGM_OCCUPIED
+        if not rows:
+            break
     return np.ascontiguousarray(img[::-1])
+
+
+_BAND_CELLS = 1 << 20  # cells per band of nav2_image (8 MB per float64 temporary)
 
 
 def write_pgm(path: str | Path, image: np.ndarray, comment: str = "") -> None:
