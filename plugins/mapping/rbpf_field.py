@@ -91,6 +91,19 @@ def tile_sqdist(occ_tile, span, halo, out):
     return n
 
 
+@njit(cache=True, inline="always")
+def _take_slot(ffree, fmeta, capacity):
+    """A field slot off the free list, else the next never-used one (below ``capacity``), else
+    -1: the pool is full."""
+    if fmeta[F_NFREE] > 0:
+        fmeta[F_NFREE] -= 1
+        return np.int64(ffree[fmeta[F_NFREE]])
+    if fmeta[F_HIGH] < capacity:
+        fmeta[F_HIGH] += 1
+        return np.int64(fmeta[F_HIGH] - 1)
+    return np.int64(-1)
+
+
 @njit(cache=True)
 def occupancy_changed(field_of, fields, frc, ffree, fmeta, span, halo, t, lr, lc, occupied):
     """Cell ``(lr, lc)`` of tile ``t`` changed occupancy (to ``occupied``). A newly occupied
@@ -104,13 +117,7 @@ def occupancy_changed(field_of, fields, frc, ffree, fmeta, span, halo, t, lr, lc
         return
     if occupied and f >= 0:
         if frc[f] > 1:
-            g = np.int64(-1)
-            if fmeta[F_NFREE] > 0:
-                fmeta[F_NFREE] -= 1
-                g = ffree[fmeta[F_NFREE]]
-            elif fmeta[F_HIGH] < fields.shape[0]:
-                g = fmeta[F_HIGH]
-                fmeta[F_HIGH] += 1
+            g = _take_slot(ffree, fmeta, fields.shape[0])
             if g < 0:
                 drop_field(field_of, frc, ffree, fmeta, t)
                 return
@@ -179,13 +186,8 @@ def build_field(t, occ, field_of, fields, frc, ffree, fmeta, span, halo):
     f = field_of[t]
     if f != NONE:
         return f
-    if fmeta[F_NFREE] > 0:
-        fmeta[F_NFREE] -= 1
-        f = ffree[fmeta[F_NFREE]]
-    elif fmeta[F_HIGH] < fields.shape[0]:
-        f = fmeta[F_HIGH]
-        fmeta[F_HIGH] += 1
-    else:
+    f = _take_slot(ffree, fmeta, fields.shape[0])
+    if f < 0:
         return EMPTY
     if tile_sqdist(occ[t], span, halo, fields[f]) == 0:
         ffree[fmeta[F_NFREE]] = f  # nothing occupied: give the slot back
