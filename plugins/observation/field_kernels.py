@@ -156,6 +156,29 @@ def field_score(pose, points, normals, use, known, own, field, ox, oy, inv_res, 
 
 
 @njit(cache=True, inline="always")
+def _sym2_eigenvalues(a, b, c):
+    """``(small, big)``: the eigenvalues of the symmetric 2x2 matrix ``[[a, b], [b, c]]``."""
+    half_tr = 0.5 * (a + c)
+    root = math.sqrt(max(0.0, 0.25 * (a - c) ** 2 + b * b))
+    return half_tr - root, half_tr + root
+
+
+@njit(cache=True, inline="always")
+def _sym2_unit_vector(a, b, c, lam):
+    """The unit eigenvector of ``[[a, b], [b, c]]`` for its eigenvalue ``lam``, from whichever of
+    ``(b, lam - a)`` and ``(lam - c, b)`` is better conditioned; ``(0, 0)`` if it vanishes."""
+    vx = b
+    vy = lam - a
+    if abs(a - lam) < abs(c - lam):
+        vx = lam - c
+        vy = b
+    norm = math.sqrt(vx * vx + vy * vy)
+    if norm <= 0.0:
+        return 0.0, 0.0
+    return vx / norm, vy / norm
+
+
+@njit(cache=True, inline="always")
 def weak_direction(a00, a01, a02, a11, a12, a22, ratio, min_info):
     """The translation direction the endpoints leave open, from their Gauss-Newton normal matrix
     ``A = J' W J`` (without the prior; rows x, y in metres, yaw in radians).
@@ -175,22 +198,10 @@ def weak_direction(a00, a01, a02, a11, a12, a22, ratio, min_info):
         s00 -= a02 * a02 / a22
         s01 -= a02 * a12 / a22
         s11 -= a12 * a12 / a22
-    half_tr = 0.5 * (s00 + s11)
-    root = math.sqrt(max(0.0, 0.25 * (s00 - s11) ** 2 + s01 * s01))
-    big = half_tr + root
-    small = half_tr - root
+    small, big = _sym2_eigenvalues(s00, s01, s11)
     if not big > 0.0 or (small >= ratio * big and small >= min_info):
         return 0.0, 0.0
-    # eigenvector of the small eigenvalue: (s01, small - s00) or (small - s11, s01)
-    vx = s01
-    vy = small - s00
-    if abs(s00 - small) < abs(s11 - small):
-        vx = small - s11
-        vy = s01
-    norm = math.sqrt(vx * vx + vy * vy)
-    if norm <= 0.0:
-        return 0.0, 0.0
-    return vx / norm, vy / norm
+    return _sym2_unit_vector(s00, s01, s11, small)
 
 
 @njit(cache=True)
@@ -381,22 +392,10 @@ def _minor_axis(n, sx, sy, sxx, sxy, syy, max_flatness):
     sxx = sxx - n * mx * mx
     sxy = sxy - n * mx * my
     syy = syy - n * my * my
-    half_tr = 0.5 * (sxx + syy)
-    det_root = math.sqrt(max(0.0, 0.25 * (sxx - syy) ** 2 + sxy * sxy))
-    big = half_tr + det_root
-    small = half_tr - det_root
+    small, big = _sym2_eigenvalues(sxx, sxy, syy)
     if big <= 0.0 or small > max_flatness * max_flatness * big:
         return 0.0, 0.0
-    # eigenvector of the small eigenvalue: (sxy, small - sxx) or (small - syy, sxy)
-    ex = sxy
-    ey = small - sxx
-    if abs(sxx - small) < abs(syy - small):
-        ex = small - syy
-        ey = sxy
-    norm = math.sqrt(ex * ex + ey * ey)
-    if norm <= 0.0:
-        return 0.0, 0.0
-    return ex / norm, ey / norm
+    return _sym2_unit_vector(sxx, sxy, syy, small)
 
 
 @njit(cache=True)
