@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from pfslam.plugins.observation.kernels import _load_u64
+from pfslam.plugins.observation.kernels import _load_u64, _pick_best
 
 _FAR = 1.0e9  # as kernels._FAR: base cells beyond it are outside (guards the float->int cast)
 _LOW_BITS = np.uint64(0x0101010101010101)
@@ -201,16 +201,8 @@ def _search_pose(p, poses, px, py, occ, packed, s0, t0, x0, y0, res, yaw_offsets
                 top = max(top, acc[iy, ix])
         if top < best_score:
             continue  # no candidate of this yaw wins or ties
-        for iy in range(n):
-            for ix in range(n):
-                sc = acc[iy, ix]
-                rk = rank[j, iy, ix]
-                if sc > best_score or (sc == best_score and rk < best_rank):
-                    best_score = sc
-                    best_rank = rk
-                    best_j = j
-                    best_dy = iy - search
-                    best_dx = ix - search
+        best_score, best_rank, best_j, best_dy, best_dx = _pick_best(
+            acc, rank, j, n, search, best_score, best_rank, best_j, best_dy, best_dx)
     if best_score - zero_score >= min_gain:
         poses[p, 0] += best_dx * res
         poses[p, 1] += best_dy * res

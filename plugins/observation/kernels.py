@@ -131,6 +131,25 @@ def correlate_serial(poses, points, occ, x0, y0, res, yaw_offsets, search, rank,
                  yaw_offsets.shape[0], n, width, width // 8)
 
 
+@njit(cache=True, inline="always")
+def _pick_best(acc, rank, j, n, search, best_score, best_rank, best_j, best_dy, best_dx):
+    """The running best over yaw ``j``'s ``n x n`` window scores ``acc``: a higher score wins, a
+    tie goes to the lower ``rank`` (the nearer offset); returns the updated ``(score, rank, j,
+    dy, dx)``. The correlation search and the field matcher's whole-cell search share it, so
+    that both choose the same moves."""
+    for iy in range(n):
+        for ix in range(n):
+            sc = acc[iy, ix]
+            rk = rank[j, iy, ix]
+            if sc > best_score or (sc == best_score and rk < best_rank):
+                best_score = sc
+                best_rank = rk
+                best_j = j
+                best_dy = iy - search
+                best_dx = ix - search
+    return best_score, best_rank, best_j, best_dy, best_dx
+
+
 @njit(cache=True)
 def _score_chunk(ch, p0, p1, poses, points, occ, flat, x0, y0, res, yaw_offsets, search, rank,
                  acc, base, best, n_pts, n_rows, n_cols, n_yaw, n, width, n_words):
@@ -188,16 +207,8 @@ def _score_chunk(ch, p0, p1, poses, points, occ, flat, x0, y0, res, yaw_offsets,
                         k0 = k1
             if j == (n_yaw - 1) // 2:
                 zero_score = acc[ch, search, search]
-            for iy in range(n):
-                for ix in range(n):
-                    sc = acc[ch, iy, ix]
-                    rk = rank[j, iy, ix]
-                    if sc > best_score or (sc == best_score and rk < best_rank):
-                        best_score = sc
-                        best_rank = rk
-                        best_j = j
-                        best_dy = iy - search
-                        best_dx = ix - search
+            best_score, best_rank, best_j, best_dy, best_dx = _pick_best(
+                acc[ch], rank, j, n, search, best_score, best_rank, best_j, best_dy, best_dx)
         best[p, 0] = best_score
         best[p, 1] = best_j
         best[p, 2] = best_dy
