@@ -66,6 +66,12 @@ def scan_projector(cfg: cfgmod.RunConfig, calibration: Calibration) -> ScanProje
                          edge_jump=s.edge_jump)
 
 
+def scans_to_run(cfg: cfgmod.RunConfig, seq: Sequence) -> int:
+    """How many of ``seq``'s scans a run of ``cfg`` processes (``max_scans`` caps them)."""
+    n = len(seq.lidar.t)
+    return n if cfg.max_scans is None else min(n, cfg.max_scans)
+
+
 def plugin_of(obj: Any) -> str:
     return getattr(obj, "_pfslam_plugin", type(obj).__module__)
 
@@ -94,7 +100,7 @@ class Filter:
         self.c = comps
         self.seq = seq
         lidar = seq.lidar
-        n = len(lidar.t) if cfg.max_scans is None else min(len(lidar.t), cfg.max_scans)
+        n = scans_to_run(cfg, seq)
         if n == 0:
             raise PfslamError(f"{seq.name}: the data set has no lidar scans")
         self.n = n

@@ -21,7 +21,8 @@ from pfslam import evaluation, results
 from pfslam.checkpoint import (check_matches, config_hash, data_fingerprint, load_checkpoint,
                                save_checkpoint)
 from pfslam.errors import PfslamError, PluginError, RunInterrupted
-from pfslam.filter import Components, Filter, build_components, component_rngs, plugin_of
+from pfslam.filter import (Components, Filter, build_components, component_rngs, plugin_of,
+                           scans_to_run)
 from pfslam.manager import Plugins, load_plugins
 from pfslam.mount import MountEstimate, estimate_lidar_yaw
 from pfslam.rundir import RunDirectory
@@ -180,10 +181,9 @@ class Run:
         extrinsic and fresh components (the same seeds) for the run's filter. On resume the
         warm-up runs again: it is deterministic, so it finds the same yaw."""
         t0 = time.perf_counter()
-        n = len(seq.lidar.t) if self.cfg.max_scans is None else min(len(seq.lidar.t),
-                                                                    self.cfg.max_scans)
         # what the stage's observers are told (and what ends them if the warm-up fails)
-        self.info = RunInfo(config=self.cfg, run_dir=self.run_dir, sequence=seq, n_scans=n)
+        self.info = RunInfo(config=self.cfg, run_dir=self.run_dir, sequence=seq,
+                            n_scans=scans_to_run(self.cfg, seq))
 
         def progress(done: int, total: int) -> None:
             self.plugins.call("pfslam_stage_progress", info=self.info,
