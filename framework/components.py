@@ -131,6 +131,16 @@ class Component:
         be cheap: it is read after every update."""
         return None
 
+    # observation: which direction the last update's scan left open (the run's health record)
+    def last_match_information(self) -> tuple[float, float, float] | None:
+        """After an update: ``(ratio, vx, vy)`` of the scan matched against the map at the best
+        particle. ``ratio`` (0-1) is the smaller over the larger eigenvalue of the translation's
+        information (the curvature of the model's log-likelihood in x, y; 0: a straight
+        corridor, 1: a room) and ``(vx, vy)`` the unit world-frame direction of the smaller one,
+        the direction the scan pins least. ``None``: not computed. Must be cheap: it is read
+        after every update."""
+        return None
+
 
 def overrides(obj: object, member: str) -> bool:
     """Whether ``obj``'s class overrides the optional ``member`` of :class:`Component`."""
@@ -481,7 +491,8 @@ ROLES: tuple[Role, ...] = (
     Role("dataset", Dataset, "sim"),
     Role("motion", MotionModel, "diffdrive-fog", _STATE + ("resampled", "corrected"), True),
     Role("observation", ObservationModel, "correlation",
-         _STATE + ("resampled", "weights_particles", "update_per_particle", "last_match_quality"),
+         _STATE + ("resampled", "weights_particles", "update_per_particle", "last_match_quality",
+                   "last_match_information"),
          True),
     Role("resampler", Resampler, "systematic", _STATE, True),
     Role("mapper", Mapper, "logodds",

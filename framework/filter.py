@@ -114,7 +114,7 @@ class Filter:
         self.resamples = 0
         self.updates = 0
         self.neff_sum = 0.0
-        self.health = HealthLog(n)  # per-scan N_eff, match quality, cloud spread (pfslam.health)
+        self.health = HealthLog(n)  # per-scan N_eff, match quality and information, spread (pfslam.health)
         self.last_step_s = 0.0
         self.mid_step = False  # True while step() runs: the state is then not one of a scan boundary
         # a model that declares it does not weigh (the `none` model of dead reckoning) is skipped
@@ -166,7 +166,8 @@ class Filter:
         else:
             best = p.poses[best_i].copy()
         self.health.record(k, neff / len(p), c.observation.last_match_quality() if matched else None,
-                           p.poses, w, best)
+                           p.poses, w, best,
+                           c.observation.last_match_information() if matched else None)
         if len(p) > 1 and c.resampler.should_resample(w):
             idx = np.asarray(c.resampler.indices(w))
             if idx.shape != (len(p),) or idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= len(p):

@@ -42,6 +42,20 @@ A view that names its mapper (``view.maps``, as the ``rbpf`` mapper's do) has al
 matched in one kernel call on the mapper's tiles (:mod:`.tilematch`), with the result of the
 loop over ``view_of``.
 
+Match information (:meth:`last_match_information`, the run's health record). The correlation
+score ``S`` is the model's log-likelihood (times ``temperature``), so its curvature at the best
+cell is the information the scan carries about the position there (Laplace's approximation):
+``S`` is evaluated on the ``(2 INFO_HALF + 1)^2`` whole-cell offsets around the best particle's
+best candidate (at that candidate's yaw), and the drops ``S(0) - S(d)`` are fitted by least squares
+with ``d' H d / 2``. ``H``'s smaller over larger eigenvalue is the information ratio, its minor
+eigenvector the direction the scan pins least. A wall of ``n`` endpoints adds about ``n`` hits of
+curvature across itself and none along: in a straight corridor the ratio is ~0 with the weak
+direction along the walls, in a room or among clutter it is of the order of 1. The window is one
+cell on either side: a wall's hits are lost within a cell or two of offset, so farther drops
+saturate and no longer fit a quadratic (they would lend the flat direction curvature). The yaw
+stays at the candidate's (the yaw steps are too coarse to fit a curvature on); the cost is one
+pose's window of 9 offsets, against the whole search's ``N (2 search_xy + 1)^2``.
+
 The view's bitmap is read as bytes of 0 or 1 (``MapView``'s contract); bool bitmaps are viewed
 as bytes and other dtypes converted (``!= 0``) per call.
 """
@@ -66,6 +80,51 @@ from pfslam.plugins.observation.kernels import (
     correlate_serial,
 )
 from pfslam.plugins.observation.tilematch import match_particles
+
+
+#: half-width in cells of the score surface whose curvature is the match's information
+INFO_HALF = 1
+
+
+def _curvature_fit(half: int) -> np.ndarray:
+    """``(3, (2 half + 1)^2)``: the least-squares map from a score surface's drops
+    ``S(0) - S(dx, dy)`` (rows dy, columns dx, flattened) to the ``(hxx, hxy, hyy)`` of
+    ``(hxx dx^2 + 2 hxy dx dy + hyy dy^2) / 2``."""
+    d = np.arange(-half, half + 1, dtype=np.float64)
+    dy, dx = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+    return np.linalg.pinv(np.stack([0.5 * dx * dx, dx * dy, 0.5 * dy * dy], axis=1))
+
+
+def surface_information(surface: np.ndarray, fit: np.ndarray) -> tuple[float, float, float] | None:
+    """``(ratio, vx, vy)`` of a ``(2h+1, 2h+1)`` score surface (rows dy, columns dx) around its
+    centre: the smaller over the larger eigenvalue of the fitted curvature (clipped at 0) and the
+    unit direction of the smaller (``vx >= 0``); ``None`` when no direction curves down (no
+    information: the centre is no maximum)."""
+    h = surface.shape[0] // 2
+    drop = float(surface[h, h]) - surface.ravel().astype(np.float64)
+    hxx, hxy, hyy = (float(v) for v in fit @ drop)
+    half_tr = 0.5 * (hxx + hyy)
+    root = math.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
+    small, big = half_tr - root, half_tr + root
+    if not big > 0.0:
+        return None
+    # the minor eigenvector from the better conditioned of its two expressions
+    vx, vy = (small - hyy, hxy) if abs(hxx - small) < abs(hyy - small) else (hxy, small - hxx)
+    norm = math.hypot(vx, vy)
+    if norm == 0.0:  # an isotropic curvature: no direction is weaker
+        vx, vy, norm = 1.0, 0.0, 1.0
+    if vx < 0.0 or (vx == 0.0 and vy < 0.0):
+        vx, vy = -vx, -vy
+    return max(small, 0.0) / big, vx / norm, vy / norm
+
+
+def _occupied_bytes(view: MapView) -> np.ndarray:
+    occ = view.occupied
+    if occ.dtype == np.bool_:
+        return occ.view(np.uint8)
+    if occ.dtype != np.uint8:
+        return (occ != 0).astype(np.uint8)
+    return occ
 
 
 def check_yaw_steps(half_range_deg: float, steps: int, range_key: str, steps_key: str) -> None:
@@ -178,6 +237,13 @@ class CorrelationObservation(Component):
         self._base = np.zeros((0, 0), dtype=np.int64)
         self._best = np.zeros((0, 5), dtype=np.int32)
         self._crop = np.zeros(0, dtype=np.uint8)  # the tiled path's crop of one particle's map
+        # the match information's score surface (one pose, no yaw search) and its fit
+        self._info_acc = np.zeros((1, 2 * INFO_HALF + 1, buffer_width(INFO_HALF)), dtype=np.int32)
+        self._info_best = np.zeros((1, 5), dtype=np.int32)
+        self._info_rank = candidate_ranks(1, INFO_HALF)
+        self._info_fit = _curvature_fit(INFO_HALF)
+        self._quality: float | None = None
+        self._information: tuple[float, float, float] | None = None
         # refinements on rbpf's tiles that read a tile without a field and started again with
         # every field of the crop built (a diagnostic: the result is the same either way)
         self.field_rebuilds = 0
@@ -217,11 +283,7 @@ class CorrelationObservation(Component):
         The returned array is a work buffer: valid until the next call.
         """
         acc, base, best = self._buffers(poses.shape[0], scan.points.shape[0])
-        occ = view.occupied
-        if occ.dtype == np.bool_:
-            occ = occ.view(np.uint8)
-        elif occ.dtype != np.uint8:
-            occ = (occ != 0).astype(np.uint8)
+        occ = _occupied_bytes(view)
         g = view.geometry
         kernel = correlate if self._parallel(poses.shape[0]) else correlate_serial
         kernel(np.ascontiguousarray(poses, dtype=np.float64),
@@ -231,13 +293,31 @@ class CorrelationObservation(Component):
         return best
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
-        self._quality = None
+        self._quality = self._information = None
         if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
             return
         best = self.score(poses, scan, view)
         # the best window's hits: the endpoints on occupied cells at the best particle's best offset
-        self._quality = float(best[:, 0].max()) / scan.points.shape[0]
+        i = int(np.argmax(best[:, 0]))
+        self._quality = float(best[i, 0]) / scan.points.shape[0]
+        self._information = self._match_information(poses[i], best[i], scan, view)
         self._apply(poses, log_weights, best, self._subcell_scan(scan), view)
+
+    def _match_information(self, pose: np.ndarray, row: np.ndarray, scan: Scan,
+                           view: MapView) -> tuple[float, float, float] | None:
+        """:meth:`last_match_information` at ``pose`` moved by its search result ``row`` (the
+        best candidate): the curvature of the score surface around it (module docstring)."""
+        g = view.geometry
+        res = float(g.resolution)
+        centre = np.array([[pose[0] + int(row[3]) * res, pose[1] + int(row[2]) * res,
+                            pose[2] + self.yaw_offsets[int(row[1])]]])
+        points = np.ascontiguousarray(scan.points, dtype=np.float64)
+        _, base, _ = self._buffers(1, points.shape[0])
+        correlate_serial(centre, points, np.ascontiguousarray(_occupied_bytes(view)), float(g.x0),
+                         float(g.y0), res, np.zeros(1), INFO_HALF, self._info_rank,
+                         self._info_acc, base, self._info_best)
+        n = 2 * INFO_HALF + 1
+        return surface_information(self._info_acc[0, :, :n], self._info_fit)
 
     def _subcell_scan(self, scan: Scan) -> Scan:
         """The scan the sub-cell refinement matches: its endpoints within ``subcell_max_range``."""
@@ -266,15 +346,17 @@ class CorrelationObservation(Component):
         log_weights += cell if scores is None else scores * self.inv_temperature
 
     def last_match_quality(self) -> float | None:
-        return getattr(self, "_quality", None)
+        return self._quality
 
+    def last_match_information(self) -> tuple[float, float, float] | None:
+        return self._information
 
     def update_per_particle(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan,
                             view_of) -> None:
         """:meth:`update` with particle ``i`` scored against ``view_of(i, box)``, a crop of its
         own map that holds every candidate cell of its scan. A particle whose map is empty is
         left alone."""
-        self._quality = None
+        self._quality = self._information = None
         n_pts = scan.points.shape[0]
         if n_pts == 0 or poses.shape[0] == 0:
             return
@@ -298,28 +380,37 @@ class CorrelationObservation(Component):
         boxes += np.concatenate([poses[:, :2], poses[:, :2]], axis=1)
         maps = getattr(probe, "maps", None)
         if maps is not None:
-            hits = self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, boxes, res)
-            self._quality = hits / n_pts
+            before = poses.copy()  # the search's offsets are from these poses
+            i, row = self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, boxes, res)
+            self._quality = int(row[0]) / n_pts
+            self._information = self._match_information(
+                before[i], row, scan, view_of(i, tuple(boxes[i].tolist())))
             return
-        hits = 0
+        hits = -1
+        top = None  # (pose before the update, search result, view) of the best-scoring particle
         for i in range(poses.shape[0]):
             view = view_of(i, tuple(boxes[i].tolist()))
             if view.empty:
                 continue
             best = self.score(poses[i:i + 1], scan, view)
-            hits = max(hits, int(best[0, 0]))
+            if int(best[0, 0]) > hits:
+                hits = int(best[0, 0])
+                top = (poses[i].copy(), best[0].copy(), view)
             fields = getattr(view, "fields", None) if self.matcher is not None else None
             if fields is None:
                 self._apply(poses[i:i + 1], log_weights[i:i + 1], best, fine, view)
             else:
                 self._apply_tiled(poses, log_weights, i, best, fine_pts, res, fields)
-        self._quality = hits / n_pts
+        if top is not None:
+            self._quality = hits / n_pts
+            self._information = self._match_information(*top[:2], scan, top[2])
 
     def _match_on_tiles(self, maps, poses: np.ndarray, log_weights: np.ndarray, pts: np.ndarray,
-                        fine_pts: np.ndarray, boxes: np.ndarray, res: float) -> int:
+                        fine_pts: np.ndarray, boxes: np.ndarray,
+                        res: float) -> tuple[int, np.ndarray]:
         """The loop of :meth:`update_per_particle` in one kernel call
         (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``); returns
-        the best whole-cell hit count over the particles."""
+        the particle with the best whole-cell hit count and its search result (a copy)."""
         p = self.params
         n = poses.shape[0]
         t = maps.tile
@@ -354,7 +445,8 @@ class CorrelationObservation(Component):
             int(m.iterations) if m else 0, float(m.max_step) * res if m else 0.0,
             math.radians(m.max_step_yaw_deg) if m else 0.0, rebuilds)
         self.field_rebuilds += int(rebuilds[0])
-        return int(best[:n, 0].max())
+        i = int(np.argmax(best[:n, 0]))
+        return i, best[i].copy()
 
     def _apply_tiled(self, poses: np.ndarray, log_weights: np.ndarray, i: int, best: np.ndarray,
                      points: np.ndarray, res: float, fields) -> None:

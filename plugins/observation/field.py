@@ -183,14 +183,22 @@ class LikelihoodFieldObservation(Component):
         super().__init__(params, rng=rng)
         # the matcher reads this model's params at every update (they hold its settings)
         self.matcher = FieldMatcher(self.params, rng=rng)
+        self._quality: float | None = None
+        self._information: tuple[float, float, float] | None = None
 
     def update(self, poses: np.ndarray, log_weights: np.ndarray, scan: Scan, view: MapView) -> None:
         scores = self.matcher.match(poses, scan, view, log_weights)
-        self._quality = None
+        self._quality = self._information = None
         if scores is not None:
             log_weights += scores / self.params.temperature
             # the scores count the endpoints on mapped surfaces smoothly: per endpoint at most 1
-            self._quality = min(max(float(scores.max()) / scan.points.shape[0], 0.0), 1.0)
+            i = int(np.argmax(scores))
+            self._quality = min(max(float(scores[i]) / scan.points.shape[0], 0.0), 1.0)
+            # the endpoints' normal matrix at that particle's final pose (as the degeneracy test)
+            self._information = self.matcher.information(poses[i])
 
     def last_match_quality(self) -> float | None:
-        return getattr(self, "_quality", None)
+        return self._quality
+
+    def last_match_information(self) -> tuple[float, float, float] | None:
+        return self._information

@@ -179,6 +179,21 @@ def _sym2_unit_vector(a, b, c, lam):
 
 
 @njit(cache=True, inline="always")
+def _translation_information(a00, a01, a02, a11, a12, a22):
+    """``(small, big, s00, s01, s11)``: the translation block of the normal matrix with the yaw
+    eliminated (see :func:`weak_direction`) and its eigenvalues."""
+    s00 = a00
+    s01 = a01
+    s11 = a11
+    if a22 > 0.0:
+        s00 -= a02 * a02 / a22
+        s01 -= a02 * a12 / a22
+        s11 -= a12 * a12 / a22
+    small, big = _sym2_eigenvalues(s00, s01, s11)
+    return small, big, s00, s01, s11
+
+
+@njit(cache=True, inline="always")
 def weak_direction(a00, a01, a02, a11, a12, a22, ratio, min_info):
     """The translation direction the endpoints leave open, from their Gauss-Newton normal matrix
     ``A = J' W J`` (without the prior; rows x, y in metres, yaw in radians).
@@ -191,14 +206,7 @@ def weak_direction(a00, a01, a02, a11, a12, a22, ratio, min_info):
     information of ``n`` endpoints on a wall square to the direction), else ``(0, 0)`` (also
     when the endpoints give no information). This is the degeneracy test of Zhang, Kaess and
     Singh (2016) on the translation block."""
-    s00 = a00
-    s01 = a01
-    s11 = a11
-    if a22 > 0.0:
-        s00 -= a02 * a02 / a22
-        s01 -= a02 * a12 / a22
-        s11 -= a12 * a12 / a22
-    small, big = _sym2_eigenvalues(s00, s01, s11)
+    small, big, s00, s01, s11 = _translation_information(a00, a01, a02, a11, a12, a22)
     if not big > 0.0 or (small >= ratio * big and small >= min_info):
         return 0.0, 0.0
     return _sym2_unit_vector(s00, s01, s11, small)
@@ -240,6 +248,25 @@ def _normal_matrix(pose, points, normals, use, known, own, field, ox, oy, inv_re
         a12 += w * jy * jt
         a22 += w * jt * jt
     return a00, a01, a02, a11, a12, a22
+
+
+@njit(cache=True)
+def match_information(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2,
+                      cut):
+    """``(ratio, vx, vy)`` of the endpoints' normal matrix at ``pose`` (:func:`_normal_matrix`):
+    the translation information's smaller over larger eigenvalue with the yaw free (clipped at 0)
+    and the unit direction of the smaller (``vx >= 0``); ratio ``-1`` when the endpoints give no
+    information. What :func:`weak_direction` tests, as numbers for the run's health record."""
+    a00, a01, a02, a11, a12, a22 = _normal_matrix(pose, points, normals, use, known, own, field, ox, oy,
+                                                  inv_res, inv_two_sigma2, cut)
+    small, big, s00, s01, s11 = _translation_information(a00, a01, a02, a11, a12, a22)
+    if not big > 0.0:
+        return -1.0, 0.0, 0.0
+    vx, vy = _sym2_unit_vector(s00, s01, s11, small)
+    if vx < 0.0 or (vx == 0.0 and vy < 0.0):
+        vx = -vx
+        vy = -vy
+    return max(small, 0.0) / big, vx, vy
 
 
 @njit(cache=True, inline="always")

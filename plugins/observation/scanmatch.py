@@ -41,8 +41,9 @@ from pfslam.types import MapView, Scan
 
 from pfslam.plugins.observation.correlation import check_yaw_steps
 from pfslam.plugins.observation.field_cache import EXACT_CUT, FieldCache, as_bytes
-from pfslam.plugins.observation.field_kernels import (common_known, map_normals, refine,
-                                                      refine_serial, scan_normals)
+from pfslam.plugins.observation.field_kernels import (common_known, map_normals,
+                                                      match_information, refine, refine_serial,
+                                                      scan_normals)
 from pfslam.plugins.observation.field_search import (MAX_PACKED_LANES, coarse_search,
                                                      coarse_search_parallel)
 from pfslam.plugins.observation.kernels import candidate_ranks
@@ -156,6 +157,7 @@ class FieldMatcher:
         self._scores = np.zeros(0, dtype=np.float64)
         self._use = np.zeros(0, dtype=np.uint8)
         self._normals = np.zeros((0, 2), dtype=np.float64)
+        self._last: tuple | None = None  # the last match's endpoints and field frame (information)
         # seconds spent in the whole-cell search, the field's refreshes and the refinement (with
         # the normals and the scores), summed over the matches: for benchmarks
         self.stage_s = {"search": 0.0, "field": 0.0, "refine": 0.0}
@@ -308,6 +310,7 @@ class FieldMatcher:
         nothing to match (an empty map, scan or pose set, or no field around the poses).
         ``log_weights`` picks the most likely pose, around which the map gives the endpoints'
         normals (``residual: surface`` with map normals); ``None``: the first pose."""
+        self._last = None
         if view.empty or scan.points.shape[0] == 0 or poses.shape[0] == 0:
             return None
         p = self.settings
@@ -360,6 +363,8 @@ class FieldMatcher:
         own = p.endpoints == "own"
         if not own:
             common_known(poses, points, self._known, float(ox), float(oy), 1.0 / res, use)
+        self._last = (points, normals, use, own, float(ox), float(oy), 1.0 / res, 0.5 / (s * s),
+                      self._cut(res))
         tk = time.perf_counter()
         kernel(work, anchors, points, normals, use, self._known, own, self._field,
                float(ox), float(oy), 1.0 / res, 0.5 / (s * s), self._cut(res), 1.0 / p.prior_xy ** 2,
@@ -368,6 +373,20 @@ class FieldMatcher:
         self.paths["refine"].record(parallel, time.perf_counter() - tk, n)
         self.stage_s["refine"] += time.perf_counter() - t1
         return scores.copy()
+
+    def information(self, pose: np.ndarray) -> tuple[float, float, float] | None:
+        """``(ratio, vx, vy)`` of the last :meth:`match`'s endpoints at ``pose`` (one of its
+        final poses): the translation information's weak over strong eigenvalue with the yaw
+        free, and the weak direction (:func:`.field_kernels.match_information`, what the
+        ``degenerate_ratio`` test reads). ``None`` before a match or without information. Valid
+        until the next match."""
+        if self._last is None:
+            return None
+        points, normals, use, own, ox, oy, inv_res, inv_two_sigma2, cut = self._last
+        ratio, vx, vy = match_information(np.ascontiguousarray(pose, dtype=np.float64), points,
+                                          normals, use, self._known, own, self._field, ox, oy,
+                                          inv_res, inv_two_sigma2, cut)
+        return None if ratio < 0.0 else (float(ratio), float(vx), float(vy))
 
 
 @dataclass

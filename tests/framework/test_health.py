@@ -33,7 +33,8 @@ def test_spread_is_measured_along_and_across_the_heading():
     poses = _cloud(4000, 0.20, 0.02, 0.7, rng)
     w = np.full(4000, 1.0 / 4000)
     log.record(0, 0.5, 0.9, poses, w, np.array([5.0, -2.0, 0.7]))
-    neff, q, along, across = log.rows[0]
+    neff, q, along, across, ratio, angle = log.rows[0]
+    assert np.isnan(ratio) and np.isnan(angle)  # no match information given
     assert (neff, q) == (0.5, 0.9)
     assert along == pytest.approx(0.20, rel=0.05) and across == pytest.approx(0.02, rel=0.05)
 
