@@ -42,19 +42,19 @@ A view that names its mapper (``view.maps``, as the ``rbpf`` mapper's do) has al
 matched in one kernel call on the mapper's tiles (:mod:`.tilematch`), with the result of the
 loop over ``view_of``.
 
-Match information (:meth:`last_match_information`, the run's health record). The correlation
-score ``S`` is the model's log-likelihood (times ``temperature``), so its curvature at the best
-cell is the information the scan carries about the position there (Laplace's approximation):
-``S`` is evaluated on the ``(2 INFO_HALF + 1)^2`` whole-cell offsets around the best particle's
-best candidate (at that candidate's yaw), and the drops ``S(0) - S(d)`` are fitted by least squares
-with ``d' H d / 2``. ``H``'s smaller over larger eigenvalue is the information ratio, its minor
-eigenvector the direction the scan pins least. A wall of ``n`` endpoints adds about ``n`` hits of
-curvature across itself and none along: in a straight corridor the ratio is ~0 with the weak
-direction along the walls, in a room or among clutter it is of the order of 1. The window is one
-cell on either side: a wall's hits are lost within a cell or two of offset, so farther drops
-saturate and no longer fit a quadratic (they would lend the flat direction curvature). The yaw
-stays at the candidate's (the yaw steps are too coarse to fit a curvature on); the cost is one
-pose's window of 9 offsets, against the whole search's ``N (2 search_xy + 1)^2``.
+Match information (:meth:`last_match_information`, the run's health record). At the best
+particle's best candidate, the endpoints that fall on occupied cells (those the map explains)
+make a least-squares normal matrix: an endpoint with a surface normal (from its neighbours in the
+scan, :func:`.field_kernels.scan_normals`) pins the position across its surface, one without (a
+corner, clutter) pins both directions, and a sparse far one whose neighbours are too far apart to
+show a surface counts nothing (:func:`.field_kernels.hit_information`). With the yaw
+eliminated, the translation block's smaller over larger eigenvalue is the information ratio and
+its minor eigenvector the direction the scan pins least: in a straight corridor the ratio is ~0
+with the weak direction along the walls, in a room or among clutter it is of the order of 1. It
+is the geometry of the likelihood-field model's ``degenerate_ratio`` test, for a model that has
+no field; the whole-cell score itself cannot give it (its drops over one-cell offsets are not
+quadratic, and no offset lies along a wall that is not axis-aligned). The cost is the scan's
+normals and one pass over its endpoints, once per scan.
 
 The view's bitmap is read as bytes of 0 or 1 (``MapView``'s contract); bool bitmaps are viewed
 as bytes and other dtypes converted (``!= 0``) per call.
@@ -72,6 +72,7 @@ from pydantic import Field, model_validator
 from pfslam.components import Component, Params as _Params
 from pfslam.types import MapView, Scan
 
+from pfslam.plugins.observation.field_kernels import hit_information, scan_normals, scan_support
 from pfslam.plugins.observation.kernels import (
     apply_best,
     buffer_width,
@@ -82,40 +83,10 @@ from pfslam.plugins.observation.kernels import (
 from pfslam.plugins.observation.tilematch import match_particles
 
 
-#: half-width in cells of the score surface whose curvature is the match's information
-INFO_HALF = 1
-
-
-def _curvature_fit(half: int) -> np.ndarray:
-    """``(3, (2 half + 1)^2)``: the least-squares map from a score surface's drops
-    ``S(0) - S(dx, dy)`` (rows dy, columns dx, flattened) to the ``(hxx, hxy, hyy)`` of
-    ``(hxx dx^2 + 2 hxy dx dy + hyy dy^2) / 2``."""
-    d = np.arange(-half, half + 1, dtype=np.float64)
-    dy, dx = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
-    return np.linalg.pinv(np.stack([0.5 * dx * dx, dx * dy, 0.5 * dy * dy], axis=1))
-
-
-def surface_information(surface: np.ndarray, fit: np.ndarray) -> tuple[float, float, float] | None:
-    """``(ratio, vx, vy)`` of a ``(2h+1, 2h+1)`` score surface (rows dy, columns dx) around its
-    centre: the smaller over the larger eigenvalue of the fitted curvature (clipped at 0) and the
-    unit direction of the smaller (``vx >= 0``); ``None`` when no direction curves down (no
-    information: the centre is no maximum)."""
-    h = surface.shape[0] // 2
-    drop = float(surface[h, h]) - surface.ravel().astype(np.float64)
-    hxx, hxy, hyy = (float(v) for v in fit @ drop)
-    half_tr = 0.5 * (hxx + hyy)
-    root = math.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
-    small, big = half_tr - root, half_tr + root
-    if not big > 0.0:
-        return None
-    # the minor eigenvector from the better conditioned of its two expressions
-    vx, vy = (small - hyy, hxy) if abs(hxx - small) < abs(hyy - small) else (hxy, small - hxx)
-    norm = math.hypot(vx, vy)
-    if norm == 0.0:  # an isotropic curvature: no direction is weaker
-        vx, vy, norm = 1.0, 0.0, 1.0
-    if vx < 0.0 or (vx == 0.0 and vy < 0.0):
-        vx, vy = -vx, -vy
-    return max(small, 0.0) / big, vx / norm, vy / norm
+#: the scan normals of the match information: neighbours within this many metres, at least
+#: this many of them, spread across the surface at most this fraction of that along it (the
+#: likelihood-field model's defaults for its surface residual)
+INFO_NORMALS = (1.0, 3, 0.3)
 
 
 def _occupied_bytes(view: MapView) -> np.ndarray:
@@ -237,11 +208,9 @@ class CorrelationObservation(Component):
         self._base = np.zeros((0, 0), dtype=np.int64)
         self._best = np.zeros((0, 5), dtype=np.int32)
         self._crop = np.zeros(0, dtype=np.uint8)  # the tiled path's crop of one particle's map
-        # the match information's score surface (one pose, no yaw search) and its fit
-        self._info_acc = np.zeros((1, 2 * INFO_HALF + 1, buffer_width(INFO_HALF)), dtype=np.int32)
-        self._info_best = np.zeros((1, 5), dtype=np.int32)
-        self._info_rank = candidate_ranks(1, INFO_HALF)
-        self._info_fit = _curvature_fit(INFO_HALF)
+        # the match information's work buffers: the scan's normals and neighbour counts
+        self._normals = np.zeros((0, 2), dtype=np.float64)
+        self._support = np.zeros(0, dtype=np.int64)
         self._quality: float | None = None
         self._information: tuple[float, float, float] | None = None
         # refinements on rbpf's tiles that read a tile without a field and started again with
@@ -306,18 +275,25 @@ class CorrelationObservation(Component):
     def _match_information(self, pose: np.ndarray, row: np.ndarray, scan: Scan,
                            view: MapView) -> tuple[float, float, float] | None:
         """:meth:`last_match_information` at ``pose`` moved by its search result ``row`` (the
-        best candidate): the curvature of the score surface around it (module docstring)."""
+        best candidate): the normal matrix of the endpoints on occupied cells there (module
+        docstring)."""
         g = view.geometry
         res = float(g.resolution)
-        centre = np.array([[pose[0] + int(row[3]) * res, pose[1] + int(row[2]) * res,
-                            pose[2] + self.yaw_offsets[int(row[1])]]])
+        centre = np.array([pose[0] + int(row[3]) * res, pose[1] + int(row[2]) * res,
+                           pose[2] + self.yaw_offsets[int(row[1])]])
         points = np.ascontiguousarray(scan.points, dtype=np.float64)
-        _, base, _ = self._buffers(1, points.shape[0])
-        correlate_serial(centre, points, np.ascontiguousarray(_occupied_bytes(view)), float(g.x0),
-                         float(g.y0), res, np.zeros(1), INFO_HALF, self._info_rank,
-                         self._info_acc, base, self._info_best)
-        n = 2 * INFO_HALF + 1
-        return surface_information(self._info_acc[0, :, :n], self._info_fit)
+        k = points.shape[0]
+        if self._normals.shape[0] < k:
+            self._normals = np.zeros((k, 2), dtype=np.float64)
+            self._support = np.zeros(k, dtype=np.int64)
+        normals, support = self._normals[:k], self._support[:k]
+        radius, min_points, flatness = INFO_NORMALS
+        scan_normals(points, radius, min_points, flatness, normals)
+        scan_support(points, radius, support)
+        ratio, vx, vy, _ = hit_information(centre, points, normals, support, min_points,
+                                           np.ascontiguousarray(_occupied_bytes(view)),
+                                           float(g.x0), float(g.y0), res)
+        return None if ratio < 0.0 else (float(ratio), float(vx), float(vy))
 
     def _subcell_scan(self, scan: Scan) -> Scan:
         """The scan the sub-cell refinement matches: its endpoints within ``subcell_max_range``."""
