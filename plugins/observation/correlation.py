@@ -47,7 +47,7 @@ particle's best candidate, the endpoints that fall on occupied cells (those the 
 make a least-squares normal matrix: an endpoint with a surface normal (from its neighbours in the
 scan, :func:`.field_kernels.scan_normals`) pins the position across its surface, one without (a
 corner, clutter) pins both directions, and a sparse far one whose neighbours are too far apart to
-show a surface counts nothing (:func:`.field_kernels.hit_information`). With the yaw
+show a surface counts nothing (:func:`.information_kernels.hit_information`). With the yaw
 eliminated, the translation block's smaller over larger eigenvalue is the information ratio and
 its minor eigenvector the direction the scan pins least: in a straight corridor the ratio is ~0
 with the weak direction along the walls, in a room or among clutter it is of the order of 1. It
@@ -72,7 +72,8 @@ from pydantic import Field, model_validator
 from pfslam.components import Component, Params as _Params
 from pfslam.types import MapView, Scan
 
-from pfslam.plugins.observation.field_kernels import hit_information, scan_normals, scan_support
+from pfslam.plugins.observation.field_kernels import scan_normals
+from pfslam.plugins.observation.information_kernels import hit_information, scan_support
 from pfslam.plugins.observation.kernels import (
     apply_best,
     buffer_width,

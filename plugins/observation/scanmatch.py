@@ -41,11 +41,11 @@ from pfslam.types import MapView, Scan
 
 from pfslam.plugins.observation.correlation import check_yaw_steps
 from pfslam.plugins.observation.field_cache import EXACT_CUT, FieldCache, as_bytes
-from pfslam.plugins.observation.field_kernels import (common_known, map_normals,
-                                                      match_information, refine, refine_serial,
-                                                      scan_normals)
+from pfslam.plugins.observation.field_kernels import (common_known, map_normals, refine,
+                                                      refine_serial, scan_normals)
 from pfslam.plugins.observation.field_search import (MAX_PACKED_LANES, coarse_search,
                                                      coarse_search_parallel)
+from pfslam.plugins.observation.information_kernels import match_information
 from pfslam.plugins.observation.kernels import candidate_ranks
 
 __all__ = ["FieldMatchSettings", "FieldMatcher", "PathChooser", "StartsMatch", "match_from_starts",
@@ -377,7 +377,7 @@ class FieldMatcher:
     def information(self, pose: np.ndarray) -> tuple[float, float, float] | None:
         """``(ratio, vx, vy)`` of the last :meth:`match`'s endpoints at ``pose`` (one of its
         final poses): the translation information's weak over strong eigenvalue with the yaw
-        free, and the weak direction (:func:`.field_kernels.match_information`, what the
+        free, and the weak direction (:func:`.information_kernels.match_information`, what the
         ``degenerate_ratio`` test reads). ``None`` before a match or without information. Valid
         until the next match."""
         if self._last is None:

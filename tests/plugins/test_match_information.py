@@ -13,7 +13,7 @@ from pfslam.components import ROLE, Component
 from pfslam.health import DEGENERATE_INFO_RATIO
 from pfslam.plugins.observation.correlation import CorrelationObservation
 from pfslam.plugins.observation.field import LikelihoodFieldObservation
-from pfslam.plugins.observation.field_kernels import hit_information
+from pfslam.plugins.observation.information_kernels import hit_information
 from pfslam.testing import BOX_WORLD, raycast_boxes
 from pfslam.types import GridGeometry, MapView, Scan
 
