@@ -90,8 +90,11 @@ class HealthLog:
             # the acute angle between the weak direction (a line: either sign) and the heading;
             # none where the information is the same in every direction
             norm = math.hypot(vx, vy)
-            cos = abs(vx * math.cos(pose[2]) + vy * math.sin(pose[2])) / norm if norm > 0.0 else math.nan
-            row[5] = math.degrees(math.acos(min(cos, 1.0))) if norm > 0.0 else math.nan
+            if norm > 0.0:
+                cos = abs(vx * math.cos(pose[2]) + vy * math.sin(pose[2])) / norm
+                row[5] = math.degrees(math.acos(min(cos, 1.0)))
+            else:
+                row[5] = np.nan
         if poses.shape[0] > 1:
             d = poses[:, :2] - pose[:2]
             c, s = math.cos(pose[2]), math.sin(pose[2])

@@ -91,6 +91,7 @@ INFO_NORMALS = (1.0, 3, 0.3)
 
 
 def _occupied_bytes(view: MapView) -> np.ndarray:
+    """The view's bitmap as bytes of 0 or 1 (a bool bitmap viewed, another dtype converted)."""
     occ = view.occupied
     if occ.dtype == np.bool_:
         return occ.view(np.uint8)
