@@ -16,8 +16,9 @@ repeats what the grid already holds at the cost of a whole integration (a stoppe
 the same view over and over).
 
 Memory on long drives is bounded by ``max_blocks``: when the grid holds more blocks, the blocks
-farther than ``keep_radius`` from the camera are meshed (marching cubes of the whole grid, of
-which the triangles in the far blocks are kept) and erased from the grid. A region that the
+farther than ``keep_radius`` from the camera are meshed (marching cubes of those blocks and their
+neighbours, copied into a grid of their own; the triangles in the far blocks are kept) and erased
+from the grid. A region that the
 vehicle visits again after its blocks were erased starts a new surface there. The meshes of the
 erased blocks wait on disk (``.npy`` files in a temporary directory, removed with the component
 or by :meth:`TsdfSurface.result`), so that the memory does not grow with the distance driven.
@@ -276,11 +277,7 @@ class TsdfSurface(Component):
         # keep_radius are more than max_blocks), a quarter more than needed
         grid = self._new_grid(max(min(2 * cap, p.max_blocks + p.max_blocks // 8), n + n // 4))
         src = hm.active_buf_indices().numpy().astype(np.int64)
-        if src.shape[0]:
-            dst, _ = grid.hashmap().activate(self._o3d.core.Tensor(hm.key_tensor().numpy()[src]))
-            dst = dst.numpy().astype(np.int64)
-            for name in ("tsdf", "weight", "color"):
-                grid.attribute(name).numpy()[dst] = self.grid.attribute(name).numpy()[src]
+        _copy_blocks(self.grid, src, hm.key_tensor().numpy()[src], grid, self._o3d.core)
         self.grid = grid
         self.grows += 1
 
@@ -292,12 +289,28 @@ class TsdfSurface(Component):
             p.voxel_size, p.block_resolution, int(capacity), self._device)
 
     def _extract(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(vertices (V, 3) f64, triangles (T, 3) i64, colours (V, 3) u8)`` of the grid's blocks."""
+        """The mesh of the whole grid, once it takes no more frames: the blocks no surface passes
+        through (:func:`surface_blocks`) are erased from it first, which leaves the triangles as
+        they are and spares marching cubes a fifth of the blocks (those only seen in free space
+        or behind the truncation band)."""
         if self.grid is None or int(self.grid.hashmap().size()) == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.uint8)
-        mesh = self.grid.extract_triangle_mesh(weight_threshold=float(self.params.min_weight))
+            return _empty_mesh()
+        hm = self.grid.hashmap()
+        idx = hm.active_buf_indices().numpy().astype(np.int64)
+        keys = hm.key_tensor().numpy()[idx]
+        on = surface_blocks(keys, idx, self.grid.attribute("tsdf").numpy(),
+                            self.grid.attribute("weight").numpy(), float(self.params.min_weight))
+        if not np.all(on):
+            hm.erase(self._o3d.core.Tensor(np.ascontiguousarray(keys[~on]), self._o3d.core.int32))
+        return self._mesh(self.grid)
+
+    def _mesh(self, grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(vertices (V, 3) f64, triangles (T, 3) i64, colours (V, 3) u8)`` of ``grid``'s blocks."""
+        if int(grid.hashmap().size()) == 0:
+            return _empty_mesh()
+        mesh = grid.extract_triangle_mesh(weight_threshold=float(self.params.min_weight))
         if "positions" not in mesh.vertex or mesh.vertex.positions.shape[0] == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.uint8)
+            return _empty_mesh()
         v = mesh.vertex.positions.numpy().astype(np.float64)
         tri = mesh.triangle.indices.numpy().astype(np.int64)
         col = mesh.vertex.colors.numpy() if "colors" in mesh.vertex else np.zeros_like(v)
@@ -305,7 +318,12 @@ class TsdfSurface(Component):
         return v, tri, col.astype(np.uint8)
 
     def _trim(self, camera: np.ndarray) -> None:
-        """Mesh and erase the blocks farther than ``keep_radius`` from ``camera``."""
+        """Mesh and erase the blocks farther than ``keep_radius`` from ``camera``.
+
+        Only the far blocks and the blocks next to them are meshed, in a grid of their own: a
+        triangle of a far block comes from a cube of voxels in that block and its neighbours, so
+        the far blocks' triangles are those of the whole grid, at the cost of the blocks erased
+        rather than of all the blocks held."""
         o3d, core, p = self._o3d, self._o3d.core, self.params
         hm = self.grid.hashmap()
         idx = hm.active_buf_indices().numpy().astype(np.int64)
@@ -315,7 +333,14 @@ class TsdfSurface(Component):
         far = np.linalg.norm(centres[:, :2] - camera[None, :2], axis=1) > p.keep_radius
         if not np.any(far):
             return
-        v, tri, col = self._extract()
+        near_far = far | _next_to(keys, far)
+        sel_keys, sel_idx = keys[near_far], idx[near_far]
+        on = surface_blocks(sel_keys, sel_idx, self.grid.attribute("tsdf").numpy(),
+                            self.grid.attribute("weight").numpy(), float(p.min_weight))
+        part = self._new_grid(max(int(on.sum()), 1))
+        _copy_blocks(self.grid, sel_idx[on], sel_keys[on], part, core)
+        v, tri, col = self._mesh(part)
+        del part
         if tri.shape[0]:
             cb = np.floor(v[tri].mean(axis=1) / block).astype(np.int64)  # each triangle's block
             sel = np.isin(_pack(cb), _pack(keys[far]))
@@ -376,6 +401,71 @@ def _pack(blocks: np.ndarray) -> np.ndarray:
     """One int64 per row of ``(N, 3)`` integer block coordinates (each within +-2^20)."""
     b = blocks.astype(np.int64) + (1 << 20)
     return (b[:, 0] << 42) | (b[:, 1] << 21) | b[:, 2]
+
+
+#: the 26 neighbours of a block
+_NEIGHBOURS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
+                        if (a, b, c) != (0, 0, 0)], dtype=np.int64)
+#: blocks whose voxels are read at once by surface_blocks (~3 MB each at 8^3 voxels)
+_CHUNK_BLOCKS = 4096
+
+
+def _empty_mesh() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.uint8)
+
+
+def _neighbour_any(keys: np.ndarray, flag: np.ndarray) -> np.ndarray:
+    """For each of the blocks ``keys`` (B, 3): whether one of its 26 neighbours among ``keys``
+    has ``flag`` set."""
+    packed = _pack(keys)
+    order = np.argsort(packed)
+    sorted_keys, sorted_flag = packed[order], flag[order]
+    out = np.zeros(keys.shape[0], np.bool_)
+    if not np.any(flag):
+        return out
+    k64 = keys.astype(np.int64)
+    for off in _NEIGHBOURS:
+        q = _pack(k64 + off)
+        j = np.minimum(np.searchsorted(sorted_keys, q), sorted_keys.shape[0] - 1)
+        out |= (sorted_keys[j] == q) & sorted_flag[j]
+    return out
+
+
+def _next_to(keys: np.ndarray, flag: np.ndarray) -> np.ndarray:
+    """The blocks without ``flag`` that neighbour one with it."""
+    return ~flag & _neighbour_any(keys, flag)
+
+
+def surface_blocks(keys: np.ndarray, buf: np.ndarray, tsdf: np.ndarray, weight: np.ndarray,
+                   min_weight: float) -> np.ndarray:
+    """Which of the blocks ``keys`` (B, 3), held in buffer slots ``buf`` of a grid whose voxel
+    ``tsdf`` and ``weight`` arrays (numpy views, one row per slot) are given, a mesh can pass
+    through. Marching cubes makes triangles only in a cube of eight observed voxels (weight above
+    ``min_weight``) that are not all on one side of the surface, and the blocks holding such a
+    cube's voxels are neighbours of one another; so a block takes part only if it holds an
+    observed voxel of one sign and it or a neighbour holds one of the other. A distance of
+    exactly 0 counts as both signs, so the test never drops a block a triangle needs."""
+    n = keys.shape[0]
+    pos = np.zeros(n, np.bool_)
+    neg = np.zeros(n, np.bool_)
+    for a in range(0, n, _CHUNK_BLOCKS):
+        b = min(a + _CHUNK_BLOCKS, n)
+        t = tsdf[buf[a:b]].reshape(b - a, -1)
+        seen = weight[buf[a:b]].reshape(b - a, -1) > min_weight
+        pos[a:b] = np.any(seen & (t >= 0.0), axis=1)
+        neg[a:b] = np.any(seen & (t <= 0.0), axis=1)
+    return (pos & (neg | _neighbour_any(keys, neg))) | (neg & (pos | _neighbour_any(keys, pos)))
+
+
+def _copy_blocks(src, src_buf: np.ndarray, keys: np.ndarray, dst, core) -> None:
+    """Blocks ``keys`` (in ``src``'s buffer slots ``src_buf``) activated in grid ``dst`` with
+    their voxels, through numpy views of both grids' buffers."""
+    if keys.shape[0] == 0:
+        return
+    dst_buf, _ = dst.hashmap().activate(core.Tensor(np.ascontiguousarray(keys, dtype=np.int32)))
+    dst_buf = dst_buf.numpy().astype(np.int64)
+    for name in ("tsdf", "weight", "color"):
+        dst.attribute(name).numpy()[dst_buf] = src.attribute(name).numpy()[src_buf]
 
 
 def _compact_all(v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -10,7 +10,8 @@ from pfslam.components import PROTOCOLS, SurfaceMesh
 from pfslam.evaluation import sky_fraction, surface_metrics
 from pfslam.plugins.surface.clean import clean_cloud
 from pfslam.plugins.surface.truth import TrueSurface, true_surface
-from pfslam.plugins.surface.tsdf import NoSurface, TsdfSurface, fill_holes, touched_blocks
+from pfslam.plugins.surface.tsdf import (NoSurface, TsdfSurface, _pack, fill_holes, surface_blocks,
+                                        touched_blocks)
 from pfslam.plugins.surface.view import BACKGROUND, mesh_view
 from pfslam.plugins.texture.sgbm import SgbmStereo
 
@@ -93,6 +94,84 @@ def test_blocks_allocated_after_a_trim_start_empty():
     assert mesh.stats["grid_trims"] >= 10
     z = np.abs(mesh.vertices[:, 2])
     assert np.percentile(z, 99.5) < 0.12 and np.mean(z > 0.2) == 0.0
+
+
+def _street_frames(surf: TsdfSurface, xs) -> None:
+    """Frames of the ground plane and of a wall across the street at x = 18 m (with a step in it),
+    so that the surface crosses blocks on their faces, edges and corners."""
+    for x in xs:
+        T = _camera(float(x))
+        p, c = _ground_points(T)
+        wall = np.stack(np.meshgrid(np.arange(-6.0, 6.0, 0.03), np.arange(0.0, 4.0, 0.03)), -1).reshape(-1, 2)
+        q = np.column_stack([18.0 + 0.4 * (wall[:, 0] > 1.0), wall[:, 0], wall[:, 1]])
+        q = q[q[:, 0] - x < 15.0]
+        surf.add_frame(np.concatenate([p[p[:, 0] < 18.0], q]),
+                       np.concatenate([c[p[:, 0] < 18.0], np.tile(np.uint8([90, 90, 200]), (q.shape[0], 1))]),
+                       T, INTR, (W, H))
+
+
+def _triangle_rows(v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> np.ndarray:
+    """Each triangle as its corners' coordinates and colours, rows sorted: a mesh up to its order."""
+    r = np.concatenate([np.round(v[tri].reshape(len(tri), -1) * 1e5), col[tri].reshape(len(tri), -1)], axis=1)
+    return r[np.lexsort(r.T[::-1])]
+
+
+@pytest.mark.parametrize("min_weight", [0.0, 1.0])
+def test_blocks_no_surface_passes_through_are_left_out_of_the_mesh_without_changing_it(min_weight):
+    """surface_blocks keeps every block a triangle needs: the grid meshed with the other blocks
+    erased gives the same triangles as the whole grid, and it does leave blocks out."""
+    surf = TsdfSurface(TsdfSurface.Params(min_weight=min_weight), rng=np.random.default_rng(0))
+    surf.begin()
+    _street_frames(surf, (0.0, 2.0, 4.0, 6.0))
+    whole = surf._mesh(surf.grid)
+    n_blocks = int(surf.grid.hashmap().size())
+    pruned = surf._extract()  # erases the blocks surface_blocks leaves out
+    assert 0 < int(surf.grid.hashmap().size()) < n_blocks
+    assert whole[1].shape[0] > 1000
+    np.testing.assert_array_equal(_triangle_rows(*whole), _triangle_rows(*pruned))
+
+
+def test_surface_blocks_needs_both_signs_in_a_block_or_its_neighbour():
+    """A block takes part with an observed voxel of each sign in it or its neighbours; unobserved
+    voxels count for neither; a neighbour two blocks away does not count."""
+    keys = np.array([[0, 0, 0], [1, 0, 0], [3, 0, 0], [5, 0, 0], [6, 1, 1]], np.int32)
+    tsdf = np.ones((5, 8), np.float32)
+    weight = np.ones((5, 8), np.uint16)
+    tsdf[1, :4] = -0.5  # block 1 holds both signs: it and block 0 (a neighbour) take part
+    tsdf[2] = -1.0      # block 2 only negative, no positive neighbour (block 1 is 2 away)
+    tsdf[4] = -1.0      # block 4 negative, diagonal neighbour of the positive block 3
+    weight[4, :] = 0    # ... but unobserved
+    on = surface_blocks(keys, np.arange(5), tsdf, weight, 0.0)
+    np.testing.assert_array_equal(on, [True, True, False, False, False])
+    weight[4, 0] = 1    # observed now: blocks 3 and 4 take part together
+    on = surface_blocks(keys, np.arange(5), tsdf, weight, 0.0)
+    np.testing.assert_array_equal(on, [True, True, False, True, True])
+    tsdf[2, 0] = 0.0    # a distance of exactly 0 counts as both signs
+    assert surface_blocks(keys, np.arange(5), tsdf, weight, 0.0)[2]
+
+
+def test_a_trim_meshes_the_far_blocks_as_the_whole_grid_does():
+    """The trim meshes the far blocks and their neighbours in a grid of their own: the far blocks'
+    triangles are those the whole grid's marching cubes gives them."""
+    surf = TsdfSurface(TsdfSurface.Params(keep_radius=9.0), rng=np.random.default_rng(0))
+    surf.begin()
+    _street_frames(surf, (0.0, 2.0, 4.0, 6.0, 8.0, 10.0))
+    p = surf.params
+    block = p.voxel_size * p.block_resolution
+    hm = surf.grid.hashmap()
+    keys = hm.key_tensor().numpy()[hm.active_buf_indices().numpy().astype(np.int64)]
+    camera = np.array([24.0, 0.0, 1.6])
+    far = np.linalg.norm((keys[:, :2] + 0.5) * block - camera[None, :2], axis=1) > p.keep_radius
+    assert 0 < far.sum() < far.shape[0]
+    v, tri, col = surf._mesh(surf.grid)
+    in_far = np.isin(_pack(np.floor(v[tri].mean(axis=1) / block).astype(np.int64)), _pack(keys[far]))
+    expected = _triangle_rows(v, tri[in_far], col)
+    surf._trim(camera)
+    assert surf.trims == 1 and int(surf.grid.hashmap().size()) == int((~far).sum())
+    stem = surf._done[0][0]
+    got = _triangle_rows(*(np.load(f"{stem}.{n}.npy") for n in ("v", "t", "c")))
+    assert expected.shape[0] > 500
+    np.testing.assert_allclose(got, expected, atol=1.0)  # float32 vertices kept: within 1e-5 m
 
 
 def test_touched_blocks_are_open3d_unique_block_coordinates():
