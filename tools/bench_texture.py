@@ -125,6 +125,19 @@ def bare_sgbm(seq, stereo, frames: np.ndarray) -> tuple[float, float, float, flo
     return match, full, component, match_cpu
 
 
+def _surface_params(items: list[str]) -> dict[str, object]:
+    """``KEY=VALUE`` strings as a dict, each value read as YAML (numbers, booleans, null)."""
+    import yaml
+
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            sys.exit(f"--surface-param {item!r}: expected KEY=VALUE")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--source", choices=("kaist-sample", "sim"), default="kaist-sample")
@@ -147,6 +160,8 @@ def main() -> int:
                          "and reprojection on one thread)")
     ap.add_argument("--surface", choices=("tsdf", "none"), default="tsdf",
                     help="surface component of the pass (none: no mesh)")
+    ap.add_argument("--surface-param", action="append", default=[], metavar="KEY=VALUE",
+                    help="a parameter of the surface component, e.g. voxel_size=0.1 (repeatable)")
     args = ap.parse_args()
     import cv2
 
@@ -168,7 +183,7 @@ def main() -> int:
         stereo = SgbmStereo(SgbmStereo.Params(mode=args.mode), rng=rng)
         painter = GroundPainter(GroundPainter.Params(), rng=rng)
         surf_cls = TsdfSurface if args.surface == "tsdf" else NoSurface
-        surface = surf_cls(surf_cls.Params(), rng=rng)
+        surface = surf_cls(surf_cls.Params(**_surface_params(args.surface_param)), rng=rng)
         xy = traj.poses[:, :2]
         lo, hi = xy.min(axis=0) - 60.0, xy.max(axis=0) + 60.0
         res = args.resolution
