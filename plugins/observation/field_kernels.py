@@ -406,6 +406,28 @@ def _minor_axis(n, sx, sy, sxx, sxy, syy, max_flatness):
     return _sym2_unit_vector(sxx, sxy, syy, small)
 
 
+@njit(cache=True, inline="always")
+def scan_run(points, k, r2):
+    """``(lo, hi)``: the run of consecutive endpoints ``points[lo:hi + 1]`` around endpoint ``k``
+    that lie within ``sqrt(r2)`` of it (the run stops at the first one farther away)."""
+    n = points.shape[0]
+    lo = k
+    while lo > 0:
+        dx = points[lo - 1, 0] - points[k, 0]
+        dy = points[lo - 1, 1] - points[k, 1]
+        if dx * dx + dy * dy > r2:
+            break
+        lo -= 1
+    hi = k
+    while hi < n - 1:
+        dx = points[hi + 1, 0] - points[k, 0]
+        dy = points[hi + 1, 1] - points[k, 1]
+        if dx * dx + dy * dy > r2:
+            break
+        hi += 1
+    return lo, hi
+
+
 @njit(cache=True)
 def scan_normals(points, radius, min_points, max_flatness, normals):
     """Unit surface normals of a scan's endpoints (vehicle frame), from its neighbours in beam
@@ -424,20 +446,7 @@ def scan_normals(points, radius, min_points, max_flatness, normals):
     for k in range(n):
         normals[k, 0] = 0.0
         normals[k, 1] = 0.0
-        lo = k
-        while lo > 0:
-            dx = points[lo - 1, 0] - points[k, 0]
-            dy = points[lo - 1, 1] - points[k, 1]
-            if dx * dx + dy * dy > r2:
-                break
-            lo -= 1
-        hi = k
-        while hi < n - 1:
-            dx = points[hi + 1, 0] - points[k, 0]
-            dy = points[hi + 1, 1] - points[k, 1]
-            if dx * dx + dy * dy > r2:
-                break
-            hi += 1
+        lo, hi = scan_run(points, k, r2)
         m = hi - lo + 1
         if m < min_points:
             continue

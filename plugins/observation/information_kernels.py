@@ -19,7 +19,7 @@ import math
 from numba import njit
 
 from pfslam.plugins.observation.field_kernels import (_normal_matrix, _sym2_unit_vector,
-                                                      _translation_information)
+                                                      _translation_information, scan_run)
 
 
 @njit(cache=True)
@@ -48,20 +48,7 @@ def scan_support(points, radius, support):
     n = points.shape[0]
     r2 = radius * radius
     for k in range(n):
-        lo = k
-        while lo > 0:
-            dx = points[lo - 1, 0] - points[k, 0]
-            dy = points[lo - 1, 1] - points[k, 1]
-            if dx * dx + dy * dy > r2:
-                break
-            lo -= 1
-        hi = k
-        while hi < n - 1:
-            dx = points[hi + 1, 0] - points[k, 0]
-            dy = points[hi + 1, 1] - points[k, 1]
-            if dx * dx + dy * dy > r2:
-                break
-            hi += 1
+        lo, hi = scan_run(points, k, r2)
         support[k] = hi - lo + 1
 
 

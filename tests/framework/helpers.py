@@ -25,15 +25,34 @@ class BoxDataset(Component):
         return box_sequence(self.params.scans, seed=self.params.seed, range_sigma=self.params.range_sigma)
 
 
-def box_plugin():
-    mod = types.ModuleType("box_plugin")
+def dataset_plugin(name: str, dataset: type) -> types.ModuleType:
+    """A plugin module that registers the data-set component ``dataset``."""
+    mod = types.ModuleType(name)
 
     @hookimpl
     def pfslam_register_components(registry):
-        registry.add("dataset", BoxDataset)
+        registry.add("dataset", dataset)
 
     mod.pfslam_register_components = pfslam_register_components
     return mod
+
+
+def box_plugin():
+    return dataset_plugin("box_plugin", BoxDataset)
+
+
+def interrupt_at(monkeypatch, k: int) -> None:
+    """Make the run loop raise KeyboardInterrupt (Ctrl-C) when it is about to step scan ``k``."""
+    from pfslam import runner
+
+    orig = runner.Filter.step
+
+    def interrupted(self):
+        if self.k == k:
+            raise KeyboardInterrupt
+        return orig(self)
+
+    monkeypatch.setattr(runner.Filter, "step", interrupted)
 
 
 class Recorder:

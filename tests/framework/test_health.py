@@ -5,18 +5,17 @@ from __future__ import annotations
 
 import json
 import math
-import types
 
 import numpy as np
 import pytest
 
-from pfslam import health, hookimpl
+from pfslam import health
 from pfslam.components import ROLE, Component, Params as _Params
 from pfslam.health import HealthLog
 from pfslam.manager import load_plugins
 from pfslam.runner import run
 
-from .helpers import BOX_CONFIG, box_plugin, load_config_text
+from .helpers import BOX_CONFIG, box_plugin, dataset_plugin, interrupt_at, load_config_text
 
 
 def _cloud(n: int, along: float, across: float, heading: float, rng) -> np.ndarray:
@@ -157,14 +156,7 @@ class CorridorDataset(Component):
 
 
 def corridor_plugin():
-    mod = types.ModuleType("corridor_plugin")
-
-    @hookimpl
-    def pfslam_register_components(registry):
-        registry.add("dataset", CorridorDataset)
-
-    mod.pfslam_register_components = pfslam_register_components
-    return mod
+    return dataset_plugin("corridor_plugin", CorridorDataset)
 
 
 def _info(k: int, ratio: float, heading_offset: float):
@@ -238,28 +230,20 @@ def test_a_corridor_run_is_degenerate_along_the_track_and_the_box_is_not(tmp_pat
 
 
 def test_a_resumed_run_keeps_the_information_columns(tmp_path, monkeypatch):
-    from pfslam import runner
     from pfslam.checkpoint import load_checkpoint
     from pfslam.errors import RunInterrupted
 
     plugins = load_plugins(autoload=False, extra=[box_plugin()])
     cfg, src = load_config_text(tmp_path, BOX_CONFIG, ["checkpoint.every=10"], name="box.yaml")
     full = run(cfg, source=src, plugins=plugins, write=False)
-    orig = runner.Filter.step
-
-    def interrupted(self):
-        if self.k == 55:
-            raise KeyboardInterrupt
-        return orig(self)
-
-    monkeypatch.setattr(runner.Filter, "step", interrupted)
+    interrupt_at(monkeypatch, 55)
     d = tmp_path / "r"
     with pytest.raises(RunInterrupted):
         run(cfg, source=src, plugins=plugins, out_dir=d)
     rows = np.asarray(load_checkpoint(d)["state"]["health"])
     assert rows.shape[1] == len(health.FIELDS)
     assert np.isfinite(rows[1:, 4]).all()  # every scan after the first was matched
-    monkeypatch.setattr(runner.Filter, "step", orig)
+    monkeypatch.undo()  # the loop steps again
     res = run(cfg, source=src, plugins=plugins, resume=d)
     assert res.metrics["health"] == full.metrics["health"]
     assert res.metrics["health"]["segments"][0]["info_ratio"] is not None

@@ -15,7 +15,7 @@ from pfslam.results import read_tum
 from pfslam.results import load_run
 from pfslam.runner import run
 
-from .helpers import BOX_CONFIG, Recorder, box_plugin, load_config_text
+from .helpers import BOX_CONFIG, Recorder, box_plugin, interrupt_at, load_config_text
 
 
 @pytest.fixture
@@ -103,16 +103,7 @@ def test_nan_weights_are_caught_at_their_step(box_plugins, tmp_path, monkeypatch
 def test_interrupt_writes_partial_and_resume_matches(box_plugins, tmp_path, monkeypatch):
     cfg, src = box_cfg(tmp_path, ["checkpoint.every=10"])
     full = run(cfg, source=src, plugins=box_plugins, write=False)
-    from pfslam import runner
-
-    orig = runner.Filter.step
-
-    def interrupted(self):
-        if self.k == 55:
-            raise KeyboardInterrupt
-        return orig(self)
-
-    monkeypatch.setattr(runner.Filter, "step", interrupted)
+    interrupt_at(monkeypatch, 55)
     from pfslam.errors import RunInterrupted
 
     d = tmp_path / "r"
@@ -120,7 +111,7 @@ def test_interrupt_writes_partial_and_resume_matches(box_plugins, tmp_path, monk
         run(cfg, source=src, plugins=box_plugins, out_dir=d)
     assert json.loads((d / "status.json").read_text())["state"] == "interrupted"
     assert len(read_tum(d / "trajectory.tum")) == 55
-    monkeypatch.setattr(runner.Filter, "step", orig)
+    monkeypatch.undo()  # the loop steps again
     res = run(cfg, source=src, plugins=box_plugins, resume=d)
     assert np.array_equal(res.trajectory.poses, full.trajectory.poses)
     assert np.array_equal(res.grid.log_odds, full.grid.log_odds)
