@@ -98,6 +98,7 @@ class RbpfMapper(Component):
         self.tables = np.full((n, 0, 0), -1, dtype=np.int32)
         self.tiles = np.zeros((0, t, t), dtype=np.float32)
         self.occ = np.zeros((0, t, t), dtype=np.uint8)
+        self.nsat = np.zeros(0, dtype=np.int32)  # cells at clip_min per tile (rbpf_kernels)
         self.refcount = np.zeros(0, dtype=np.int32)
         self.free = np.zeros(0, dtype=np.int32)
         self.meta = np.zeros(4, dtype=np.int64)  # [high, n_free, live, copies]
@@ -140,7 +141,8 @@ class RbpfMapper(Component):
     def nbytes(self) -> int:
         """Bytes held: tile pool capacity (log-odds + occupancy), tables, counts, ancestry, the
         tiles' likelihood fields."""
-        return int(self.tiles.nbytes + self.occ.nbytes + self.tables.nbytes + self.refcount.nbytes
+        return int(self.tiles.nbytes + self.occ.nbytes + self.nsat.nbytes + self.tables.nbytes
+                   + self.refcount.nbytes
                    + self.free.nbytes + self._hist_poses.nbytes + self._hist_parents.nbytes
                    + self.field_of.nbytes + self.fields.nbytes + self.frc.nbytes
                    + self.ffree.nbytes)
@@ -196,21 +198,24 @@ class RbpfMapper(Component):
             return
         new_cap = max(cap + needed - avail, cap + cap // 2, 64)
         t = self.tile
-        # log-odds (4 bytes) and occupancy (1) per cell; count, free slot and field index per tile
-        check_allocation(float(new_cap) * (5 * t * t + 12),
+        # log-odds (4 bytes) and occupancy (1) per cell; count, free slot, field index and
+        # saturated cells per tile
+        check_allocation(float(new_cap) * (5 * t * t + 16),
                          f"the particles' tile pool of {new_cap:,} tiles of {t} x {t} cells",
                          self._cause(at))
         tiles = np.zeros((new_cap, t, t), dtype=np.float32)
         occ = np.zeros((new_cap, t, t), dtype=np.uint8)
         tiles[:cap] = self.tiles
         occ[:cap] = self.occ
+        nsat = np.zeros(new_cap, dtype=np.int32)
+        nsat[:cap] = self.nsat
         refcount = np.zeros(new_cap, dtype=np.int32)
         refcount[:cap] = self.refcount
         free = np.zeros(new_cap, dtype=np.int32)
         free[:cap] = self.free
         field_of = np.full(new_cap, NONE, dtype=np.int32)
         field_of[:cap] = self.field_of
-        self.tiles, self.occ, self.refcount, self.free = tiles, occ, refcount, free
+        self.tiles, self.occ, self.nsat, self.refcount, self.free = tiles, occ, nsat, refcount, free
         self.field_of = field_of
 
     def _ensure_field_pool(self, needed: int) -> None:
@@ -278,7 +283,7 @@ class RbpfMapper(Component):
         self._ensure_pool(tiles_needed(table, self.refcount, i0, rt1 - self.tr0, j0, ct1 - self.tc0),
                           at)
         p = self.params
-        integrate_cow(self.tiles, self.occ, table, self.refcount, self.free, self.meta,
+        integrate_cow(self.tiles, self.occ, self.nsat, table, self.refcount, self.free, self.meta,
                       self.field_of, self.fields, self.frc, self.ffree, self.fmeta, self._disk,
                       self.halo, self._cells, points.shape[0], free.shape[0], self.tr0, self.tc0,
                       s, float(p.l_occ), float(p.l_free), float(p.clip_min), float(p.clip_max),
@@ -305,9 +310,9 @@ class RbpfMapper(Component):
         start = 0
         while True:
             integrate_particles(start, poses, points, origin, free, use_free, self.resolution,
-                                self._cells, self.tiles, self.occ, self.tables, self.refcount,
-                                self.free, self.meta, self.field_of, self.fields, self.frc,
-                                self.ffree, self.fmeta, self._disk, self.halo, self.tr0,
+                                self._cells, self.tiles, self.occ, self.nsat, self.tables,
+                                self.refcount, self.free, self.meta, self.field_of, self.fields,
+                                self.frc, self.ffree, self.fmeta, self._disk, self.halo, self.tr0,
                                 self.tc0, self.shift, float(p.l_occ), float(p.l_free),
                                 float(p.clip_min), float(p.clip_max), self._thr, out)
             code, i = int(out[0]), int(out[1])
@@ -513,6 +518,7 @@ class RbpfMapper(Component):
         self._ensure_pool(high)
         self.tiles[:high] = tiles
         self.occ[:high] = tiles.astype(np.float64) > self._thr
+        self.nsat[:high] = np.count_nonzero(tiles == np.float32(self.params.clip_min), axis=(1, 2))
         self.refcount[:high] = refcount
         self.free[:free.shape[0]] = free
         self.meta[:] = meta

@@ -49,9 +49,10 @@ def tiles_needed(table, refcount, rt0, rt1, ct0, ct1):
 
 
 @njit(cache=True)
-def _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc):
+def _own_tile(tiles, occ, nsat, table, refcount, free, meta, field_of, frc, tr, tc):
     """Pool index of table entry ``(tr, tc)`` that this table owns alone: a missing tile is
-    allocated (zeroed), a shared one copied (its reference count drops by one)."""
+    allocated (zeroed: none of its cells is at ``clip_min``, which is negative), a shared one
+    copied (its reference count drops by one)."""
     t = table[tr, tc]
     if t >= 0 and refcount[t] == 1:
         return t
@@ -64,10 +65,12 @@ def _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc):
     if t < 0:
         tiles[nt] = 0.0
         occ[nt] = 0
+        nsat[nt] = 0
         field_of[nt] = EMPTY
     else:
         tiles[nt] = tiles[t]
         occ[nt] = occ[t]
+        nsat[nt] = nsat[t]
         share_field(field_of, frc, t, nt)
         refcount[t] -= 1
         meta[COPIES] += 1
@@ -77,10 +80,16 @@ def _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc):
     return nt
 
 
+@njit(cache=True, inline="always")
+def _minor_steps(k, small, big):
+    """Steps along the minor axis after ``k`` along the major one (:mod:`.kernels`' rule)."""
+    return (2 * small * k + big) // (2 * big) if big > 0 else 0
+
+
 @njit(cache=True)
-def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc, ffree, fmeta,
-                  span, halo, cells, n_pts, n_free, tr0, tc0, shift, l_occ, l_free, lmin, lmax,
-                  thr):
+def integrate_cow(tiles, occ, nsat, table, refcount, free, meta, field_of, fields, frc, ffree,
+                  fmeta, span, halo, cells, n_pts, n_free, tr0, tc0, shift, l_occ, l_free, lmin,
+                  lmax, thr):
     """Integrate one scan (cells from :func:`.kernels.scan_cells`) into one particle's table.
 
     The same updates as :func:`.kernels.integrate` (hit rays free up to the endpoint, no-return
@@ -92,29 +101,36 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc
     (:func:`.rbpf_field.occupancy_changed`). The caller guarantees
     that the table covers the scan and that the pool has a free slot for every tile
     :func:`tiles_needed` counts.
+
+    A ray is walked one tile at a time: where it leaves the tile follows from the closed form of
+    its cells, so the cells inside are stepped without tile lookups. ``nsat[t]`` counts tile
+    ``t``'s cells at ``float32(lmin)``; a free increment (``l_free < 0``) leaves such a cell as
+    it is, so a free ray skips a tile whose every cell is there (on a long drive, most of the
+    free space its rays cross) without reading it.
     """
     tsize = np.int64(1) << shift
     mask = tsize - 1
+    area = tsize * tsize
+    flat = tiles.reshape(tiles.size)
+    oflat = occ.reshape(occ.size)
+    sat = np.float32(lmin)
     sr0 = cells[0, 0]
     sc0 = cells[0, 1]
     n_rays = n_pts + n_free
-    cur_r = np.int64(-1)  # the table entry last visited, its tile, and whether the table owns it
-    cur_c = np.int64(-1)
-    cur_t = np.int32(-1)
-    own = False
     for q in range(n_rays + n_pts):
         if q < n_rays:
-            r = sr0
-            c = sc0
-            dr = cells[1 + q, 0] - r
-            dc = cells[1 + q, 1] - c
+            r0 = sr0
+            c0 = sc0
+            dr = cells[1 + q, 0] - r0
+            dc = cells[1 + q, 1] - c0
             inc = l_free
         else:
-            r = cells[1 + q - n_rays, 0]
-            c = cells[1 + q - n_rays, 1]
+            r0 = cells[1 + q - n_rays, 0]
+            c0 = cells[1 + q - n_rays, 1]
             dr = 0
             dc = 0
             inc = l_occ
+        skip_sat = inc < 0.0
         step_r = 1 if dr > 0 else -1
         step_c = 1 if dc > 0 else -1
         ar = abs(dr)
@@ -122,56 +138,85 @@ def integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc
         row_major = ar >= ac
         big = ar if row_major else ac
         small = ac if row_major else ar
+        s_maj = step_r if row_major else step_c
+        s_min = step_c if row_major else step_r
+        # flat-index steps of a major and of a minor step inside a tile
+        d_maj = s_maj * tsize if row_major else s_maj
+        d_min = s_min if row_major else s_min * tsize
         n_steps = big if q < n_pts else big + 1
+        k = np.int64(0)  # cells walked
+        mn = np.int64(0)  # minor steps taken
         e = -big
-        for _ in range(n_steps):
+        while k < n_steps:
+            if row_major:
+                r = r0 + k * step_r
+                c = c0 + mn * step_c
+            else:
+                r = r0 + mn * step_r
+                c = c0 + k * step_c
             tr = (r >> shift) - tr0
             tc = (c >> shift) - tc0
-            if tr != cur_r or tc != cur_c:
-                # a missing tile is allocated at once (every increment changes a 0); a shared
-                # one is read in place and copied on the first cell whose value changes; a tile
-                # this table owns stays its own for the rest of the scan
-                t = table[tr, tc]
-                if t < 0:
-                    t = _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc)
-                own = refcount[t] == 1
-                cur_r = tr
-                cur_c = tc
-                cur_t = t
-            t = cur_t
             lr = r & mask
             lc = c & mask
-            old = tiles[t, lr, lc]
-            v = np.float32(min(max(np.float64(old) + inc, lmin), lmax))
-            if v != old:
-                if not own:
-                    t = _own_tile(tiles, occ, table, refcount, free, meta, field_of, frc, tr, tc)
-                    cur_t = t
-                    own = True
-                tiles[t, lr, lc] = v
-                o = np.uint8(1) if np.float64(v) > thr else np.uint8(0)
-                if o != occ[t, lr, lc]:
-                    occ[t, lr, lc] = o
-                    if field_of[t] != NONE:
-                        occupancy_changed(field_of, fields, frc, ffree, fmeta, span, halo, t, lr,
-                                          lc, o != 0)
-            e += 2 * small
-            minor = e >= 0
-            if minor:
-                e -= 2 * big
-            if row_major:
-                r += step_r
-                if minor:
-                    c += step_c
-            else:
-                c += step_c
-                if minor:
-                    r += step_r
+            # the first cell past this tile: along the major axis, or where the minor one
+            # crosses (the least k with _minor_steps(k) >= mstar)
+            l_maj = lr if row_major else lc
+            l_min = lc if row_major else lr
+            k_end = k + 1 + ((mask - l_maj) if s_maj > 0 else l_maj)
+            if small > 0:
+                mstar = mn + 1 + ((mask - l_min) if s_min > 0 else l_min)
+                k_end = min(k_end, (2 * big * mstar - big + 2 * small - 1) // (2 * small))
+            k_end = min(k_end, n_steps)
+            t = table[tr, tc]
+            if skip_sat and t >= 0 and nsat[t] == area:
+                k = k_end
+                mn = _minor_steps(k, small, big)
+                e = -big + 2 * small * k - 2 * big * mn
+                continue
+            # a missing tile is allocated at once (every increment changes a 0); a shared one is
+            # read in place and copied on the first cell whose value changes
+            if t < 0:
+                t = _own_tile(tiles, occ, nsat, table, refcount, free, meta, field_of, frc, tr, tc)
+            own = refcount[t] == 1
+            idx = t * area + lr * tsize + lc
+            for _ in range(k_end - k):
+                old = flat[idx]
+                # a free increment leaves a cell at lmin as it is
+                if not (skip_sat and old == sat):
+                    v = np.float32(min(max(np.float64(old) + inc, lmin), lmax))
+                else:
+                    v = old
+                if v != old:
+                    if not own:
+                        nt = _own_tile(tiles, occ, nsat, table, refcount, free, meta, field_of,
+                                       frc, tr, tc)
+                        idx += (nt - t) * area
+                        t = nt
+                        own = True
+                    flat[idx] = v
+                    if old == sat:
+                        nsat[t] -= 1
+                    elif v == sat:
+                        nsat[t] += 1
+                    o = np.uint8(1) if np.float64(v) > thr else np.uint8(0)
+                    if o != oflat[idx]:
+                        oflat[idx] = o
+                        if field_of[t] != NONE:
+                            cell = idx - t * area
+                            occupancy_changed(field_of, fields, frc, ffree, fmeta, span, halo, t,
+                                              cell >> shift, cell & mask, o != 0)
+                e += 2 * small
+                if e >= 0:
+                    e -= 2 * big
+                    mn += 1
+                    idx += d_min
+                idx += d_maj
+            k = k_end
 
 
 @njit(cache=True)
 def integrate_particles(start, poses, points, origin, free_pts, use_free, res, cells, tiles, occ,
-                        tables, refcount, free, meta, field_of, fields, frc, ffree, fmeta, span,
+                        nsat, tables, refcount, free, meta, field_of, fields, frc, ffree, fmeta, span,
                         halo, tr0, tc0, shift, l_occ, l_free, lmin, lmax, thr, out):
     """Particles ``start, start + 1, ...`` integrate the scan from their own poses, one after
     the other (:func:`.kernels.scan_cells`, then :func:`integrate_cow` into ``tables[i]``),
@@ -204,12 +249,15 @@ def integrate_particles(start, poses, points, origin, free_pts, use_free, res, c
             out[5] = ct1
             return
         table = tables[i]
-        needed = tiles_needed(table, refcount, rt0 - tr0, rt1 - tr0, ct0 - tc0, ct1 - tc0)
-        if needed > meta[N_FREE] + tiles.shape[0] - meta[HIGH]:
-            out[0] = NEED_POOL
-            out[2] = needed
-            return
-        integrate_cow(tiles, occ, table, refcount, free, meta, field_of, fields, frc, ffree,
+        avail = meta[N_FREE] + tiles.shape[0] - meta[HIGH]
+        # the scan's tile rectangle bounds what tiles_needed counts: count only when it may not fit
+        if (rt1 - rt0 + 1) * (ct1 - ct0 + 1) > avail:
+            needed = tiles_needed(table, refcount, rt0 - tr0, rt1 - tr0, ct0 - tc0, ct1 - tc0)
+            if needed > avail:
+                out[0] = NEED_POOL
+                out[2] = needed
+                return
+        integrate_cow(tiles, occ, nsat, table, refcount, free, meta, field_of, fields, frc, ffree,
                       fmeta, span, halo, cells, n_pts, n_free, tr0, tc0, shift, l_occ, l_free,
                       lmin, lmax, thr)
     out[0] = DONE
