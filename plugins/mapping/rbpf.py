@@ -40,9 +40,12 @@ from pfslam.plugins.mapping.rbpf_field import (F_BUILT, F_HIGH, F_LIVE, F_NFREE,
                                                disk, fields_needed_all, sqrt_table)
 from pfslam.plugins.mapping.rbpf_kernels import (BAD_INPUT, COPIES, DONE, HIGH, LIVE, N_FREE,
                                                  NEED_TABLES, crop, integrate_cow,
-                                                 integrate_particles, retable, tiles_needed)
+                                                 integrate_particles, retable, shifted,
+                                                 tiles_needed)
 
-_STATE_VERSION = 1
+#: version 2 adds each particle's pose at the last scan it integrated (``last``); a version-1
+#: state has none, and every particle integrates its next scan
+_STATE_VERSION = 2
 
 
 @dataclass
@@ -75,6 +78,13 @@ class RbpfMapper(Component):
             8, ge=1, le=1024,
             description="when the tables grow, they grow by at least this many tiles on that side "
                         "(and by a quarter of their size)")
+        integrate_min_shift: float = Field(
+            1.0, ge=0.0,
+            description="in cells: a particle integrates a scan into its map only when, since the "
+                        "last scan it integrated, its motion moved the scan's endpoints by at "
+                        "least this much on average (0: every scan). Below one cell the rays "
+                        "end in the cells the last scan's did; the scans in between still weight "
+                        "and refine the particles")
 
         #: smaller tiles than the single map's: the tile is the unit of copy-on-write
         MIN_TILE: ClassVar[int] = 8
@@ -109,6 +119,9 @@ class RbpfMapper(Component):
         self._hist_poses = np.zeros((0, n, 3), dtype=np.float64)
         self._hist_parents = np.zeros((0, n), dtype=np.int32)
         self._pending = None  # parents of the next recorded scan (set by resampled)
+        # each particle's pose at the last scan it integrated (NaN: none yet)
+        self._last = np.full((n, 3), np.nan, dtype=np.float64)
+        self._mask = np.ones(n, dtype=np.uint8)
         self._cells = np.zeros((0, 2), dtype=np.int64)
         self._no_free = np.zeros((0, 2), dtype=np.float64)
         self._reset_fields(0)
@@ -250,6 +263,8 @@ class RbpfMapper(Component):
         hist = self._hist_poses.shape[0]
         self._hist_poses = np.repeat(self._hist_poses[:, :1], n, axis=1)
         self._hist_parents = np.zeros((hist, n), dtype=np.int32)
+        self._last = np.ascontiguousarray(np.repeat(self._last[:1], n, axis=0))
+        self._mask = np.ones(n, dtype=np.uint8)
         self.n = n
         self.best = 0
 
@@ -288,6 +303,7 @@ class RbpfMapper(Component):
                       self.halo, self._cells, points.shape[0], free.shape[0], self.tr0, self.tc0,
                       s, float(p.l_occ), float(p.l_free), float(p.clip_min), float(p.clip_max),
                       self._thr)
+        self._last[i] = pose
         self.n_updates += 1
 
     def _bad_input(self, t: int, i: int, pose: np.ndarray) -> None:
@@ -299,24 +315,30 @@ class RbpfMapper(Component):
         the parents set by :meth:`resampled`) as this scan's row of the ancestry; ``best`` is the
         particle whose map :meth:`grid` returns and whose path :meth:`particle_path` reads.
 
-        The particles are integrated in one kernel call (:func:`.rbpf_kernels.
-        integrate_particles`), which returns only when a particle needs larger tables or pool:
-        they grow as they would for that particle alone, and the call resumes there."""
+        A particle integrates the scan only when it moved enough since the last scan it
+        integrated (``integrate_min_shift``, :func:`.rbpf_kernels.shifted`). The particles are
+        integrated in one kernel call (:func:`.rbpf_kernels.integrate_particles`), which returns
+        only when a particle needs larger tables or pool: they grow as they would for that
+        particle alone, and the call resumes there."""
         poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
         self._set_particles(poses.shape[0])
         points, free, use_free, origin = self._scan_arrays(scan)
         p = self.params
+        mask = self._mask
+        if p.integrate_min_shift > 0.0:
+            shifted(poses, self._last, points, origin, p.integrate_min_shift * self.resolution,
+                    mask)
         out = np.zeros(6, dtype=np.int64)
         start = 0
         while True:
-            integrate_particles(start, poses, points, origin, free, use_free, self.resolution,
+            integrate_particles(start, mask, poses, points, origin, free, use_free, self.resolution,
                                 self._cells, self.tiles, self.occ, self.nsat, self.tables,
                                 self.refcount, self.free, self.meta, self.field_of, self.fields,
                                 self.frc, self.ffree, self.fmeta, self._disk, self.halo, self.tr0,
                                 self.tc0, self.shift, float(p.l_occ), float(p.l_free),
                                 float(p.clip_min), float(p.clip_max), self._thr, out)
             code, i = int(out[0]), int(out[1])
-            self.n_updates += i - start
+            self.n_updates += int(np.count_nonzero(mask[start:i]))
             if code == DONE:
                 break
             at = (scan.t, i, poses[i])
@@ -327,6 +349,8 @@ class RbpfMapper(Component):
             else:
                 self._ensure_pool(int(out[2]), at)
             start = i
+        moved = mask != 0
+        self._last[moved] = poses[moved]
         k = self.k
         if self._hist_poses.shape[0] <= k:
             cap = max(64, 2 * k)
@@ -352,6 +376,7 @@ class RbpfMapper(Component):
         counts = np.bincount(idx, minlength=self.n).astype(np.int64)
         self._retable(counts)
         self.tables = np.ascontiguousarray(self.tables[idx])
+        self._last = np.ascontiguousarray(self._last[idx])
         prev = (np.arange(self.n, dtype=np.int32) if self._pending is None else self._pending)
         self._pending = np.ascontiguousarray(prev[idx], dtype=np.int32)
 
@@ -479,6 +504,7 @@ class RbpfMapper(Component):
             "hist_poses": self._hist_poses[:k].copy(),
             "hist_parents": self._hist_parents[:k].copy(),
             "pending": (np.zeros(0, np.int32) if self._pending is None else self._pending.copy()),
+            "last": self._last.copy(),
             "counters": np.array([k, self.best, self.peak_live, self.n_updates], dtype=np.int64),
         }
 
@@ -497,20 +523,23 @@ class RbpfMapper(Component):
             hist_parents = np.array(state["hist_parents"], dtype=np.int32)
             pending = np.array(state["pending"], dtype=np.int32)
             k, best, peak, n_updates = (int(v) for v in np.asarray(state["counters"]))
+            if version not in (1, _STATE_VERSION):
+                raise ConfigError(f"mapper {self.name!r}: checkpoint state version {version}, "
+                                  f"expected {_STATE_VERSION} (or 1)")
+            n = tables.shape[0]
+            last = (np.array(state["last"], dtype=np.float64) if version >= 2
+                    else np.full((n, 3), np.nan))
         except KeyError as e:
             raise ConfigError(f"mapper {self.name!r}: checkpoint state lacks {e.args[0]!r}") from None
-        if version != _STATE_VERSION:
-            raise ConfigError(f"mapper {self.name!r}: checkpoint state version {version}, "
-                              f"expected {_STATE_VERSION}")
         if res != self.resolution or tile != self.tile:
             raise ConfigError(f"mapper.params: checkpoint has resolution {res}, tile_size {tile}; "
                               f"the config has resolution {self.resolution}, tile_size {self.tile}")
         high = tiles.shape[0]
-        n = tables.shape[0]
         if (tiles.shape[1:] != (tile, tile) or refcount.shape != (high,) or meta.shape != (4,)
                 or int(meta[HIGH]) != high or free.shape != (int(meta[N_FREE]),)
                 or (tables.size and int(tables.max()) >= high) or hist_poses.shape != (k, n, 3)
-                or hist_parents.shape != (k, n) or pending.shape not in ((0,), (n,))):
+                or hist_parents.shape != (k, n) or pending.shape not in ((0,), (n,))
+                or last.shape != (n, 3)):
             raise ConfigError(f"mapper {self.name!r}: inconsistent checkpoint state (pool/tables)")
         self._reset(n)
         self.tr0, self.tc0 = int(origin[0]), int(origin[1])
@@ -524,4 +553,5 @@ class RbpfMapper(Component):
         self.meta[:] = meta
         self._hist_poses, self._hist_parents = hist_poses, hist_parents
         self._pending = pending if pending.shape[0] else None
+        self._last = np.ascontiguousarray(last)
         self.k, self.best, self.peak_live, self.n_updates = k, best, peak, n_updates

@@ -22,6 +22,8 @@ Cells are global integer indices as in :mod:`.kernels` (``gr = floor(y / res)``,
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -81,9 +83,16 @@ def _own_tile(tiles, occ, nsat, table, refcount, free, meta, field_of, frc, tr, 
 
 
 @njit(cache=True, inline="always")
-def _minor_steps(k, small, big):
-    """Steps along the minor axis after ``k`` along the major one (:mod:`.kernels`' rule)."""
-    return (2 * small * k + big) // (2 * big) if big > 0 else 0
+def _floor_div(num, den, inv):
+    """``num // den`` for ``num >= 0, den > 0`` and ``inv = 1 / den``: the product's quotient,
+    corrected by the remainder (it is off by at most one for these magnitudes), which is cheaper
+    than an integer division."""
+    q = np.int64(num * inv)
+    if q * den > num:
+        q -= 1
+    elif (q + 1) * den <= num:
+        q += 1
+    return q
 
 
 @njit(cache=True)
@@ -144,6 +153,8 @@ def integrate_cow(tiles, occ, nsat, table, refcount, free, meta, field_of, field
         d_maj = s_maj * tsize if row_major else s_maj
         d_min = s_min if row_major else s_min * tsize
         n_steps = big if q < n_pts else big + 1
+        inv_big = 1.0 / (2 * big) if big > 0 else 0.0
+        inv_small = 1.0 / (2 * small) if small > 0 else 0.0
         k = np.int64(0)  # cells walked
         mn = np.int64(0)  # minor steps taken
         e = -big
@@ -159,18 +170,20 @@ def integrate_cow(tiles, occ, nsat, table, refcount, free, meta, field_of, field
             lr = r & mask
             lc = c & mask
             # the first cell past this tile: along the major axis, or where the minor one
-            # crosses (the least k with _minor_steps(k) >= mstar)
+            # crosses (the least k with (2 small k + big) // (2 big) >= mstar, the minor steps
+            # after k major ones: kernels.py's rule)
             l_maj = lr if row_major else lc
             l_min = lc if row_major else lr
             k_end = k + 1 + ((mask - l_maj) if s_maj > 0 else l_maj)
             if small > 0:
                 mstar = mn + 1 + ((mask - l_min) if s_min > 0 else l_min)
-                k_end = min(k_end, (2 * big * mstar - big + 2 * small - 1) // (2 * small))
+                k_end = min(k_end, _floor_div(2 * big * mstar - big + 2 * small - 1, 2 * small,
+                                              inv_small))
             k_end = min(k_end, n_steps)
             t = table[tr, tc]
             if skip_sat and t >= 0 and nsat[t] == area:
                 k = k_end
-                mn = _minor_steps(k, small, big)
+                mn = _floor_div(2 * small * k + big, 2 * big, inv_big) if big > 0 else 0
                 e = -big + 2 * small * k - 2 * big * mn
                 continue
             # a missing tile is allocated at once (every increment changes a 0); a shared one is
@@ -215,11 +228,39 @@ def integrate_cow(tiles, occ, nsat, table, refcount, free, meta, field_of, field
 
 
 @njit(cache=True)
-def integrate_particles(start, poses, points, origin, free_pts, use_free, res, cells, tiles, occ,
-                        nsat, tables, refcount, free, meta, field_of, fields, frc, ffree, fmeta, span,
+def shifted(poses, last, points, origin, min_shift, out):
+    """``out[i] = 1`` where particle ``i`` has moved enough since the last scan it integrated
+    (its pose then: ``last[i]``, NaN for none) to integrate this one: the scan's ``points``
+    (vehicle frame) lie on average at least ``min_shift`` metres from where they lay under the
+    last pose (the ``origin``'s displacement for a scan without points); else 0."""
+    n_pts = points.shape[0]
+    for i in range(poses.shape[0]):
+        if not last[i, 0] == last[i, 0]:
+            out[i] = 1
+            continue
+        c1 = math.cos(poses[i, 2])
+        s1 = math.sin(poses[i, 2])
+        c0 = math.cos(last[i, 2])
+        s0 = math.sin(last[i, 2])
+        dx = poses[i, 0] - last[i, 0]
+        dy = poses[i, 1] - last[i, 1]
+        total = 0.0
+        for j in range(max(n_pts, 1)):
+            px = points[j, 0] if n_pts else origin[0]
+            py = points[j, 1] if n_pts else origin[1]
+            ex = (c1 - c0) * px - (s1 - s0) * py + dx
+            ey = (s1 - s0) * px + (c1 - c0) * py + dy
+            total += math.sqrt(ex * ex + ey * ey)
+        # (a pose that is not finite integrates, and is refused there)
+        out[i] = 0 if total < min_shift * max(n_pts, 1) else 1
+
+
+@njit(cache=True)
+def integrate_particles(start, mask, poses, points, origin, free_pts, use_free, res, cells, tiles,
+                        occ, nsat, tables, refcount, free, meta, field_of, fields, frc, ffree, fmeta, span,
                         halo, tr0, tc0, shift, l_occ, l_free, lmin, lmax, thr, out):
-    """Particles ``start, start + 1, ...`` integrate the scan from their own poses, one after
-    the other (:func:`.kernels.scan_cells`, then :func:`integrate_cow` into ``tables[i]``),
+    """Particles ``start, start + 1, ...`` with ``mask[i] != 0`` integrate the scan from their
+    own poses, one after the other (:func:`.kernels.scan_cells`, then :func:`integrate_cow` into ``tables[i]``),
     until all have or one needs what only the caller can give. ``out`` (int64, 6) tells which:
     ``(DONE, n, ...)``; ``(BAD_INPUT, i, ...)``: particle ``i``'s pose or scan is not finite;
     ``(NEED_TABLES, i, rt0, rt1, ct0, ct1)``: its scan's tiles (inclusive) are not all in the
@@ -231,6 +272,8 @@ def integrate_particles(start, poses, points, origin, free_pts, use_free, res, c
     rows = tables.shape[1]
     cols = tables.shape[2]
     for i in range(start, poses.shape[0]):
+        if mask[i] == 0:
+            continue
         n, rmin, rmax, cmin, cmax = scan_cells(poses[i], points, origin, free_pts, use_free, res,
                                                cells)
         out[1] = i

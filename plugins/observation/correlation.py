@@ -65,7 +65,7 @@ from pfslam.plugins.observation.kernels import (
     correlate,
     correlate_serial,
 )
-from pfslam.plugins.observation.tilematch import match_particles
+from pfslam.plugins.observation.tilematch import match_particles, particle_boxes
 
 
 def check_yaw_steps(half_range_deg: float, steps: int, range_key: str, steps_key: str) -> None:
@@ -289,6 +289,11 @@ class CorrelationObservation(Component):
         # every particle's crop: its endpoints under each yaw candidate, widened by the x/y
         # search (plus the 8-byte word the kernel reads at once and a cell of rounding)
         m = (self.search + 9) * res + res
+        maps = getattr(probe, "maps", None)
+        if maps is not None:
+            hits = self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, m, res)
+            self._quality = hits / n_pts
+            return
         yaw = poses[:, 2:3] + self.yaw_offsets[None, :]
         c, s = np.cos(yaw)[:, :, None], np.sin(yaw)[:, :, None]
         wx = c * pts[:, 0] - s * pts[:, 1]
@@ -296,11 +301,6 @@ class CorrelationObservation(Component):
         boxes = np.stack([wx.min(axis=(1, 2)) - m, wy.min(axis=(1, 2)) - m,
                           wx.max(axis=(1, 2)) + m, wy.max(axis=(1, 2)) + m], axis=1)
         boxes += np.concatenate([poses[:, :2], poses[:, :2]], axis=1)
-        maps = getattr(probe, "maps", None)
-        if maps is not None:
-            hits = self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, boxes, res)
-            self._quality = hits / n_pts
-            return
         hits = 0
         for i in range(poses.shape[0]):
             view = view_of(i, tuple(boxes[i].tolist()))
@@ -316,27 +316,24 @@ class CorrelationObservation(Component):
         self._quality = hits / n_pts
 
     def _match_on_tiles(self, maps, poses: np.ndarray, log_weights: np.ndarray, pts: np.ndarray,
-                        fine_pts: np.ndarray, boxes: np.ndarray, res: float) -> int:
+                        fine_pts: np.ndarray, margin: float, res: float) -> int:
         """The loop of :meth:`update_per_particle` in one kernel call
-        (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``); returns
+        (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``), each
+        particle's crop the box of its endpoints widened by ``margin`` metres
+        (:func:`.tilematch.particle_boxes`, the cells ``view_of`` takes for that box); returns
         the best whole-cell hit count over the particles."""
         p = self.params
         n = poses.shape[0]
         t = maps.tile
         org_r, org_c = maps.tr0 * t, maps.tc0 * t
-        # view_of's cells of each world box
-        c0 = np.floor(boxes[:, 0] / res).astype(np.int64) - org_c
-        r0 = np.floor(boxes[:, 1] / res).astype(np.int64) - org_r
-        w = np.maximum(1, np.floor(boxes[:, 2] / res).astype(np.int64) - org_c - c0 + 1)
-        h = np.maximum(1, np.floor(boxes[:, 3] / res).astype(np.int64) - org_r - r0 + 1)
-        cells = np.ascontiguousarray(np.stack([r0, c0, h, w], axis=1))
-        size = int((h * w).max())
+        s = maps.shift
+        cells = np.zeros((n, 4), dtype=np.int64)
+        rects = np.zeros((n, 4), dtype=np.int64)
+        size = particle_boxes(poses, pts, self.yaw_offsets, margin, res, org_r, org_c, s, cells,
+                              rects)
         if self._crop.shape[0] < size:
             self._crop = np.zeros(max(size, 2 * self._crop.shape[0]), dtype=np.uint8)
         acc, base, best = self._buffers(n, pts.shape[0])
-        s = maps.shift
-        rects = np.ascontiguousarray(np.stack([(r0 >> s) - 1, ((r0 + h - 1) >> s) + 1,
-                                               (c0 >> s) - 1, ((c0 + w - 1) >> s) + 1], axis=1))
         m = self.matcher.settings if self.matcher is not None else None
         sigma = float(m.sigma) / res if m is not None else 1.0
         if m is not None:

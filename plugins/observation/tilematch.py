@@ -112,6 +112,46 @@ def crop_read(occ, table, shift, r0, c0, view, pose, points, x0, y0, res, yaw_of
 
 
 @njit(cache=True)
+def particle_boxes(poses, points, yaw_offsets, margin, res, org_r, org_c, shift, boxes, rects):
+    """Each particle's crop for :func:`match_particles`: the world box of its ``points`` under
+    each yaw candidate, widened by ``margin`` metres, as table-relative cells ``boxes[i] = (r0,
+    c0, h, w)`` (the box's cells included, as
+    :meth:`pfslam.plugins.mapping.rbpf.RbpfMapper.view_of` takes a box) and the tile rectangle
+    one tile around it, ``rects[i] = (tr0, tr1, tc0, tc1)`` (inclusive). Returns the largest
+    ``h * w``."""
+    n_pts = points.shape[0]
+    size = 0
+    for i in range(poses.shape[0]):
+        x0 = y0 = math.inf
+        x1 = y1 = -math.inf
+        for k in range(yaw_offsets.shape[0]):
+            yaw = poses[i, 2] + yaw_offsets[k]
+            c = math.cos(yaw)
+            s = math.sin(yaw)
+            for j in range(n_pts):
+                wx = c * points[j, 0] - s * points[j, 1]
+                wy = s * points[j, 0] + c * points[j, 1]
+                x0 = min(x0, wx)
+                x1 = max(x1, wx)
+                y0 = min(y0, wy)
+                y1 = max(y1, wy)
+        c0 = np.int64(math.floor(((x0 - margin) + poses[i, 0]) / res)) - org_c
+        r0 = np.int64(math.floor(((y0 - margin) + poses[i, 1]) / res)) - org_r
+        w = max(1, np.int64(math.floor(((x1 + margin) + poses[i, 0]) / res)) - org_c - c0 + 1)
+        h = max(1, np.int64(math.floor(((y1 + margin) + poses[i, 1]) / res)) - org_r - r0 + 1)
+        boxes[i, 0] = r0
+        boxes[i, 1] = c0
+        boxes[i, 2] = h
+        boxes[i, 3] = w
+        rects[i, 0] = (r0 >> shift) - 1
+        rects[i, 1] = ((r0 + h - 1) >> shift) + 1
+        rects[i, 2] = (c0 >> shift) - 1
+        rects[i, 3] = ((c0 + w - 1) >> shift) + 1
+        size = max(size, h * w)
+    return size
+
+
+@njit(cache=True)
 def match_particles(poses, log_weights, points, fine, tables, occ, shift, org_r, org_c, res,
                     boxes, buf, yaw_offsets, search, rank, acc, base, best, inv_temperature,
                     refine, min_gain, subcell, rects, fs, known_only, halo, lut, inv_two_sigma2,
