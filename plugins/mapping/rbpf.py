@@ -161,13 +161,14 @@ class RbpfMapper(Component):
                    + self.ffree.nbytes)
 
     def memory(self) -> dict[str, Any]:
-        """Sharing figures for metrics: distinct tiles against N x tiles per particle."""
+        """Sharing figures for metrics: distinct tiles against N x tiles per particle; the scans
+        integrated, summed over the particles (``integrate_min_shift`` skips some)."""
         refs = self.table_tiles()
         return {"particles": self.n, "distinct_tiles": self.live_tiles, "table_tiles": refs,
                 "sharing": refs / max(self.live_tiles, 1), "peak_distinct_tiles": self.peak_live,
                 "tile_copies": int(self.meta[COPIES]), "pool_slots": int(self.tiles.shape[0]),
                 "fields": int(self.fmeta[F_LIVE]), "fields_built": int(self.fmeta[F_BUILT]),
-                "mbytes": self.nbytes() / 1e6}
+                "integrations": self.n_updates, "mbytes": self.nbytes() / 1e6}
 
     def _cause(self, at: tuple | None = None) -> str:
         """The keys (and with ``at = (t, particle, pose)``, the scan) that made a pool large."""
