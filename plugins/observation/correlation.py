@@ -81,7 +81,7 @@ from pfslam.plugins.observation.kernels import (
     correlate,
     correlate_serial,
 )
-from pfslam.plugins.observation.tilematch import match_particles
+from pfslam.plugins.observation.tilematch import match_particles, particle_boxes
 
 
 #: the scan normals of the match information: neighbours within this many metres, at least
@@ -349,6 +349,13 @@ class CorrelationObservation(Component):
         # every particle's crop: its endpoints under each yaw candidate, widened by the x/y
         # search (plus the 8-byte word the kernel reads at once and a cell of rounding)
         m = (self.search + 9) * res + res
+        maps = getattr(probe, "maps", None)
+        if maps is not None:
+            before = poses.copy()  # the search's offsets are from these poses
+            i, row, box = self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, m, res)
+            self._quality = int(row[0]) / n_pts
+            self._information = self._match_information(before[i], row, scan, view_of(i, box))
+            return
         yaw = poses[:, 2:3] + self.yaw_offsets[None, :]
         c, s = np.cos(yaw)[:, :, None], np.sin(yaw)[:, :, None]
         wx = c * pts[:, 0] - s * pts[:, 1]
@@ -356,14 +363,6 @@ class CorrelationObservation(Component):
         boxes = np.stack([wx.min(axis=(1, 2)) - m, wy.min(axis=(1, 2)) - m,
                           wx.max(axis=(1, 2)) + m, wy.max(axis=(1, 2)) + m], axis=1)
         boxes += np.concatenate([poses[:, :2], poses[:, :2]], axis=1)
-        maps = getattr(probe, "maps", None)
-        if maps is not None:
-            before = poses.copy()  # the search's offsets are from these poses
-            i, row = self._match_on_tiles(maps, poses, log_weights, pts, fine_pts, boxes, res)
-            self._quality = int(row[0]) / n_pts
-            self._information = self._match_information(
-                before[i], row, scan, view_of(i, tuple(boxes[i].tolist())))
-            return
         hits = -1
         top = None  # (pose before the update, search result, view) of the best-scoring particle
         for i in range(poses.shape[0]):
@@ -384,28 +383,26 @@ class CorrelationObservation(Component):
             self._information = self._match_information(*top[:2], scan, top[2])
 
     def _match_on_tiles(self, maps, poses: np.ndarray, log_weights: np.ndarray, pts: np.ndarray,
-                        fine_pts: np.ndarray, boxes: np.ndarray,
-                        res: float) -> tuple[int, np.ndarray]:
+                        fine_pts: np.ndarray, margin: float,
+                        res: float) -> tuple[int, np.ndarray, tuple[float, float, float, float]]:
         """The loop of :meth:`update_per_particle` in one kernel call
-        (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``); returns
-        the particle with the best whole-cell hit count and its search result (a copy)."""
+        (:func:`.tilematch.match_particles`) on the ``rbpf`` mapper's tiles (``maps``), each
+        particle's crop the box of its endpoints widened by ``margin`` metres
+        (:func:`.tilematch.particle_boxes`, the cells ``view_of`` takes for that box); returns
+        the particle with the best whole-cell hit count, its search result (a copy) and the world
+        box of its crop (cell centres: ``view_of`` takes the same cells for it)."""
         p = self.params
         n = poses.shape[0]
         t = maps.tile
         org_r, org_c = maps.tr0 * t, maps.tc0 * t
-        # view_of's cells of each world box
-        c0 = np.floor(boxes[:, 0] / res).astype(np.int64) - org_c
-        r0 = np.floor(boxes[:, 1] / res).astype(np.int64) - org_r
-        w = np.maximum(1, np.floor(boxes[:, 2] / res).astype(np.int64) - org_c - c0 + 1)
-        h = np.maximum(1, np.floor(boxes[:, 3] / res).astype(np.int64) - org_r - r0 + 1)
-        cells = np.ascontiguousarray(np.stack([r0, c0, h, w], axis=1))
-        size = int((h * w).max())
+        s = maps.shift
+        cells = np.zeros((n, 4), dtype=np.int64)
+        rects = np.zeros((n, 4), dtype=np.int64)
+        size = particle_boxes(poses, pts, self.yaw_offsets, margin, res, org_r, org_c, s, cells,
+                              rects)
         if self._crop.shape[0] < size:
             self._crop = np.zeros(max(size, 2 * self._crop.shape[0]), dtype=np.uint8)
         acc, base, best = self._buffers(n, pts.shape[0])
-        s = maps.shift
-        rects = np.ascontiguousarray(np.stack([(r0 >> s) - 1, ((r0 + h - 1) >> s) + 1,
-                                               (c0 >> s) - 1, ((c0 + w - 1) >> s) + 1], axis=1))
         m = self.matcher.settings if self.matcher is not None else None
         sigma = float(m.sigma) / res if m is not None else 1.0
         if m is not None:
@@ -424,7 +421,10 @@ class CorrelationObservation(Component):
             math.radians(m.max_step_yaw_deg) if m else 0.0, rebuilds)
         self.field_rebuilds += int(rebuilds[0])
         i = int(np.argmax(best[:n, 0]))
-        return i, best[i].copy()
+        r0, c0, h, w = (int(v) for v in cells[i])
+        box = ((c0 + org_c + 0.5) * res, (r0 + org_r + 0.5) * res,
+               (c0 + org_c + w - 0.5) * res, (r0 + org_r + h - 0.5) * res)
+        return i, best[i].copy(), box
 
     def _apply_tiled(self, poses: np.ndarray, log_weights: np.ndarray, i: int, best: np.ndarray,
                      points: np.ndarray, res: float, fields) -> None:
