@@ -23,7 +23,7 @@ def clean_cloud(points: np.ndarray, colors: np.ndarray, *, voxel_size: float, ou
     if pts.shape[0] < max(neighbours, 3) + 1:
         return pts, cols, np.zeros_like(pts)
     keep, normals = clean_kernel(pts, bool(outliers), int(neighbours), float(std_ratio),
-                                 3.0 * float(voxel_size), 16)
+                                 3.0 * float(voxel_size), 16, 2.0 * float(voxel_size))
     if keep.shape[0] < pts.shape[0]:
         pts, cols = pts[keep], cols[keep]
     return pts, cols, normals

@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from pfslam.plugins.surface.lattice import PAD, axis_bound, build_grid, covered, find_cell, grid_query, scan, unkey
+
 #: points per leaf of the tree
 LEAF = 12
 
@@ -140,51 +142,56 @@ def query_knn(pts, perm, nodes, split, q, k, max_d2, out_d2, out_i):
 
 
 @njit(cache=True, nogil=True)
-def _smallest_eigenvector(c):
-    """Unit eigenvector of the smallest eigenvalue of the symmetric 3x3 ``c`` ((0, 0, 0) when
-    it is not determined: fewer than two independent directions)."""
-    scale = 0.0
-    for i in range(3):
-        for j in range(3):
-            scale = max(scale, abs(c[i, j]))
-    out = np.zeros(3)
+def _smallest_eigenvector(c00, c01, c02, c11, c12, c22):
+    """Unit eigenvector ``(x, y, z)`` of the smallest eigenvalue of the symmetric 3x3 matrix of
+    the entries ``cij`` ((0, 0, 0) when it is not determined: fewer than two independent
+    directions). Scalars throughout: no array is allocated per point."""
+    scale = max(abs(c00), abs(c01), abs(c02), abs(c11), abs(c12), abs(c22))
     if scale == 0.0:
-        return out
-    a = c / scale
+        return 0.0, 0.0, 0.0
+    a00, a01, a02 = c00 / scale, c01 / scale, c02 / scale
+    a11, a12, a22 = c11 / scale, c12 / scale, c22 / scale
     # eigenvalues of a symmetric 3x3 matrix in closed form (trigonometric solution)
-    p1 = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
-    tr = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
-    p2 = (a[0, 0] - tr) ** 2 + (a[1, 1] - tr) ** 2 + (a[2, 2] - tr) ** 2 + 2.0 * p1
+    p1 = a01 ** 2 + a02 ** 2 + a12 ** 2
+    tr = (a00 + a11 + a22) / 3.0
+    p2 = (a00 - tr) ** 2 + (a11 - tr) ** 2 + (a22 - tr) ** 2 + 2.0 * p1
     p = np.sqrt(p2 / 6.0)
     if p == 0.0:
-        return out  # a multiple of the identity: every direction
-    b = (a - tr * np.eye(3)) / p
-    r = (b[0, 0] * (b[1, 1] * b[2, 2] - b[1, 2] * b[2, 1]) - b[0, 1] * (b[1, 0] * b[2, 2] - b[1, 2] * b[2, 0])
-         + b[0, 2] * (b[1, 0] * b[2, 1] - b[1, 1] * b[2, 0])) / 2.0
+        return 0.0, 0.0, 0.0  # a multiple of the identity: every direction
+    b00, b01, b02 = (a00 - tr) / p, a01 / p, a02 / p  # (a - tr I) / p
+    b11, b12, b22 = (a11 - tr) / p, a12 / p, (a22 - tr) / p
+    r = (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02)) / 2.0
     r = min(1.0, max(-1.0, r))
     phi = np.arccos(r) / 3.0
     lam = tr + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)  # the smallest
-    m = a - lam * np.eye(3)
+    m00, m11, m22 = a00 - lam, a11 - lam, a22 - lam  # m = a - lam I, symmetric
     # the eigenvector is orthogonal to the rows of m: the longest cross product of two of them
-    best = 0.0
-    for i, j in ((0, 1), (0, 2), (1, 2)):
-        x = m[i, 1] * m[j, 2] - m[i, 2] * m[j, 1]
-        y = m[i, 2] * m[j, 0] - m[i, 0] * m[j, 2]
-        z = m[i, 0] * m[j, 1] - m[i, 1] * m[j, 0]
-        nn = x * x + y * y + z * z
-        if nn > best:
-            best = nn
-            out[0], out[1], out[2] = x, y, z
+    # (rows 0 x 1, 0 x 2, 1 x 2; the first of equal lengths)
+    x = y = z = best = 0.0
+    x2, y2, z2 = a01 * a12 - a02 * m11, a02 * a01 - m00 * a12, m00 * m11 - a01 * a01
+    nn = x2 * x2 + y2 * y2 + z2 * z2
+    if nn > best:
+        best, x, y, z = nn, x2, y2, z2
+    x2, y2, z2 = a01 * m22 - a02 * a12, a02 * a02 - m00 * m22, m00 * a12 - a01 * a02
+    nn = x2 * x2 + y2 * y2 + z2 * z2
+    if nn > best:
+        best, x, y, z = nn, x2, y2, z2
+    x2, y2, z2 = m11 * m22 - a12 * a12, a12 * a02 - a01 * m22, a01 * a12 - m11 * a02
+    nn = x2 * x2 + y2 * y2 + z2 * z2
+    if nn > best:
+        best, x, y, z = nn, x2, y2, z2
     if best <= 1e-24:
-        return np.zeros(3)
-    return out / np.sqrt(best)
+        return 0.0, 0.0, 0.0
+    s = np.sqrt(best)
+    return x / s, y / s, z / s
 
 
 @njit(cache=True, nogil=True)
-def _normal(pts, idx, c, cov):
-    """The unit normal of the points ``pts[idx[:c]]`` (covariance, smallest eigenvector), turned
-    up (z >= 0); (0, 0, 1) for fewer than 3 points or when it is not determined."""
-    v = np.zeros(3)
+def _normal(pts, idx, c):
+    """The unit normal ``(x, y, z)`` of the points ``pts[idx[:c]]`` (covariance, smallest
+    eigenvector), turned up (z >= 0); (0, 0, 1) for fewer than 3 points or when it is not
+    determined."""
+    x = y = z = 0.0
     if c >= 3:
         mx = my = mz = 0.0
         for t in range(c):
@@ -193,90 +200,204 @@ def _normal(pts, idx, c, cov):
             my += pts[j, 1]
             mz += pts[j, 2]
         mx, my, mz = mx / c, my / c, mz / c
-        cov[:] = 0.0
+        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
         for t in range(c):
             j = idx[t]
             d0, d1, d2 = pts[j, 0] - mx, pts[j, 1] - my, pts[j, 2] - mz
-            cov[0, 0] += d0 * d0
-            cov[0, 1] += d0 * d1
-            cov[0, 2] += d0 * d2
-            cov[1, 1] += d1 * d1
-            cov[1, 2] += d1 * d2
-            cov[2, 2] += d2 * d2
-        cov[1, 0], cov[2, 0], cov[2, 1] = cov[0, 1], cov[0, 2], cov[1, 2]
-        v = _smallest_eigenvector(cov / c)
-    if v[0] == 0.0 and v[1] == 0.0 and v[2] == 0.0:
-        v[2] = 1.0
-    if v[2] < 0.0:
-        v = -v
-    return v
+            c00 += d0 * d0
+            c01 += d0 * d1
+            c02 += d0 * d2
+            c11 += d1 * d1
+            c12 += d1 * d2
+            c22 += d2 * d2
+        x, y, z = _smallest_eigenvector(c00 / c, c01 / c, c02 / c, c11 / c, c12 / c, c22 / c)
+    if x == 0.0 and y == 0.0 and z == 0.0:
+        z = 1.0
+    if z < 0.0:
+        x, y, z = -x, -y, -z
+    return x, y, z
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _record(t, i, c, d2, idx, neighbours, r2, nb, n_near, avg):
+    """Row ``t`` of the lists from the point's ``c`` nearest points (``d2`` / ``idx``, nearest
+    first): ``nb[t]`` (int32, -1 past ``c``) and how many lie within ``sqrt(r2)``
+    (``n_near[t]``); ``avg[i]``: the mean distance to the first ``neighbours`` (-1 without any)."""
+    s = 0.0
+    near = 0
+    for u in range(c):
+        nb[t, u] = idx[u]
+        if u < neighbours:
+            s += np.sqrt(d2[u])
+        if d2[u] < r2:
+            near += 1
+    for u in range(c, nb.shape[1]):
+        nb[t, u] = -1
+    n_near[t] = near
+    m = min(c, neighbours)
+    avg[i] = s / m if m > 0 else -1.0
 
 
 @njit(cache=True, nogil=True)
-def _query_chunk(pts, perm, nodes, split, k, neighbours, r2, lo, hi, nb_i, n_near, avg):
-    """For points ``lo..hi``: their ``k`` nearest points (``nb_i[i]``, nearest first, int32), how
-    many of them lie within ``sqrt(r2)`` (``n_near[i]``) and the mean distance to the first
-    ``neighbours`` of them (``avg[i]``, -1 without any)."""
+def _tree_chunk(spts, order, perm, nodes, split, todo, lo, hi, neighbours, r2, nb, n_near, avg):
+    """:func:`_record` of the points at positions ``todo[lo:hi]`` from the tree's k nearest."""
+    k = nb.shape[1]
     d2 = np.empty(k)
     idx = np.empty(k, np.int64)
-    for i in range(lo, hi):
-        c = query_knn(pts, perm, nodes, split, pts[i], k, np.inf, d2, idx)
-        s = 0.0
-        near = 0
-        for t in range(c):
-            nb_i[i, t] = idx[t]
-            if t < neighbours:
-                s += np.sqrt(d2[t])
-            if d2[t] < r2:
-                near += 1
-        for t in range(c, k):
-            nb_i[i, t] = -1
-        n_near[i] = near
-        m = min(c, neighbours)
-        avg[i] = s / m if m > 0 else -1.0
+    for u in range(lo, hi):
+        t = todo[u]
+        c = query_knn(spts, perm, nodes, split, spts[t], k, np.inf, d2, idx)
+        _record(t, order[t], c, d2, idx, neighbours, r2, nb, n_near, avg)
+
+
+#: points per grid cell beyond which the tree serves the cloud (a grid cell is scanned by every
+#: query next to it); a voxel cloud on cells of two voxels holds at most 8
+MAX_CELL_POINTS = 64
+
+
+#: the columns ``(dx, dy)`` of the cells within :data:`~pfslam.plugins.surface.lattice.PAD`
+#: of a cell, its own first
+_COLUMNS = np.array(sorted([(x, y) for x in range(-PAD, PAD + 1) for y in range(-PAD, PAD + 1)],
+                           key=lambda c: (max(abs(c[0]), abs(c[1])), abs(c[0]) + abs(c[1]))), np.int64)
 
 
 @njit(cache=True, nogil=True)
-def _normals_chunk(pts, perm, nodes, split, keep, keep_mask, nb_i, n_near, r2, normal_nn, lo, hi,
-                   normals):
-    """``normals[t]`` for the kept points ``keep[lo:hi]`` (see :func:`clean_kernel`)."""
-    k = nb_i.shape[1]
-    cov = np.empty((3, 3))
+def _grid_chunk(spts, order, start, keys, dims, base, cell, eps, c_lo, c_hi, neighbours, r2, nb, n_near,
+                avg, unsettled):
+    """:func:`_record` of the points of cells ``c_lo..c_hi`` from the grid's k nearest within
+    :data:`~pfslam.plugins.surface.lattice.PAD` shells; a point that those do not settle (a
+    stray point: its k-th neighbour lies farther) is marked in ``unsettled`` instead.
+
+    The cells are walked in order; the cells around each are found once for all its points, per
+    column ``(x + dx, y + dy)`` from a pointer into the sorted keys that only moves forward (the
+    keys' order is lexicographic, so the column's first key near cell ``c`` grows with ``c``)."""
+    k = nb.shape[1]
+    w = PAD
+    n_cells = keys.shape[0]
+    sy = dims[2]
+    sx = dims[1] * dims[2]
+    n_cols = _COLUMNS.shape[0]
+    ptr = np.empty(n_cols, np.int64)
+    for s in range(n_cols):
+        key = keys[c_lo] + _COLUMNS[s, 0] * sx + _COLUMNS[s, 1] * sy - w
+        lo, hi = 0, n_cells
+        while lo < hi:  # the first cell with a key of at least key
+            mid = (lo + hi) // 2
+            if keys[mid] < key:
+                lo = mid + 1
+            else:
+                hi = mid
+        ptr[s] = lo
+    side = 2 * w + 1
+    near_c = np.empty(27, np.int64)  # the cells of shells 0 and 1: the cell's own first
+    near_b = np.empty((27, 3), np.int64)  # their offsets + w (rows of bound)
+    far_c = np.empty(side ** 3, np.int64)  # shells 2..w
+    far_b = np.empty((side ** 3, 3), np.int64)
+    bound = np.empty((3, side))
+    d2 = np.empty(k)
+    idx = np.empty(k, np.int64)
+    f = np.empty(3)
+    for c in range(c_lo, c_hi):
+        key = keys[c]
+        cx, cy, cz = unkey(key, dims)
+        n_a = 1
+        n_b = 0
+        near_c[0] = c
+        near_b[0, 0] = near_b[0, 1] = near_b[0, 2] = w
+        for s in range(n_cols):
+            dx, dy = _COLUMNS[s, 0], _COLUMNS[s, 1]
+            first = key + dx * sx + dy * sy - w  # the column's cell at dz = -w
+            p = ptr[s]
+            while p < n_cells and keys[p] < first:
+                p += 1
+            ptr[s] = p
+            while p < n_cells and keys[p] <= first + 2 * w:
+                dz = keys[p] - first - w
+                if abs(dx) <= 1 and abs(dy) <= 1 and abs(dz) <= 1:
+                    if p != c:
+                        near_c[n_a] = p
+                        near_b[n_a, 0], near_b[n_a, 1], near_b[n_a, 2] = dx + w, dy + w, dz + w
+                        n_a += 1
+                else:
+                    far_c[n_b] = p
+                    far_b[n_b, 0], far_b[n_b, 1], far_b[n_b, 2] = dx + w, dy + w, dz + w
+                    n_b += 1
+                p += 1
+        for t in range(start[c], start[c + 1]):
+            qx, qy, qz = spts[t, 0], spts[t, 1], spts[t, 2]
+            f[0] = qx - (cx + base[0] - w) * cell
+            f[1] = qy - (cy + base[1] - w) * cell
+            f[2] = qz - (cz + base[2] - w) * cell
+            for a in range(3):
+                for d in range(side):
+                    bound[a, d] = axis_bound(d - w, f[a], cell, eps)
+            count = 0
+            worst = np.inf
+            for u in range(n_a):
+                if bound[0, near_b[u, 0]] + bound[1, near_b[u, 1]] + bound[2, near_b[u, 2]] < worst:
+                    j = near_c[u]
+                    count, worst = scan(spts, start[j], start[j + 1], qx, qy, qz, k, count, worst, d2, idx)
+            done = covered(f, cell, eps, 1, worst)
+            if not done:
+                for u in range(n_b):
+                    if bound[0, far_b[u, 0]] + bound[1, far_b[u, 1]] + bound[2, far_b[u, 2]] < worst:
+                        j = far_c[u]
+                        count, worst = scan(spts, start[j], start[j + 1], qx, qy, qz, k, count, worst, d2, idx)
+                done = covered(f, cell, eps, w, worst)
+            if done:
+                _record(t, order[t], count, d2, idx, neighbours, r2, nb, n_near, avg)
+            else:
+                unsettled[t] = True
+
+
+@njit(cache=True, nogil=True)
+def _normals_chunk(spts, order, grid, start, keys, dims, base, cell, eps, perm, nodes, split, kept,
+                   rank, nb, n_near, r2, normal_nn, lo, hi, normals):
+    """``normals[rank[order[t]]]`` for the kept points among positions ``lo..hi`` (``kept[t]``;
+    see :func:`clean_kernel`); a point that needs more neighbours than its list holds asks the
+    grid (``grid``) or the tree."""
+    n = spts.shape[0]
+    k = nb.shape[1]
     sel = np.empty(normal_nn, np.int64)
     more_d2 = np.empty(0)
     more_i = np.empty(0, np.int64)
     for t in range(lo, hi):
-        i = keep[t]
+        if not kept[t]:
+            continue
         c = 0
-        for s in range(n_near[i]):  # the listed points within the radius, nearest first
+        for s in range(n_near[t]):  # the listed points within the radius, nearest first
             if c == normal_nn:
                 break
-            j = nb_i[i, s]
-            if keep_mask[j]:
+            j = nb[t, s]
+            if kept[j]:
                 sel[c] = j
                 c += 1
         m = k
-        while c < normal_nn and n_near[i] == k and m < pts.shape[0]:
+        while c < normal_nn and n_near[t] == k and m < n:
             # every listed point lies within the radius, some were outliers: more are needed
-            m = min(2 * m, pts.shape[0])
+            m = min(2 * m, n)
             if more_d2.shape[0] < m:
                 more_d2 = np.empty(m)
                 more_i = np.empty(m, np.int64)
-            c_all = query_knn(pts, perm, nodes, split, pts[i], m, r2, more_d2, more_i)
+            if grid:
+                c_all = grid_query(spts, start, keys, dims, base, cell, eps, spts[t], m, r2, more_d2, more_i)
+            else:
+                c_all = query_knn(spts, perm, nodes, split, spts[t], m, r2, more_d2, more_i)
             c = 0
             for s in range(c_all):
                 if c == normal_nn:
                     break
-                if keep_mask[more_i[s]]:
+                if kept[more_i[s]]:
                     sel[c] = more_i[s]
                     c += 1
             if c_all < m:  # all the points within the radius were listed
                 break
-        normals[t] = _normal(pts, sel, c, cov)
+        row = rank[order[t]]
+        normals[row, 0], normals[row, 1], normals[row, 2] = _normal(spts, sel, c)
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def clean_kernel(pts, outliers, neighbours, std_ratio, normal_radius, normal_nn):
+def clean_kernel(pts, outliers, neighbours, std_ratio, normal_radius, normal_nn, cell):
     """``(kept indices, normals of the kept points)`` of the cloud ``pts`` (N, 3).
 
     Outliers (when ``outliers``): a point's mean distance to its ``neighbours`` nearest points
@@ -288,22 +409,50 @@ def clean_kernel(pts, outliers, neighbours, std_ratio, normal_radius, normal_nn)
     ``estimate_normals`` of the kept points; (0, 0, 1) with fewer than 3 of them or when it is
     not determined; turned to point up (z >= 0).
 
-    One tree and one query per point serve both: a kept point's nearest kept points are its
-    nearest points less the outliers among them (a point whose listed neighbours all lie within
-    the radius and include outliers is queried again, for more). The lists take 68 bytes per
-    point (int32 indices and a count), the whole kernel about 170.
+    One search per point serves both: a kept point's nearest kept points are its nearest points
+    less the outliers among them (a point whose listed neighbours all lie within the radius and
+    include outliers is searched again, for more). The search is the sorted grid of
+    :mod:`pfslam.plugins.surface.lattice` on cells of edge ``cell`` > 0 (unless a cell holds more
+    than :data:`MAX_CELL_POINTS` points), with the k-d tree for the points it leaves (farther than
+    :data:`~pfslam.plugins.surface.lattice.PAD` cells from their k-th neighbour), or the tree
+    alone (``cell`` <= 0); both find the same distances, and each point's result does not depend
+    on how the work is split between threads. The lists take 68 bytes per point (int32 indices
+    and a count), the whole kernel about 140 with the grid (170 with the tree).
     """
     n = pts.shape[0]
     k = max(neighbours, normal_nn)
     r2 = normal_radius * normal_radius
-    perm, nodes, split = build_tree(pts)
-    nb_i = np.empty((n, k), np.int32)
+    spts, order, start, keys, dims, base, eps = build_grid(pts[:0], 1.0)
+    if cell > 0.0:
+        spts, order, start, keys, dims, base, eps = build_grid(pts, cell)
+    n_cells = keys.shape[0]
+    grid = n_cells > 0
+    for c in range(n_cells):
+        if start[c + 1] - start[c] > MAX_CELL_POINTS:
+            grid = False
+            break
+    if not grid:
+        spts, order = pts, np.arange(n)
+    nb = np.empty((n, k), np.int32)  # in positions of the sorted cloud, as n_near
     n_near = np.empty(n, np.int32)
-    avg = np.empty(n)
-    n_chunks = min(64, n)
-    for ch in prange(n_chunks):
-        _query_chunk(pts, perm, nodes, split, k, neighbours, r2, (ch * n) // n_chunks,
-                     ((ch + 1) * n) // n_chunks, nb_i, n_near, avg)
+    avg = np.empty(n)  # by index
+    unsettled = np.zeros(n, np.bool_)
+    if grid:
+        n_chunks = min(64, n_cells)
+        for ch in prange(n_chunks):
+            _grid_chunk(spts, order, start, keys, dims, base, cell, eps, (ch * n_cells) // n_chunks,
+                        ((ch + 1) * n_cells) // n_chunks, neighbours, r2, nb, n_near, avg, unsettled)
+        todo = np.flatnonzero(unsettled)
+    else:
+        todo = np.arange(n)
+    perm, nodes, split = build_tree(pts[:0])
+    if todo.shape[0] > 0:
+        perm, nodes, split = build_tree(spts)
+        n_todo = todo.shape[0]
+        n_chunks = min(64, n_todo)
+        for ch in prange(n_chunks):
+            _tree_chunk(spts, order, perm, nodes, split, todo, (ch * n_todo) // n_chunks,
+                        ((ch + 1) * n_todo) // n_chunks, neighbours, r2, nb, n_near, avg)
     keep_mask = np.ones(n, np.bool_)
     if outliers:
         valid = 0  # points with a neighbour (every one): the mean and std divide by it
@@ -322,9 +471,18 @@ def clean_kernel(pts, outliers, neighbours, std_ratio, normal_radius, normal_nn)
         for i in range(n):
             keep_mask[i] = avg[i] > 0.0 and avg[i] < limit
     keep = np.flatnonzero(keep_mask)
+    rank = np.empty(n, np.int64)  # a kept point's row of the normals
+    kept = np.empty(n, np.bool_)  # by position
+    r = 0
+    for i in range(n):
+        rank[i] = r
+        r += keep_mask[i]
+    for t in range(n):
+        kept[t] = keep_mask[order[t]]
     normals = np.zeros((keep.shape[0], 3))
-    n_chunks = min(64, keep.shape[0])
+    n_chunks = min(64, n)
     for ch in prange(n_chunks):
-        _normals_chunk(pts, perm, nodes, split, keep, keep_mask, nb_i, n_near, r2, normal_nn,
-                       (ch * keep.shape[0]) // n_chunks, ((ch + 1) * keep.shape[0]) // n_chunks, normals)
+        _normals_chunk(spts, order, grid, start, keys, dims, base, cell, eps, perm, nodes, split, kept,
+                       rank, nb, n_near, r2, normal_nn, (ch * n) // n_chunks, ((ch + 1) * n) // n_chunks,
+                       normals)
     return keep, normals
