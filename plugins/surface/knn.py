@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from pfslam.plugins.surface.lattice import PAD, axis_bound, build_grid, covered, find_cell, grid_query, scan, unkey
+from pfslam.plugins.surface.lattice import (PAD, axis_bound, build_coarse, build_grid, coarse_query, covered, grid_query,
+                                            scan, unkey)
 
 #: points per leaf of the tree
 LEAF = 12
@@ -250,6 +251,30 @@ def _tree_chunk(spts, order, perm, nodes, split, todo, lo, hi, neighbours, r2, n
         _record(t, order[t], c, d2, idx, neighbours, r2, nb, n_near, avg)
 
 
+@njit(cache=True, nogil=True)
+def _coarse_chunk(spts, order, start, keys, dims, base, cell, eps, ckeys, cstart, cells, cdims, todo, lo,
+                  hi, neighbours, r2, nb, n_near, avg, unsettled):
+    """:func:`_record` of the points at positions ``todo[lo:hi]`` from the coarse cells' k
+    nearest (:func:`~pfslam.plugins.surface.lattice.coarse_query`); a point that
+    :data:`COARSE_SHELLS` coarse shells do not settle stays marked in ``unsettled``."""
+    k = nb.shape[1]
+    d2 = np.empty(k)
+    idx = np.empty(k, np.int64)
+    for u in range(lo, hi):
+        t = todo[u]
+        c = coarse_query(spts, start, keys, dims, base, cell, eps, ckeys, cstart, cells, cdims, COARSE,
+                         spts[t], k, COARSE_SHELLS, d2, idx)
+        if c >= 0:
+            unsettled[t] = False
+            _record(t, order[t], c, d2, idx, neighbours, r2, nb, n_near, avg)
+
+
+#: cells a side of the coarse cells that serve the points the grid's shells leave, and the
+#: coarse shells they scan before leaving a point to the tree (on two-voxel cells: 8 * 0.4 m,
+#: 8 shells: a point more than 25 m from its k-th neighbour)
+COARSE = 8
+COARSE_SHELLS = 8
+
 #: points per grid cell beyond which the tree serves the cloud (a grid cell is scanned by every
 #: query next to it); a voxel cloud on cells of two voxels holds at most 8
 MAX_CELL_POINTS = 64
@@ -443,6 +468,15 @@ def clean_kernel(pts, outliers, neighbours, std_ratio, normal_radius, normal_nn,
             _grid_chunk(spts, order, start, keys, dims, base, cell, eps, (ch * n_cells) // n_chunks,
                         ((ch + 1) * n_cells) // n_chunks, neighbours, r2, nb, n_near, avg, unsettled)
         todo = np.flatnonzero(unsettled)
+        if todo.shape[0] > 0:
+            ckeys, cstart, cells, cdims = build_coarse(keys, dims, COARSE)
+            n_todo = todo.shape[0]
+            n_chunks = min(64, n_todo)
+            for ch in prange(n_chunks):
+                _coarse_chunk(spts, order, start, keys, dims, base, cell, eps, ckeys, cstart, cells, cdims,
+                              todo, (ch * n_todo) // n_chunks, ((ch + 1) * n_todo) // n_chunks, neighbours,
+                              r2, nb, n_near, avg, unsettled)
+            todo = np.flatnonzero(unsettled)
     else:
         todo = np.arange(n)
     perm, nodes, split = build_tree(pts[:0])

@@ -257,3 +257,101 @@ def grid_query(spts, start, keys, dims, base, cell, eps, q, k, max_d2, out_d2, o
         if covered(f, cell, eps, r, worst):
             break
     return count
+
+
+@njit(cache=True, nogil=True)
+def build_coarse(keys, dims, factor):
+    """``(ckeys, cstart, cells, cdims)``: the grid's occupied cells grouped into coarse cells of
+    ``factor`` cells a side. Coarse cell ``C`` (in increasing ``ckeys[C]``, keys as
+    :func:`build_grid`'s on ``cdims`` coarse cells a side, without margins) holds the cells
+    ``cells[cstart[C]:cstart[C + 1]]``, in increasing key."""
+    n_cells = keys.shape[0]
+    cdims = (dims + factor - 1) // factor
+    bits = 0
+    for a in range(3):
+        b = 0
+        while (np.int64(1) << b) < cdims[a]:
+            b += 1
+        bits += b
+    ck = np.empty(n_cells, np.int64)
+    for c in range(n_cells):
+        x, y, z = unkey(keys[c], dims)
+        ck[c] = ((x // factor) * cdims[1] + y // factor) * cdims[2] + z // factor
+    cells, ck = _radix_argsort(ck, bits)
+    n_coarse = 0
+    for u in range(n_cells):
+        if u == 0 or ck[u] != ck[u - 1]:
+            n_coarse += 1
+    ckeys = np.empty(n_coarse, np.int64)
+    cstart = np.empty(n_coarse + 1, np.int64)
+    c = 0
+    for u in range(n_cells):
+        if u == 0 or ck[u] != ck[u - 1]:
+            ckeys[c] = ck[u]
+            cstart[c] = u
+            c += 1
+    cstart[n_coarse] = n_cells
+    return ckeys, cstart, cells, cdims
+
+
+@njit(cache=True, nogil=True)
+def coarse_query(spts, start, keys, dims, base, cell, eps, ckeys, cstart, cells, cdims, factor, q, k,
+                 max_shell, out_d2, out_i):
+    """:func:`grid_query` (no radius) through the coarse cells of :func:`build_coarse`: shells of
+    coarse cells, and within a coarse cell the cells that may hold a point nearer than the k-th
+    distance; for a point far from the others, whose shells of cells would be many and mostly
+    empty. Returns how many are listed, or -1 when ``max_shell`` coarse shells do not settle them."""
+    inv = 1.0 / cell
+    big = factor * cell
+    f = np.empty(3)
+    cq = np.empty(3, np.int64)
+    for a in range(3):
+        x = np.int64(np.floor(q[a] * inv)) - base[a] + PAD
+        cq[a] = x // factor
+        f[a] = q[a] - (cq[a] * factor + base[a] - PAD) * cell
+    csy = cdims[2]
+    csx = cdims[1] * cdims[2]
+    count = 0
+    worst = np.inf
+    for r in range(max_shell + 1):
+        for dx in range(-r, r + 1):
+            x = cq[0] + dx
+            bx = axis_bound(dx, f[0], big, eps)
+            if x < 0 or x >= cdims[0] or bx >= worst:
+                continue
+            for dy in range(-r, r + 1):
+                y = cq[1] + dy
+                by = bx + axis_bound(dy, f[1], big, eps)
+                if y < 0 or y >= cdims[1] or by >= worst:
+                    continue
+                step = 1 if abs(dx) == r or abs(dy) == r else 2 * r
+                for dz in range(-r, r + 1, step):
+                    z = cq[2] + dz
+                    if z < 0 or z >= cdims[2] or by + axis_bound(dz, f[2], big, eps) >= worst:
+                        continue
+                    cc = find_cell(ckeys, x * csx + y * csy + z)
+                    if cc < 0:
+                        continue
+                    for u in range(cstart[cc], cstart[cc + 1]):
+                        j = cells[u]
+                        fx, fy, fz = unkey(keys[j], dims)
+                        b = (_box_bound(q[0], (fx + base[0] - PAD) * cell, cell, eps)
+                             + _box_bound(q[1], (fy + base[1] - PAD) * cell, cell, eps)
+                             + _box_bound(q[2], (fz + base[2] - PAD) * cell, cell, eps))
+                        if b < worst:
+                            count, worst = scan(spts, start[j], start[j + 1], q[0], q[1], q[2], k,
+                                                count, worst, out_d2, out_i)
+        if covered(f, big, eps, r, worst):
+            return count
+    return -1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _box_bound(v, lo, size, eps):
+    """Lower bound of the distance from coordinate ``v`` to the interval ``[lo, lo + size)``
+    along one axis, squared."""
+    if v < lo:
+        d = lo - v - eps
+    else:
+        d = v - lo - size - eps
+    return d * d if d > 0.0 else 0.0
