@@ -1,23 +1,25 @@
 """Nearest neighbours of 3D points in numba: a k-d tree, its k nearest neighbour query, and the
-cloud cleaning built on them (:func:`clean_kernel`).
+cloud cleaning built on them and on the grid of :mod:`pfslam.plugins.surface.lattice`
+(:func:`clean_kernel`).
 
 The cleaning keeps the points Open3D's ``remove_statistical_outlier`` keeps and gives the normals
-of its ``estimate_normals`` with a third less CPU time (tiny preset's 50 k-point cloud: 0.15 s
-against 0.21 s, both on two threads): one tree and one query per point serve both steps.
+of its ``estimate_normals``; one search per point serves both steps. On the texture pass's voxel
+clouds the grid finds the neighbours in about 0.6 of the tree's CPU time, the whole cleaning the
+same (city loop, 1.27 M points: 1.8-2.0 s against 3.2-3.3 s; tiny, 38 k: 0.047 s against 0.08 s),
+with the same output to the bit.
 
 The tree is balanced: each node splits its points at the median of the axis of largest extent
 (quickselect), down to leaves of at most :data:`LEAF` points. A query walks it depth first,
 nearer child first, and skips a child whose splitting plane lies farther than the current k-th
 distance; the distances it returns are exact (of equally distant points, either may be returned).
 """
-
 from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
 
-from pfslam.plugins.surface.lattice import (PAD, axis_bound, build_coarse, build_grid, coarse_query, covered, grid_query,
-                                            scan, unkey)
+from pfslam.plugins.surface.lattice import (PAD, axis_bound, build_coarse, build_grid, coarse_query, covered,
+                                            grid_query, scan, unkey)
 
 #: points per leaf of the tree
 LEAF = 12
@@ -367,7 +369,8 @@ def _grid_chunk(spts, order, start, keys, dims, base, cell, eps, c_lo, c_hi, nei
                 for u in range(n_b):
                     if bound[0, far_b[u, 0]] + bound[1, far_b[u, 1]] + bound[2, far_b[u, 2]] < worst:
                         j = far_c[u]
-                        count, worst = scan(spts, start[j], start[j + 1], qx, qy, qz, k, count, worst, d2, idx)
+                        count, worst = scan(spts, start[j], start[j + 1], qx, qy, qz, k, count, worst, d2,
+                                            idx)
                 done = covered(f, cell, eps, w, worst)
             if done:
                 _record(t, order[t], count, d2, idx, neighbours, r2, nb, n_near, avg)
@@ -442,7 +445,7 @@ def clean_kernel(pts, outliers, neighbours, std_ratio, normal_radius, normal_nn,
     :data:`~pfslam.plugins.surface.lattice.PAD` cells from their k-th neighbour), or the tree
     alone (``cell`` <= 0); both find the same distances, and each point's result does not depend
     on how the work is split between threads. The lists take 68 bytes per point (int32 indices
-    and a count), the whole kernel about 140 with the grid (170 with the tree).
+    and a count), the whole kernel about 150 (the grid's sorted copy of the points included).
     """
     n = pts.shape[0]
     k = max(neighbours, normal_nn)

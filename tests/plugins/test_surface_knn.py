@@ -98,11 +98,13 @@ def test_grid_and_coarse_queries_match_brute_force():
     rng = np.random.default_rng(1)
     pts = _scattered(rng)[:-1]
     spts, order, start, keys, dims, base, eps = build_grid(pts, 0.3)
-    assert len(keys) > 0 and np.array_equal(spts, pts[order]) and np.array_equal(np.sort(order), np.arange(len(pts)))
+    assert len(keys) > 0 and np.array_equal(spts, pts[order])
+    assert np.array_equal(np.sort(order), np.arange(len(pts)))
     ckeys, cstart, cells, cdims = build_coarse(keys, dims, 8)
     assert np.array_equal(np.sort(cells), np.arange(len(keys)))
     d2, idx = np.empty(16), np.empty(16, np.int64)
-    queries = np.concatenate([pts[rng.integers(0, len(pts), 200)], rng.uniform([-25, -25, -5], [40, 25, 35], (100, 3))])
+    queries = np.concatenate([pts[rng.integers(0, len(pts), 200)],
+                              rng.uniform([-25, -25, -5], [40, 25, 35], (100, 3))])
     for q in queries:
         true = _brute(pts, q, 16)
         n = grid_query(spts, start, keys, dims, base, 0.3, eps, q, 16, np.inf, d2, idx)
@@ -169,7 +171,8 @@ def test_cleaning_is_the_same_on_one_and_two_threads():
     out = []
     for threads in ("1", "2"):
         env = dict(os.environ, NUMBA_NUM_THREADS=threads)
-        res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=600)
+        res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env,
+                             timeout=600)
         assert res.returncode == 0, res.stderr
         out.append(res.stdout.strip())
     assert len(out[0]) == 64 and out[0] == out[1]
