@@ -138,7 +138,7 @@ class TsdfSurface(Component):
     summary: ClassVar[str] = "stereo depth fused into a TSDF (Open3D VoxelBlockGrid) -> coloured mesh"
 
     class Params(BaseParams):
-        voxel_size: float = Field(0.1, gt=0.0, description="TSDF voxel edge (m)")
+        voxel_size: float = Field(0.125, gt=0.0, description="TSDF voxel edge (m): an eighth of a metre resolves a 0.15 m lane marking and a kerb; each halving of it multiplies the blocks to fuse and mesh by about four")
         trunc_voxels: float = Field(8.0, gt=0.0, description="truncation distance in voxels")
         block_resolution: int = Field(8, ge=4, le=32, description="voxels along a block's edge")
         downsample: int = Field(2, ge=1, le=8, description="the depth image integrated is this many "

@@ -83,8 +83,10 @@ def test_block_budget_meshes_and_erases_far_blocks():
 def test_blocks_allocated_after_a_trim_start_empty():
     """The hash map hands an erased block's buffer slot to the next block it allocates: a drive
     long enough to trim many times still meshes the plane alone (no surfaces carried over from
-    erased blocks, which sat 0.4-0.8 m below or above it before the slots were reset)."""
-    surf = TsdfSurface(TsdfSurface.Params(max_blocks=150, keep_radius=6.0), rng=np.random.default_rng(0))
+    erased blocks, which sat 0.4-0.8 m below or above it before the slots were reset; 0.1 m
+    voxels, for which the bounds below are set)."""
+    surf = TsdfSurface(TsdfSurface.Params(voxel_size=0.1, max_blocks=150, keep_radius=6.0),
+                       rng=np.random.default_rng(0))
     surf.begin()
     for x in np.arange(0.0, 60.0, 2.0):
         T = _camera(float(x))
