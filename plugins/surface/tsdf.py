@@ -406,8 +406,6 @@ def _pack(blocks: np.ndarray) -> np.ndarray:
 #: the 26 neighbours of a block
 _NEIGHBOURS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
                         if (a, b, c) != (0, 0, 0)], dtype=np.int64)
-#: blocks whose voxels are read at once by surface_blocks (~3 MB each at 8^3 voxels)
-_CHUNK_BLOCKS = 4096
 
 
 def _empty_mesh() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -436,6 +434,28 @@ def _next_to(keys: np.ndarray, flag: np.ndarray) -> np.ndarray:
     return ~flag & _neighbour_any(keys, flag)
 
 
+@njit(cache=True, nogil=True)
+def _block_signs(buf, tsdf, weight, min_weight, pos, neg):
+    """``pos[i]`` / ``neg[i]``: whether the block in buffer slot ``buf[i]`` holds an observed
+    voxel (weight above ``min_weight``) with a distance >= 0 / <= 0 (``tsdf`` and ``weight`` one
+    row of voxels per slot)."""
+    for i in range(buf.shape[0]):
+        b = buf[i]
+        p = False
+        q = False
+        for v in range(tsdf.shape[1]):
+            if weight[b, v] > min_weight:
+                t = tsdf[b, v]
+                if t >= 0.0:
+                    p = True
+                if t <= 0.0:
+                    q = True
+                if p and q:
+                    break
+        pos[i] = p
+        neg[i] = q
+
+
 def surface_blocks(keys: np.ndarray, buf: np.ndarray, tsdf: np.ndarray, weight: np.ndarray,
                    min_weight: float) -> np.ndarray:
     """Which of the blocks ``keys`` (B, 3), held in buffer slots ``buf`` of a grid whose voxel
@@ -448,12 +468,9 @@ def surface_blocks(keys: np.ndarray, buf: np.ndarray, tsdf: np.ndarray, weight: 
     n = keys.shape[0]
     pos = np.zeros(n, np.bool_)
     neg = np.zeros(n, np.bool_)
-    for a in range(0, n, _CHUNK_BLOCKS):
-        b = min(a + _CHUNK_BLOCKS, n)
-        t = tsdf[buf[a:b]].reshape(b - a, -1)
-        seen = weight[buf[a:b]].reshape(b - a, -1) > min_weight
-        pos[a:b] = np.any(seen & (t >= 0.0), axis=1)
-        neg[a:b] = np.any(seen & (t <= 0.0), axis=1)
+    cap = tsdf.shape[0]
+    _block_signs(np.ascontiguousarray(buf, dtype=np.int64), tsdf.reshape(cap, -1),
+                 weight.reshape(cap, -1), float(min_weight), pos, neg)
     return (pos & (neg | _neighbour_any(keys, neg))) | (neg & (pos | _neighbour_any(keys, pos)))
 
 
