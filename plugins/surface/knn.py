@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 from pfslam.plugins.surface.lattice import (PAD, axis_bound, build_coarse, build_grid, coarse_query, covered,
-                                            grid_query, scan, unkey)
+                                            grid_query, insert, scan, unkey)
 
 #: points per leaf of the tree
 LEAF = 12
@@ -123,16 +123,7 @@ def query_knn(pts, perm, nodes, split, q, k, max_d2, out_d2, out_i):
                 d2 = dx * dx + dy * dy + dz * dz
                 if d2 >= worst:
                     continue
-                # insertion into the sorted list (it keeps at most k)
-                s = count if count < k else k - 1
-                while s > 0 and out_d2[s - 1] > d2:
-                    out_d2[s] = out_d2[s - 1]
-                    out_i[s] = out_i[s - 1]
-                    s -= 1
-                out_d2[s] = d2
-                out_i[s] = j
-                if count < k:
-                    count += 1
+                count = insert(d2, j, k, count, out_d2, out_i)  # the sorted list keeps at most k
                 if count == k:
                     worst = out_d2[k - 1]
             continue
