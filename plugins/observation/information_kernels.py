@@ -22,6 +22,21 @@ from pfslam.plugins.observation.field_kernels import (_normal_matrix, _sym2_unit
                                                       _translation_information, scan_run)
 
 
+@njit(cache=True, inline="always")
+def _ratio_and_direction(a00, a01, a02, a11, a12, a22):
+    """``(ratio, vx, vy)`` of a normal matrix in ``(x, y, yaw)``: the translation information's
+    smaller over larger eigenvalue with the yaw free (clipped at 0) and the unit direction of the
+    smaller (``vx >= 0``, and ``vy > 0`` when ``vx == 0``); ratio ``-1`` without information."""
+    small, big, s00, s01, s11 = _translation_information(a00, a01, a02, a11, a12, a22)
+    if not big > 0.0:
+        return -1.0, 0.0, 0.0
+    vx, vy = _sym2_unit_vector(s00, s01, s11, small)
+    if vx < 0.0 or (vx == 0.0 and vy < 0.0):
+        vx = -vx
+        vy = -vy
+    return max(small, 0.0) / big, vx, vy
+
+
 @njit(cache=True)
 def match_information(pose, points, normals, use, known, own, field, ox, oy, inv_res, inv_two_sigma2,
                       cut):
@@ -31,14 +46,7 @@ def match_information(pose, points, normals, use, known, own, field, ox, oy, inv
     information. What :func:`weak_direction` tests, as numbers for the run's health record."""
     a00, a01, a02, a11, a12, a22 = _normal_matrix(pose, points, normals, use, known, own, field, ox, oy,
                                                   inv_res, inv_two_sigma2, cut)
-    small, big, s00, s01, s11 = _translation_information(a00, a01, a02, a11, a12, a22)
-    if not big > 0.0:
-        return -1.0, 0.0, 0.0
-    vx, vy = _sym2_unit_vector(s00, s01, s11, small)
-    if vx < 0.0 or (vx == 0.0 and vy < 0.0):
-        vx = -vx
-        vy = -vy
-    return max(small, 0.0) / big, vx, vy
+    return _ratio_and_direction(a00, a01, a02, a11, a12, a22)
 
 
 @njit(cache=True)
@@ -108,11 +116,5 @@ def hit_information(pose, points, normals, support, min_support, occ, x0, y0, re
             a11 += 1.0
             a12 += rx
             a22 += rx * rx + ry * ry
-    small, big, s00, s01, s11 = _translation_information(a00, a01, a02, a11, a12, a22)
-    if not big > 0.0:
-        return -1.0, 0.0, 0.0, hits
-    vx, vy = _sym2_unit_vector(s00, s01, s11, small)
-    if vx < 0.0 or (vx == 0.0 and vy < 0.0):
-        vx = -vx
-        vy = -vy
-    return max(small, 0.0) / big, vx, vy, hits
+    ratio, vx, vy = _ratio_and_direction(a00, a01, a02, a11, a12, a22)
+    return ratio, vx, vy, hits
