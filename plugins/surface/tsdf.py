@@ -138,7 +138,9 @@ class TsdfSurface(Component):
     summary: ClassVar[str] = "stereo depth fused into a TSDF (Open3D VoxelBlockGrid) -> coloured mesh"
 
     class Params(BaseParams):
-        voxel_size: float = Field(0.125, gt=0.0, description="TSDF voxel edge (m): an eighth of a metre resolves a 0.15 m lane marking and a kerb; each halving of it multiplies the blocks to fuse and mesh by about four")
+        voxel_size: float = Field(0.125, gt=0.0, description="TSDF voxel edge (m): an eighth of a "
+                                  "metre resolves a 0.15 m lane marking and a kerb; each halving of "
+                                  "it multiplies the blocks to fuse and mesh by about four")
         trunc_voxels: float = Field(8.0, gt=0.0, description="truncation distance in voxels")
         block_resolution: int = Field(8, ge=4, le=32, description="voxels along a block's edge")
         downsample: int = Field(2, ge=1, le=8, description="the depth image integrated is this many "
@@ -276,8 +278,7 @@ class TsdfSurface(Component):
         # twice the capacity up to max_blocks and an eighth; beyond (the blocks within
         # keep_radius are more than max_blocks), a quarter more than needed
         grid = self._new_grid(max(min(2 * cap, p.max_blocks + p.max_blocks // 8), n + n // 4))
-        src = hm.active_buf_indices().numpy().astype(np.int64)
-        _copy_blocks(self.grid, src, hm.key_tensor().numpy()[src], grid, self._o3d.core)
+        _copy_blocks(self.grid, *_active_blocks(self.grid), grid, self._o3d.core)
         self.grid = grid
         self.grows += 1
 
@@ -295,13 +296,11 @@ class TsdfSurface(Component):
         or behind the truncation band)."""
         if self.grid is None or int(self.grid.hashmap().size()) == 0:
             return _empty_mesh()
-        hm = self.grid.hashmap()
-        idx = hm.active_buf_indices().numpy().astype(np.int64)
-        keys = hm.key_tensor().numpy()[idx]
+        idx, keys = _active_blocks(self.grid)
         on = surface_blocks(keys, idx, self.grid.attribute("tsdf").numpy(),
                             self.grid.attribute("weight").numpy(), float(self.params.min_weight))
         if not np.all(on):
-            hm.erase(self._o3d.core.Tensor(np.ascontiguousarray(keys[~on]), self._o3d.core.int32))
+            self.grid.hashmap().erase(self._o3d.core.Tensor(np.ascontiguousarray(keys[~on]), self._o3d.core.int32))
         return self._mesh(self.grid)
 
     def _mesh(self, grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -325,15 +324,14 @@ class TsdfSurface(Component):
         the far blocks' triangles are those of the whole grid, at the cost of the blocks erased
         rather than of all the blocks held."""
         o3d, core, p = self._o3d, self._o3d.core, self.params
-        hm = self.grid.hashmap()
-        idx = hm.active_buf_indices().numpy().astype(np.int64)
-        keys = hm.key_tensor().numpy()[idx]  # (B, 3) int32 block coordinates
+        idx, keys = _active_blocks(self.grid)
         block = p.voxel_size * p.block_resolution
         centres = (keys.astype(np.float64) + 0.5) * block
         far = np.linalg.norm(centres[:, :2] - camera[None, :2], axis=1) > p.keep_radius
         if not np.any(far):
             return
-        near_far = far | _next_to(keys, far)
+        (next_to_far,) = _neighbour_any(keys, far)
+        near_far = far | next_to_far
         sel_keys, sel_idx = keys[near_far], idx[near_far]
         on = surface_blocks(sel_keys, sel_idx, self.grid.attribute("tsdf").numpy(),
                             self.grid.attribute("weight").numpy(), float(p.min_weight))
@@ -352,7 +350,7 @@ class TsdfSurface(Component):
         slots = idx[far]
         for name in ("tsdf", "weight", "color"):  # numpy views: Open3D's indexed assignment is slow
             self.grid.attribute(name).numpy()[slots] = 0
-        hm.erase(core.Tensor(keys[far], core.int32))
+        self.grid.hashmap().erase(core.Tensor(keys[far], core.int32))
         self.trims += 1
 
     def _keep(self, v: np.ndarray, tri: np.ndarray, col: np.ndarray) -> None:
@@ -412,26 +410,31 @@ def _empty_mesh() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.uint8)
 
 
-def _neighbour_any(keys: np.ndarray, flag: np.ndarray) -> np.ndarray:
-    """For each of the blocks ``keys`` (B, 3): whether one of its 26 neighbours among ``keys``
-    has ``flag`` set."""
+def _active_blocks(grid) -> tuple[np.ndarray, np.ndarray]:
+    """``(buffer slots (B,) int64, block coordinates (B, 3) int32)`` of the grid's blocks."""
+    hm = grid.hashmap()
+    buf = hm.active_buf_indices().numpy().astype(np.int64)
+    return buf, hm.key_tensor().numpy()[buf]
+
+
+def _neighbour_any(keys: np.ndarray, *flags: np.ndarray) -> tuple[np.ndarray, ...]:
+    """For each flag array and each of the blocks ``keys`` (B, 3): whether one of the block's 26
+    neighbours among ``keys`` has the flag set (the keys sorted once for all the flags)."""
     packed = _pack(keys)
     order = np.argsort(packed)
-    sorted_keys, sorted_flag = packed[order], flag[order]
-    out = np.zeros(keys.shape[0], np.bool_)
-    if not np.any(flag):
-        return out
+    sorted_keys = packed[order]
+    sorted_flags = [f[order] for f in flags]
+    outs = tuple(np.zeros(keys.shape[0], np.bool_) for _ in flags)
+    if not any(np.any(f) for f in flags):
+        return outs
     k64 = keys.astype(np.int64)
     for off in _NEIGHBOURS:
         q = _pack(k64 + off)
         j = np.minimum(np.searchsorted(sorted_keys, q), sorted_keys.shape[0] - 1)
-        out |= (sorted_keys[j] == q) & sorted_flag[j]
-    return out
-
-
-def _next_to(keys: np.ndarray, flag: np.ndarray) -> np.ndarray:
-    """The blocks without ``flag`` that neighbour one with it."""
-    return ~flag & _neighbour_any(keys, flag)
+        hit = sorted_keys[j] == q
+        for out, f in zip(outs, sorted_flags):
+            out |= hit & f[j]
+    return outs
 
 
 @njit(cache=True, nogil=True)
@@ -471,7 +474,8 @@ def surface_blocks(keys: np.ndarray, buf: np.ndarray, tsdf: np.ndarray, weight: 
     cap = tsdf.shape[0]
     _block_signs(np.ascontiguousarray(buf, dtype=np.int64), tsdf.reshape(cap, -1),
                  weight.reshape(cap, -1), float(min_weight), pos, neg)
-    return (pos & (neg | _neighbour_any(keys, neg))) | (neg & (pos | _neighbour_any(keys, pos)))
+    pos_near, neg_near = _neighbour_any(keys, pos, neg)
+    return (pos & (neg | neg_near)) | (neg & (pos | pos_near))
 
 
 def _copy_blocks(src, src_buf: np.ndarray, keys: np.ndarray, dst, core) -> None:
